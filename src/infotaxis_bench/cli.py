@@ -1,0 +1,56 @@
+"""Console entry point `infotaxis-bench`.
+
+Each subcommand lives in `infotaxis_bench.commands.<name>` with `add_parser(subparsers)` and
+`run(args) -> int`. Exit codes: 0 ok, 2 bad usage or input (one-line reason, no traceback),
+1 failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from . import __version__
+from .errors import UserInputError
+
+COMMANDS = ("generate", "train", "evaluate", "run", "report", "demo")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="infotaxis-bench",
+        description="Define, run and compare active source-localization studies (CNWF-BALD and rivals).",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        try:
+            module = importlib.import_module(f"infotaxis_bench.commands.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"infotaxis_bench.commands.{name}":
+                continue  # command not built yet
+            raise
+        p = module.add_parser(sub)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except UserInputError as exc:
+        print(f"infotaxis-bench {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"infotaxis-bench {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

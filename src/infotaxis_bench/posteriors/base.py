@@ -1,0 +1,69 @@
+"""The posterior contract: `(surrogate, observations) -> PosteriorSamples`.
+
+Acquisitions see only `PosteriorSamples`, never a model's internals (BoTorch's
+model/posterior split). Two-level draws: `source[s]` is the s-th source draw, `field[s, t]`
+the t-th forward-model draw for that source (BALD's second term needs the grouping).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..registry import Registry
+from ..sensing import Observations
+
+
+@dataclass
+class PosteriorSamples:
+    """`source (S, n)` source draws, `field (S, T, n)` field draws; `sigma` the sensor noise.
+
+    `exact` optionally carries a closed-form predictive (for the exact reference posterior);
+    `info` carries diagnostics (e.g. Newton convergence flags `converged (S, T)`).
+    """
+
+    source: np.ndarray
+    field: np.ndarray
+    sigma: float
+    exact: object | None = None
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.source = np.asarray(self.source, dtype=float)
+        self.field = np.asarray(self.field, dtype=float)
+        if self.source.ndim != 2 or self.field.ndim != 3:
+            raise ValueError(
+                f"expected source (S, n) and field (S, T, n), got {self.source.shape} and {self.field.shape}"
+            )
+        S, n = self.source.shape
+        if self.field.shape[0] != S or self.field.shape[2] != n:
+            raise ValueError(f"field {self.field.shape} does not match source {self.source.shape}")
+
+    @property
+    def mean_source(self) -> np.ndarray:
+        return self.source.mean(axis=0)
+
+    @property
+    def mean_field(self) -> np.ndarray:
+        return self.field.mean(axis=(0, 1))
+
+
+class Posterior(ABC):
+    """Draws `PosteriorSamples` for a surrogate conditioned on observations."""
+
+    name: str = ""
+
+    @abstractmethod
+    def sample(
+        self,
+        surrogate,
+        obs: Observations,
+        n_source: int,
+        n_field: int,
+        rng: np.random.Generator,
+    ) -> PosteriorSamples: ...
+
+
+POSTERIORS: Registry[type[Posterior]] = Registry("posterior")

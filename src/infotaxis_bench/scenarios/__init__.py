@@ -1,0 +1,15 @@
+"""Built-in scenarios, registered by name: `circle`, `hallway`."""
+
+from .base import SCENARIOS, Flow, Instance, Scenario, get_scenario
+from .circle import Circle
+
+try:  # the hallway needs the Stokes solver
+    from .hallway import Hallway
+except ImportError:  # pragma: no cover - during bootstrap only
+    Hallway = None
+
+__all__ = ["SCENARIOS", "Circle", "Flow", "Hallway", "Instance", "Scenario", "get_scenario"]
+
+
+def available_scenarios() -> list[str]:
+    return SCENARIOS.names()

@@ -1,0 +1,57 @@
+"""Observations D = {(x_k, d_k)}: one robot's (or the team's) sensor readings.
+
+`Observations` holds one variable-size set; `pad` stacks several into tensors with a padding
+mask for batched encoders. Units: `x` in the domain's length units, `d` in field units,
+`sigma` the (absolute) sensor noise standard deviation in field units.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import UserInputError
+
+
+@dataclass(frozen=True)
+class Observations:
+    x: np.ndarray  # (k, 2)
+    d: np.ndarray  # (k,)
+    sigma: float = 0.02
+
+    def __post_init__(self) -> None:
+        x = np.asarray(self.x, dtype=float).reshape(-1, 2) if np.size(self.x) else np.zeros((0, 2))
+        d = np.asarray(self.d, dtype=float).reshape(-1)
+        if len(x) != len(d):
+            raise UserInputError(f"observations need one reading per point: {len(x)} points, {len(d)} readings")
+        if not np.all(np.isfinite(x)) or not np.all(np.isfinite(d)):
+            raise UserInputError("observations contain NaN or infinite values")
+        if not self.sigma > 0:
+            raise UserInputError(f"sensor noise sigma must be positive, got {self.sigma}")
+        object.__setattr__(self, "x", x)
+        object.__setattr__(self, "d", d)
+
+    def __len__(self) -> int:
+        return len(self.d)
+
+    def concat(self, other: Observations) -> Observations:
+        return Observations(np.vstack([self.x, other.x]), np.concatenate([self.d, other.d]), self.sigma)
+
+    @classmethod
+    def empty(cls, sigma: float = 0.02) -> Observations:
+        return cls(np.zeros((0, 2)), np.zeros(0), sigma)
+
+
+def pad(obs: list[Observations]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Stack sets into `x (b, K, 2)`, `d (b, K)`, `mask (b, K)` (True = real token)."""
+    K = max(1, max(len(o) for o in obs))
+    b = len(obs)
+    x = np.zeros((b, K, 2))
+    d = np.zeros((b, K))
+    mask = np.zeros((b, K), dtype=bool)
+    for i, o in enumerate(obs):
+        x[i, : len(o)] = o.x
+        d[i, : len(o)] = o.d
+        mask[i, : len(o)] = True
+    return x, d, mask
