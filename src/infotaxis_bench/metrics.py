@@ -1,0 +1,54 @@
+"""Source-reconstruction metrics.
+
+Exact Wasserstein-2 between two source densities on the same mesh, via POT's network-simplex
+`emd2` with the squared Euclidean cost between node coordinates. Node weights are lumped
+mass x density, normalised to probability vectors. `w2_squared` returns W2^2 (the unit of
+the paper's Table I is ambiguous; every table here states which it shows).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import ot
+
+
+def node_measure(f: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Probability vector over nodes from a nodal density (negative parts clipped)."""
+    a = np.clip(np.asarray(f, dtype=float), 0.0, None) * weights
+    s = a.sum()
+    if not np.isfinite(s) or s <= 0:
+        raise ValueError("source estimate has no positive mass; cannot compute W2")
+    return a / s
+
+
+def cost_matrix(points: np.ndarray) -> np.ndarray:
+    return ot.dist(points, points, metric="sqeuclidean")
+
+
+def w2_squared(
+    f_pred: np.ndarray,
+    f_true: np.ndarray,
+    points: np.ndarray,
+    weights: np.ndarray,
+    cost: np.ndarray | None = None,
+    support_tol: float = 0.0,
+) -> float:
+    """Exact W2^2 between two nodal densities `(n,)` on nodes `points (n, 2)`.
+
+    `support_tol` > 0 drops nodes whose probability is below `support_tol` times the largest
+    one (renormalising) to shrink the transport problem; 0 keeps the problem exact.
+    """
+    a = node_measure(f_pred, weights)
+    b = node_measure(f_true, weights)
+    ia = np.flatnonzero(a > support_tol * a.max()) if support_tol > 0 else np.arange(len(a))
+    ib = np.flatnonzero(b > support_tol * b.max()) if support_tol > 0 else np.arange(len(b))
+    a, b = a[ia] / a[ia].sum(), b[ib] / b[ib].sum()
+    if cost is not None:
+        M = cost[np.ix_(ia, ib)]
+    else:
+        M = ot.dist(points[ia], points[ib], metric="sqeuclidean")
+    return float(ot.emd2(a, b, M, numItermax=1_000_000))
+
+
+def w2(f_pred, f_true, points, weights, cost=None) -> float:
+    return float(np.sqrt(max(w2_squared(f_pred, f_true, points, weights, cost), 0.0)))
