@@ -1,0 +1,212 @@
+"""Run a study's trials as independent tasks: serially, on a process pool, or on dask.
+
+`run_study` validates the study (nothing is written if that fails), resumes from stored parts
+when `out` is given, runs the remaining trials on the chosen executor, shows a progress bar
+(trials done, running mean final W2 per arm) and assembles the result dataset.
+
+Workers receive the study as its JSON config and build the scenario, surrogates and other
+components once per process (`_CONTEXTS`, a per-process cache keyed by the config; building
+is deterministic, so caching changes no result). Worker processes are started with "spawn"
+(as dask's are): a script that runs a study on a pool must guard it with
+`if __name__ == "__main__":`.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+from collections.abc import Callable
+from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from ..errors import UserInputError
+from .results import build_dataset
+from .spec import Study
+from .storage import TrialStore
+from .trial import Context, build_context, run_trial
+
+EXECUTORS = ("serial", "processes", "dask")
+
+_CONTEXTS: dict[str, Context] = {}
+
+
+def _single_thread() -> None:
+    """One BLAS/torch thread per worker: trials, not threads, are the parallel unit."""
+    try:
+        import torch
+    except ImportError:  # pragma: no cover - torch is a dependency
+        return
+    if torch.get_num_threads() != 1:
+        torch.set_num_threads(1)
+
+
+def _trial_task(config_json: str, trial: int) -> tuple[int, dict[str, np.ndarray]]:
+    """Run one trial in a worker; the context is built on the worker's first trial."""
+    _single_thread()
+    ctx = _CONTEXTS.get(config_json)
+    if ctx is None:
+        ctx = build_context(Study.from_config(config_json))
+        _CONTEXTS.clear()
+        _CONTEXTS[config_json] = ctx
+    return trial, run_trial(ctx, trial)
+
+
+def _check_args(executor: str, workers: int | None, address: str | None) -> None:
+    if executor not in EXECUTORS:
+        raise UserInputError(f"unknown executor {executor!r}; known: {', '.join(EXECUTORS)}")
+    if workers is not None and (
+        not isinstance(workers, int | np.integer) or isinstance(workers, bool) or workers < 1
+    ):
+        raise UserInputError(f"workers must be a positive integer, got {workers!r}")
+    if address is not None and executor != "dask":
+        raise UserInputError(
+            f"a scheduler address needs executor='dask', got executor={executor!r}"
+        )
+    if address is not None and workers is not None:
+        raise UserInputError(
+            "give either a dask scheduler address or a number of local workers, not both"
+        )
+
+
+def _postfix(study: Study, results: dict[int, dict]) -> dict[str, str]:
+    final = np.array([r["w2"][:, -1] for r in results.values()])  # (trials done, arms)
+    with np.errstate(invalid="ignore"):
+        mean = np.nanmean(final, axis=0) if len(final) else np.full(len(study.arms), np.nan)
+    return {a.label: f"{m:.3g}" for a, m in zip(study.arms, mean, strict=True)}
+
+
+def _existing_output(out: Path, config_json: str, overwrite: bool) -> xr.Dataset | None:
+    """A finished output of the same study is returned; another one is refused."""
+    if not out.exists() or overwrite:
+        return None
+    try:
+        with xr.open_dataset(out, engine="netcdf4") as ds:
+            same = ds.attrs.get("config") == config_json
+            loaded = ds.load() if same else None
+    except (OSError, ValueError) as exc:
+        raise UserInputError(
+            f"{out} exists and is not a readable dataset ({exc}); remove it"
+        ) from None
+    if loaded is None:
+        raise UserInputError(
+            f"{out} exists and holds a different study; pass overwrite=True (--overwrite) or "
+            "choose another output path"
+        )
+    return loaded
+
+
+def run_study(
+    study: Study,
+    executor: str = "serial",
+    workers: int | None = None,
+    address: str | None = None,
+    out: str | os.PathLike | None = None,
+    progress: bool = True,
+    overwrite: bool = False,
+    on_trial: Callable[[int, dict], None] | None = None,
+) -> xr.Dataset:
+    """Run `study` and return its result dataset (schema in `studies.results`)."""
+    _check_args(executor, workers, address)
+    ctx = study.validate()
+    config_json = study.to_json()
+    store = None
+    results: dict[int, dict] = {}
+    if out is not None:
+        out = Path(out)
+        if out.suffix != ".nc":
+            raise UserInputError(f"output path must end in .nc, got {out}")
+        existing = _existing_output(out, config_json, overwrite)
+        if existing is not None:
+            return existing
+        store = TrialStore(out, study.trial_hash(), config_json)
+        try:
+            store.check()
+        except UserInputError:
+            if not overwrite:
+                raise
+            import shutil
+
+            shutil.rmtree(store.parts)
+        results.update(store.finished(study.n_trials))
+        store.start()
+    todo = [i for i in range(study.n_trials) if i not in results]
+
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=study.n_trials, initial=len(results), desc=study.name, unit="trial",
+               disable=not progress)
+
+    def done(trial: int, result: dict) -> None:
+        if store is not None:
+            store.write(trial, result)
+        results[trial] = result
+        bar.update(1)
+        bar.set_postfix(_postfix(study, results))
+        if on_trial is not None:
+            on_trial(trial, result)
+
+    try:
+        if todo and executor == "serial":
+            for i in todo:
+                done(i, run_trial(ctx, i))
+        elif todo and executor == "processes":
+            _run_processes(config_json, todo, workers, done)
+        elif todo:
+            _run_dask(config_json, todo, workers, address, done)
+    finally:
+        bar.close()
+    ds = build_dataset(study, ctx.domain, [results[i] for i in range(study.n_trials)])
+    if store is not None:
+        store.finish(ds)
+    return ds
+
+
+def _run_processes(config_json: str, todo: list[int], workers: int | None, done) -> None:
+    n = min(len(todo), workers or os.cpu_count() or 1)
+    ctx = multiprocessing.get_context("spawn")  # fork is unsafe once torch has threads
+    pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_single_thread)
+    try:
+        pending = {pool.submit(_trial_task, config_json, i) for i in todo}
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_EXCEPTION)
+            for fut in finished:
+                done(*fut.result())  # re-raises a worker's exception
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _run_dask(config_json: str, todo: list[int], workers: int | None, address: str | None,
+              done) -> None:
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError as exc:  # pragma: no cover - dask[distributed] is a dependency
+        raise UserInputError(f"executor 'dask' needs dask.distributed ({exc})") from None
+    cluster = None
+    if address is None:
+        n = min(len(todo), workers or os.cpu_count() or 1)
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=logging.ERROR)
+        client = Client(cluster)
+    else:
+        try:
+            client = Client(address, timeout=30)
+        except (OSError, TimeoutError) as exc:
+            raise UserInputError(
+                f"cannot reach the dask scheduler at {address!r} ({exc})"
+            ) from None
+    futures = []
+    try:
+        futures = [client.submit(_trial_task, config_json, i, pure=False) for i in todo]
+        for fut in as_completed(futures):
+            trial, result = fut.result()
+            done(trial, result)
+    finally:
+        if futures:
+            client.cancel(futures)
+        client.close()
+        if cluster is not None:
+            cluster.close()

@@ -1,0 +1,336 @@
+"""The `Study` and `Arm` dataclasses: what a study compares, on what, how often.
+
+A study is scenario x arms x team size x iterations x trials x seed x initial configuration.
+An `Arm` is one compared variant (surrogate, posterior, acquisition, controller and their
+configs); every arm of a trial sees the same instance and the same initial positions (common
+random numbers, see `trial.py`).
+
+`Study.validate()` checks everything a run needs (names, values, initial positions inside
+Omega, acquisition/surrogate compatibility) and raises `UserInputError` before anything is
+written. `to_config()` / `from_config()` round-trip through plain JSON.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+
+from ..errors import UserInputError
+
+INITS = ("uniform", "cluster", "line", "explicit")
+MAX_TRUE_SOURCES = 5
+
+# The posterior an arm gets when it names none: the exact reference is conjugate, the learned
+# surrogates draw with dropout held active.
+DEFAULT_POSTERIOR = {"exact": "exact", "cnwf": "mc_dropout", "transformer": "mc_dropout"}
+
+SCHEMA_VERSION = 1  # bump when a trial's stored arrays change meaning
+
+
+def default_posterior(surrogate: str) -> str:
+    return DEFAULT_POSTERIOR.get(surrogate, "mc_dropout")
+
+
+@dataclass(frozen=True)
+class Arm:
+    """One compared variant. `posterior=None` picks the surrogate's default posterior."""
+
+    label: str
+    surrogate: str = "exact"
+    posterior: str | None = None
+    acquisition: str = "bald"
+    controller: str = "global_waypoint"
+    acquisition_config: dict = field(default_factory=dict)
+    controller_config: dict = field(default_factory=dict)
+    posterior_config: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.posterior is None:
+            object.__setattr__(self, "posterior", default_posterior(self.surrogate))
+        for name in ("acquisition_config", "controller_config", "posterior_config"):
+            value = getattr(self, name)
+            if not isinstance(value, dict):
+                raise UserInputError(f"arm {self.label!r}: {name} must be a dict, got {value!r}")
+            object.__setattr__(self, name, dict(value))
+
+    @classmethod
+    def product(cls, label: str | None = None, **axes: Any) -> list[Arm]:
+        """All combinations of the given fields; a list value is an axis, a scalar is fixed.
+
+        `Arm.product(acquisition=["bald", "variance"], controller="global_waypoint")` gives two
+        arms labelled "bald" and "variance". Labels join the varying values with "/" (or use
+        `label`, a format string over the field names, e.g. "{acquisition}-{controller}").
+        Config dicts are fixed values; pass a list of dicts to vary them.
+        """
+        known = {f.name for f in fields(cls)} - {"label"}
+        bad = set(axes) - known
+        if bad:
+            raise UserInputError(
+                f"unknown arm field(s) {', '.join(sorted(bad))}; known: {', '.join(sorted(known))}"
+            )
+        varying = [k for k, v in axes.items() if isinstance(v, list | tuple)]
+        fixed = {k: v for k, v in axes.items() if k not in varying}
+        arms = []
+        for combo in itertools.product(*(axes[k] for k in varying)):
+            kw = {**fixed, **dict(zip(varying, combo, strict=True))}
+            if label is not None:
+                name = label.format(**{k: kw.get(k) for k in known})
+            elif varying:
+                name = "/".join(str(v) for v in combo)
+            else:
+                name = str(kw.get("acquisition", "bald"))
+            arms.append(cls(label=name, **kw))
+        return arms
+
+
+@dataclass
+class Study:
+    """A comparison of `arms` over `n_trials` random instances of `scenario`.
+
+    - `scenario`, `scenario_kwargs`: a registered scenario and its constructor arguments
+      (e.g. `{"h": 0.2}` for a coarse mesh).
+    - `n_robots` R, `n_iterations` K: iteration 0 measures at the initial positions, then K
+      move-measure rounds, so each robot measures K + 1 times.
+    - `init`: "uniform" (uniform in Omega), "cluster" (uniform in the disk
+      `init_config["centre"]`, `init_config["radius"]`, intersected with Omega; a random
+      centre per trial if none is given: an ill-posed start), "line" (evenly spaced from
+      `init_config["start"]` to `["end"]`), or "explicit" (`initial_positions (R, 2)` for every
+      trial; implied when `initial_positions` is given).
+    - `n_source` S and `n_field` T posterior draws per posterior evaluation.
+    - `n_sources`: the number of true sources per instance, or None for U{1..5}.
+    """
+
+    name: str
+    arms: list[Arm]
+    scenario: str = "circle"
+    scenario_kwargs: dict = field(default_factory=dict)
+    n_robots: int = 5
+    n_iterations: int = 3
+    n_trials: int = 16
+    seed: int = 0
+    init: str | None = None
+    init_config: dict = field(default_factory=dict)
+    initial_positions: Any = None
+    n_source: int = 16
+    n_field: int = 8
+    n_sources: int | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.arms, Arm):
+            self.arms = [self.arms]
+        self.arms = [a if isinstance(a, Arm) else Arm(**a) for a in self.arms]
+        if self.init is None:
+            self.init = "uniform" if self.initial_positions is None else "explicit"
+        if self.initial_positions is not None:
+            self.initial_positions = np.asarray(self.initial_positions, dtype=float)
+        self.scenario_kwargs = dict(self.scenario_kwargs)
+        self.init_config = dict(self.init_config)
+
+    # ---- config ------------------------------------------------------------------------------
+    def to_config(self) -> dict:
+        """A JSON-serialisable dict from which `from_config` rebuilds an equal study."""
+        cfg = {f.name: getattr(self, f.name) for f in fields(self)}
+        cfg["arms"] = [asdict(a) for a in self.arms]
+        if self.initial_positions is not None:
+            cfg["initial_positions"] = np.asarray(self.initial_positions).tolist()
+        return json.loads(json.dumps(cfg, default=_json_default))
+
+    @classmethod
+    def from_config(cls, config: dict | str) -> Study:
+        if isinstance(config, str):
+            config = json.loads(config)
+        known = {f.name for f in fields(cls)}
+        bad = set(config) - known
+        if bad:
+            raise UserInputError(f"unknown study field(s) {', '.join(sorted(bad))}")
+        return cls(**config)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_config(), sort_keys=True)
+
+    def trial_hash(self) -> str:
+        """Hash of everything a trial's result depends on (not `name`, not `n_trials`).
+
+        Trial i's seed is `SeedSequence(seed).spawn(n)[i]` for any n > i, so stored trials stay
+        valid when a study is re-run with more trials.
+        """
+        cfg = self.to_config()
+        cfg.pop("n_trials")
+        cfg.pop("name")
+        cfg["schema_version"] = SCHEMA_VERSION
+        blob = json.dumps(cfg, sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+    def replace(self, **changes: Any) -> Study:
+        """A copy with fields changed (`scenario_kwargs`, `init_config` are merged in)."""
+        for key in ("scenario_kwargs", "init_config"):
+            if key in changes:
+                changes[key] = {**getattr(self, key), **changes[key]}
+        return replace(self, **changes)
+
+    # ---- checks --------------------------------------------------------------------------------
+    def validate(self):
+        """Check the study; raise `UserInputError` naming the problem. Returns the built
+        `Context` (scenario, domain, components) so a serial run need not build it again."""
+        self._check_values()
+        from .trial import build_context
+
+        return build_context(self)
+
+    def _check_values(self) -> None:
+        if not isinstance(self.name, str) or not self.name.strip():
+            raise UserInputError(f"study name must be a non-empty string, got {self.name!r}")
+        _positive_int("n_robots (number of robots)", self.n_robots)
+        _int_at_least("n_iterations", self.n_iterations, 0)
+        _positive_int("n_trials", self.n_trials)
+        _int_at_least("seed", self.seed, 0)
+        _positive_int("n_source (source draws S)", self.n_source)
+        _positive_int("n_field (field draws T)", self.n_field)
+        if self.n_sources is not None:
+            _positive_int("n_sources", self.n_sources)
+            if self.n_sources > MAX_TRUE_SOURCES:
+                raise UserInputError(
+                    f"n_sources must be in 1..{MAX_TRUE_SOURCES} or None, got {self.n_sources}"
+                )
+        if not isinstance(self.scenario, str):
+            raise UserInputError(f"scenario must be a name, got {self.scenario!r}")
+        if not self.arms:
+            raise UserInputError("a study needs at least one arm")
+        labels = [a.label for a in self.arms]
+        if any(not isinstance(lab, str) or not lab for lab in labels):
+            raise UserInputError(f"arm labels must be non-empty strings, got {labels}")
+        dup = sorted({lab for lab in labels if labels.count(lab) > 1})
+        if dup:
+            raise UserInputError(f"arm labels must be unique; repeated: {', '.join(dup)}")
+        if self.init not in INITS:
+            raise UserInputError(f"unknown init {self.init!r}; known: {', '.join(INITS)}")
+        if self.init == "explicit":
+            if self.initial_positions is None:
+                raise UserInputError("init='explicit' needs initial_positions, an (R, 2) array")
+            x = np.asarray(self.initial_positions, dtype=float)
+            if x.shape != (self.n_robots, 2):
+                raise UserInputError(
+                    f"initial_positions must have shape (n_robots, 2) = ({self.n_robots}, 2), "
+                    f"got {x.shape}"
+                )
+            if not np.all(np.isfinite(x)):
+                raise UserInputError("initial_positions contain NaN or infinite values")
+        elif self.initial_positions is not None:
+            raise UserInputError(
+                f"initial_positions given with init={self.init!r}; "
+                "use init='explicit' (or omit init)"
+            )
+        allowed = {"uniform": set(), "cluster": {"centre", "radius"}, "line": {"start", "end"},
+                   "explicit": set()}[self.init]
+        bad = set(self.init_config) - allowed
+        if bad:
+            raise UserInputError(
+                f"init_config key(s) {', '.join(sorted(bad))} do not apply to init={self.init!r}; "
+                f"allowed: {', '.join(sorted(allowed)) or 'none'}"
+            )
+        if self.init == "cluster" and "radius" in self.init_config:
+            r = self.init_config["radius"]
+            if not isinstance(r, int | float) or not r > 0:
+                raise UserInputError(f"cluster radius must be a positive number, got {r!r}")
+        for key in ("centre", "start", "end"):
+            if self.init_config.get(key) is not None:
+                p = np.asarray(self.init_config[key], dtype=float)
+                if p.shape != (2,) or not np.all(np.isfinite(p)):
+                    raise UserInputError(
+                        f"init_config[{key!r}] must be a point (x, y), got {p.tolist()}"
+                    )
+
+    def run(
+        self,
+        executor: str = "serial",
+        workers: int | None = None,
+        address: str | None = None,
+        out=None,
+        progress: bool = True,
+        overwrite: bool = False,
+        on_trial=None,
+    ):
+        """Run every trial and return the result `xarray.Dataset` (see `studies.results`).
+
+        `executor`: "serial", "processes" (a process pool of `workers`) or "dask" (a
+        `LocalCluster` of `workers` single-threaded processes, or the scheduler at `address`).
+        `out=PATH.nc` stores trials as they finish and resumes an interrupted run.
+        `on_trial(index, result)` is called after each finished trial is stored.
+        """
+        from .runner import run_study
+
+        return run_study(
+            self, executor=executor, workers=workers, address=address, out=out,
+            progress=progress, overwrite=overwrite, on_trial=on_trial,
+        )
+
+
+def _json_default(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    if isinstance(obj, tuple):
+        return list(obj)
+    raise UserInputError(
+        f"study config value {obj!r} ({type(obj).__name__}) is not JSON-serialisable"
+    )
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int | np.integer) and not isinstance(v, bool)
+
+
+def _positive_int(what: str, v) -> None:
+    if not _is_int(v) or v < 1:
+        raise UserInputError(f"{what} must be a positive integer, got {v!r}")
+
+
+def _int_at_least(what: str, v, lo: int) -> None:
+    if not _is_int(v) or v < lo:
+        raise UserInputError(f"{what} must be an integer >= {lo}, got {v!r}")
+
+
+def load_study(path, trials: int | None = None, seed: int | None = None) -> Study:
+    """The study defined by a Python file: a module-level `study = Study(...)` or a function
+    `make_study(trials=None)`. `trials` / `seed` override the file's values."""
+    import runpy
+    from pathlib import Path
+
+    path = Path(path)
+    if not path.is_file():
+        raise UserInputError(f"study file {path} does not exist")
+    if path.suffix != ".py":
+        raise UserInputError(f"study file must be a Python file (.py), got {path}")
+    try:
+        namespace = runpy.run_path(str(path), run_name="__study__")
+    except UserInputError as exc:
+        raise UserInputError(f"{path}: {exc}") from None
+    except Exception as exc:  # a broken study file is the user's to fix: say where, briefly
+        raise UserInputError(f"{path} failed to load: {type(exc).__name__}: {exc}") from None
+    if "make_study" in namespace and callable(namespace["make_study"]):
+        try:
+            study = namespace["make_study"](trials=trials)
+        except UserInputError as exc:
+            raise UserInputError(f"{path}: {exc}") from None
+    elif "study" in namespace:
+        study = namespace["study"]
+    else:
+        raise UserInputError(
+            f"{path} defines neither `study = Study(...)` nor `make_study(trials=None)`"
+        )
+    if not isinstance(study, Study):
+        raise UserInputError(f"{path}: `study` is a {type(study).__name__}, expected a Study")
+    changes = {}
+    if trials is not None:
+        changes["n_trials"] = trials
+    if seed is not None:
+        changes["seed"] = seed
+    return replace(study, **changes) if changes else study

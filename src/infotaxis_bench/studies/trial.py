@@ -1,0 +1,373 @@
+"""One trial of a study: Algorithm 1 (centralised) or Algorithm 2 (distributed) for every arm.
+
+Randomness (common random numbers): trial i draws its instance, the initial positions and the
+iteration-0 sensor noise from `SeedSequence(seed).spawn(n_trials)[i]` (equal to
+`SeedSequence(seed, spawn_key=(i,))`, so it does not depend on `n_trials`); these are shared by
+every arm. Each arm then has its own stream, a child of the trial's keyed by a CRC of the arm
+label, for posterior draws, acquisition and controller randomness and later sensor noise: an
+arm's result depends on the seed, the trial and its own spec only.
+
+Per arm, iteration 0: the robots measure at the initial positions, share, and each distinct
+history gets a posterior; for k = 1..K: utilities from the previous posterior (one per distinct
+history), move, measure, share, posterior. After each iteration the error
+W2(clip(E[f | D], 0), f) (not squared, exact `emd2`) is recorded.
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import UserInputError
+from ..metrics import cost_matrix, w2_squared
+from .spec import MAX_TRUE_SOURCES, Arm, Study
+
+# Dropping nodes below 1e-9 of the largest mass changes W2 by far less than any reported digit
+# and shrinks the transport problem several-fold.
+W2_SUPPORT_TOL = 1e-9
+# Above this many nodes a cached n x n cost matrix is too large to keep per worker.
+MAX_CACHED_COST_NODES = 6000
+
+
+@dataclass
+class ArmParts:
+    """The built components of one arm."""
+
+    arm: Arm
+    surrogate: object
+    posterior: object
+    acquisition: object
+    controller: object
+
+
+@dataclass
+class Context:
+    """Everything a trial needs that does not change between trials (built once per process)."""
+
+    study: Study
+    scenario: object
+    domain: object
+    sigma: float
+    cost: np.ndarray | None
+    arms: list[ArmParts]
+
+
+# ---- building ---------------------------------------------------------------------------------
+def _getter(module: str, name: str):
+    try:
+        mod = importlib.import_module(f"infotaxis_bench.{module}")
+    except ImportError as exc:
+        raise UserInputError(f"infotaxis_bench.{module} is not available ({exc})") from None
+    try:
+        return getattr(mod, name)
+    except AttributeError:
+        raise UserInputError(f"infotaxis_bench.{module} has no {name}() yet") from None
+
+
+def _surrogate_registry():
+    from ..models.base import SURROGATES
+
+    try:  # a models package that imports its surrogates registers them all
+        importlib.import_module("infotaxis_bench.models")
+    except ImportError:
+        pass
+    return SURROGATES
+
+
+def load_surrogate_by_name(name: str, scenario):
+    """Load a registered surrogate; an unregistered name is looked up as `models.<name>`."""
+    registry = _surrogate_registry()
+    if name not in registry:
+        try:
+            importlib.import_module(f"infotaxis_bench.models.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"infotaxis_bench.models.{name}":
+                raise
+    from ..models.base import load_surrogate
+
+    return load_surrogate(name, scenario)
+
+
+def _build(kind: str, getter, label: str, name: str, config: dict):
+    try:
+        return getter(name, **config)
+    except UserInputError as exc:
+        raise UserInputError(f"arm {label!r}: {exc}") from None
+    except TypeError as exc:
+        raise UserInputError(
+            f"arm {label!r}: bad {kind}_config {config} for {name!r}: {exc}"
+        ) from None
+
+
+def build_context(study: Study) -> Context:
+    """Build scenario, domain and every arm's components; check what needs them built."""
+    from ..scenarios import get_scenario
+
+    try:
+        scenario = get_scenario(study.scenario, **study.scenario_kwargs)
+    except TypeError as exc:
+        raise UserInputError(
+            f"bad scenario_kwargs {study.scenario_kwargs} for scenario {study.scenario!r}: {exc}"
+        ) from None
+    sigma = float(scenario.sigma)
+    if not sigma > 0:
+        raise UserInputError(
+            f"studies need sensor noise sigma > 0, got {sigma} for {study.scenario!r}"
+        )
+    domain = scenario.domain
+    _check_positions(study, domain)
+
+    get_posterior = _getter("posteriors", "get_posterior")
+    get_acquisition = _getter("acquisitions", "get_acquisition")
+    get_controller = _getter("controllers", "get_controller")
+    acq_mod = importlib.import_module("infotaxis_bench.acquisitions")
+    check_compatible = getattr(acq_mod, "check_compatible", None)
+
+    surrogates: dict[str, object] = {}
+    parts = []
+    for arm in study.arms:
+        if arm.surrogate not in surrogates:
+            try:
+                surrogates[arm.surrogate] = load_surrogate_by_name(arm.surrogate, scenario)
+            except UserInputError as exc:
+                raise UserInputError(f"arm {arm.label!r}: {exc}") from None
+        surrogate = surrogates[arm.surrogate]
+        posterior = _build(
+            "posterior", get_posterior, arm.label, arm.posterior, arm.posterior_config
+        )
+        acquisition = _build(
+            "acquisition", get_acquisition, arm.label, arm.acquisition, arm.acquisition_config
+        )
+        controller = _build(
+            "controller", get_controller, arm.label, arm.controller, arm.controller_config
+        )
+        if check_compatible is not None:
+            try:
+                check_compatible(acquisition, surrogate)
+            except UserInputError as exc:
+                raise UserInputError(f"arm {arm.label!r}: {exc}") from None
+        elif getattr(acquisition, "needs_forward_model", False) and not getattr(
+            surrogate, "has_forward_model", True
+        ):
+            raise UserInputError(
+                f"arm {arm.label!r}: acquisition {arm.acquisition!r} needs a forward model and "
+                f"surrogate {arm.surrogate!r} has none"
+            )
+        parts.append(ArmParts(arm, surrogate, posterior, acquisition, controller))
+    cost = cost_matrix(domain.points) if domain.n <= MAX_CACHED_COST_NODES else None
+    return Context(study, scenario, domain, sigma, cost, parts)
+
+
+def _check_positions(study: Study, domain) -> None:
+    """Initial positions that do not depend on the trial must lie inside Omega."""
+    if study.init == "explicit":
+        x = np.asarray(study.initial_positions, dtype=float)
+        inside = domain.contains(x)
+        if not np.all(inside):
+            bad = np.flatnonzero(~inside)
+            raise UserInputError(
+                f"{len(bad)} robot(s) start outside the domain Omega, e.g. robot {bad[0]} at "
+                f"{x[bad[0]].tolist()}; expected initial_positions inside the "
+                f"{study.scenario} domain"
+            )
+    elif study.init == "line":
+        x = _line_positions(study, domain)
+        if not np.all(domain.contains(x)):
+            raise UserInputError(
+                f"the line of robots from {x[0].tolist()} to {x[-1].tolist()} leaves the domain; "
+                "choose init_config start/end whose segment lies inside Omega"
+            )
+    elif study.init == "cluster" and study.init_config.get("centre") is not None:
+        c = np.asarray(study.init_config["centre"], dtype=float)
+        if not domain.contains(c[None])[0]:
+            raise UserInputError(f"cluster centre {c.tolist()} lies outside the domain Omega")
+
+
+# ---- initial positions ---------------------------------------------------------------------------
+def _line_positions(study: Study, domain) -> np.ndarray:
+    lo, hi = domain.points.min(0), domain.points.max(0)
+    mid = (lo[1] + hi[1]) / 2
+    start = study.init_config.get("start")
+    end = study.init_config.get("end")
+    start = np.asarray((lo[0] + 0.1 * (hi[0] - lo[0]), mid) if start is None else start, float)
+    end = np.asarray((hi[0] - 0.1 * (hi[0] - lo[0]), mid) if end is None else end, float)
+    t = np.linspace(0.0, 1.0, study.n_robots) if study.n_robots > 1 else np.array([0.5])
+    return start + t[:, None] * (end - start)
+
+
+def _uniform_in(domain, rng: np.random.Generator, k: int, centre=None, radius=None) -> np.ndarray:
+    """`k` points uniform in Omega, or in Omega intersected with a disk."""
+    lo, hi = domain.points.min(0), domain.points.max(0)
+    out = np.empty((0, 2))
+    for _ in range(1000):
+        if centre is None:
+            cand = lo + (hi - lo) * rng.random((4 * k, 2))
+        else:
+            r = radius * np.sqrt(rng.random(4 * k))
+            a = 2 * np.pi * rng.random(4 * k)
+            cand = np.asarray(centre) + np.column_stack([r * np.cos(a), r * np.sin(a)])
+        out = np.vstack([out, cand[domain.contains(cand)]])
+        if len(out) >= k:
+            return out[:k]
+    raise UserInputError(
+        f"could not place {k} robots in the cluster at {np.asarray(centre).tolist()} with radius "
+        f"{radius}: it barely overlaps the domain"
+    )
+
+
+def initial_positions(study: Study, domain, rng: np.random.Generator) -> np.ndarray:
+    """Initial robot positions `(R, 2)` inside Omega for one trial."""
+    if study.init == "explicit":
+        return np.array(study.initial_positions, dtype=float)
+    if study.init == "line":
+        return _line_positions(study, domain)
+    if study.init == "cluster":
+        centre = study.init_config.get("centre")
+        if centre is None:
+            centre = _uniform_in(domain, rng, 1)[0]
+        radius = float(study.init_config.get("radius") or 0.1 * domain.diameter)
+        return _uniform_in(domain, rng, study.n_robots, centre, radius)
+    return _uniform_in(domain, rng, study.n_robots)
+
+
+# ---- seeds -------------------------------------------------------------------------------------
+def trial_seed(seed: int, trial: int) -> np.random.SeedSequence:
+    """`SeedSequence(seed).spawn(n)[trial]` for any n > trial."""
+    return np.random.SeedSequence(seed, spawn_key=(trial,))
+
+
+def arm_seed(trial_ss: np.random.SeedSequence, label: str) -> np.random.SeedSequence:
+    return np.random.SeedSequence(
+        trial_ss.entropy, spawn_key=(*trial_ss.spawn_key, zlib.crc32(label.encode()))
+    )
+
+
+# ---- the loop ----------------------------------------------------------------------------------
+def _w2(ctx: Context, estimate: np.ndarray, f_true: np.ndarray) -> float:
+    """W2 (not squared) between clip(estimate, 0) and the true source; NaN if no mass."""
+    d = ctx.domain
+    try:
+        w = w2_squared(np.clip(estimate, 0.0, None), f_true, d.points, d.weights, ctx.cost,
+                       support_tol=W2_SUPPORT_TOL)
+    except ValueError:  # an estimate with no positive mass has no W2
+        return float("nan")
+    return float(np.sqrt(max(w, 0.0)))
+
+
+def posterior_mean(samples) -> np.ndarray:
+    """The posterior-mean source `(n,)`: exact when the posterior offers it (an array
+    `info["mean_source"]`, or `info["posterior"].mean_source()`), else the mean of the S draws."""
+    info = samples.info
+    if "mean_source" in info:
+        return np.asarray(info["mean_source"], dtype=float)
+    post = info.get("posterior")
+    if post is not None and callable(getattr(post, "mean_source", None)):
+        return np.asarray(post.mean_source(), dtype=float)
+    return samples.mean_source
+
+
+def _groups(histories: list) -> list[tuple[object, list[int]]]:
+    """Distinct history objects (by identity, first-seen order) and the robots sharing each."""
+    seen: dict[int, tuple[object, list[int]]] = {}
+    for r, h in enumerate(histories):
+        seen.setdefault(id(h), (h, []))[1].append(r)
+    return list(seen.values())
+
+
+def run_arm(ctx: Context, parts: ArmParts, instance, x0: np.ndarray, d0: np.ndarray,
+            rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """One arm of one trial. Returns arrays shaped as in `studies.results` without arm/trial."""
+    study, domain = ctx.study, ctx.domain
+    K1, R, n = study.n_iterations + 1, study.n_robots, domain.n
+    ctl = parts.controller
+    distributed = bool(getattr(ctl, "distributed", False))
+    out = {
+        "w2": np.full(K1, np.nan),
+        "w2_robot": np.full((K1, R), np.nan),
+        "knowledge": np.full((R, K1), np.nan),
+        "position": np.full((K1, R, 2), np.nan),
+        "measurement": np.full((K1, R), np.nan),
+        "wall_time": np.zeros(K1),
+        "converged": np.ones(K1, dtype=bool),
+        "source_estimate": np.full(n, np.nan),
+        "utility": np.full(n, np.nan),
+    }
+    t0 = time.perf_counter()
+    state = ctl.init(np.array(x0), domain, rng)
+    samples: list = []  # per distinct history group: (robots, PosteriorSamples)
+    for k in range(K1):
+        if k == 0:
+            x = np.asarray(state.positions, dtype=float)
+            d = d0 if np.array_equal(x, x0) else instance.sense(x, rng)
+        else:
+            utils = [(robots, np.asarray(parts.acquisition(s, rng), dtype=float))
+                     for robots, s in samples]
+            if distributed or len(utils) > 1:
+                U = np.empty((R, n))
+                for robots, u in utils:
+                    U[robots] = u
+                out["utility"] = U.mean(axis=0)
+            else:
+                U = utils[0][1]
+                out["utility"] = U
+            state = ctl.move(state, U, domain, rng)
+            x = np.asarray(state.positions, dtype=float)
+            d = instance.sense(x, rng)
+        state = ctl.share(state, d, ctx.sigma, rng)
+        samples = []
+        errors = np.empty(R)
+        estimates = np.empty((R, n))
+        converged = True
+        for history, robots in _groups(ctl.histories(state)):
+            s = parts.posterior.sample(parts.surrogate, history, study.n_source, study.n_field, rng)
+            samples.append((robots, s))
+            est = posterior_mean(s)
+            estimates[robots] = est
+            errors[robots] = _w2(ctx, est, instance.f)
+            converged &= bool(np.all(s.info.get("converged", True)))
+        out["position"][k] = x
+        out["measurement"][k] = d
+        out["converged"][k] = converged
+        if distributed:
+            out["w2_robot"][k] = errors
+            out["w2"][k] = errors.mean()
+            out["source_estimate"] = estimates.mean(axis=0)
+        else:
+            out["w2"][k] = errors[0]
+            out["source_estimate"] = estimates[0]
+        now = time.perf_counter()
+        out["wall_time"][k] = now - t0
+        t0 = now
+    if distributed and hasattr(ctl, "knowledge_fraction"):
+        kf = np.asarray(ctl.knowledge_fraction(state, K1), dtype=float)
+        if kf.shape != (R, K1):
+            raise RuntimeError(f"knowledge_fraction returned {kf.shape}, expected {(R, K1)}")
+        out["knowledge"] = kf
+    return out
+
+
+def run_trial(ctx: Context, trial: int) -> dict[str, np.ndarray]:
+    """All arms of trial `trial`; arrays stacked over arms (leading axis) plus the instance."""
+    study = ctx.study
+    ss = trial_seed(study.seed, trial)
+    rng = np.random.default_rng(ss)
+    instance = ctx.scenario.sample(rng, n_sources=study.n_sources)
+    x0 = initial_positions(study, ctx.domain, rng)
+    d0 = instance.sense(x0, rng)
+    per_arm = [
+        run_arm(ctx, p, instance, x0, d0, np.random.default_rng(arm_seed(ss, p.arm.label)))
+        for p in ctx.arms
+    ]
+    result = {key: np.stack([a[key] for a in per_arm]) for key in per_arm[0]}
+    xy = np.full((MAX_TRUE_SOURCES, 2), np.nan)
+    xy[: len(instance.source_xy)] = instance.source_xy
+    result.update(
+        true_source=np.asarray(instance.f, dtype=float),
+        true_field=np.asarray(instance.u, dtype=float),
+        source_xy=xy,
+    )
+    return result
