@@ -1,8 +1,9 @@
 """Console entry point `infotaxis-bench`.
 
 Each subcommand lives in `infotaxis_bench.commands.<name>` with `add_parser(subparsers)` and
-`run(args) -> int`. Exit codes: 0 ok, 2 bad usage or input (one-line reason, no traceback),
-1 failure.
+`run(args) -> int`. Exit codes: 0 ok, 2 bad usage or input (one-line reason, no traceback;
+argparse's usage errors are 2 as well), 1 failure (a numerical failure is one line; anything
+else is a bug and keeps its traceback), 130 interrupted.
 """
 
 from __future__ import annotations
@@ -12,7 +13,10 @@ import importlib
 import sys
 
 from . import __version__
-from .errors import UserInputError
+from .errors import SolverError, UserInputError
+
+# OS errors about a path the user named (a missing folder, no permission) are input errors
+_PATH_ERRORS = (FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError)
 
 COMMANDS = ("generate", "train", "evaluate", "run", "report", "demo")
 
@@ -20,7 +24,12 @@ COMMANDS = ("generate", "train", "evaluate", "run", "report", "demo")
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="infotaxis-bench",
-        description="Define, run and compare active source-localization studies (CNWF-BALD and rivals).",
+        description=(
+            "Define, run and compare active source-localization studies (CNWF-BALD and "
+            "rivals). Start with `infotaxis-bench demo`; `infotaxis-bench COMMAND --help` "
+            "describes each command."
+        ),
+        epilog="exit codes: 0 ok, 2 bad usage or input, 1 failure",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -45,11 +54,23 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args._run(args) or 0)
     except UserInputError as exc:
-        print(f"infotaxis-bench {args.command}: error: {exc}", file=sys.stderr)
+        _error(args.command, exc)
         return 2
+    except _PATH_ERRORS as exc:
+        _error(args.command, exc)
+        return 2
+    except SolverError as exc:
+        _error(args.command, f"numerical failure: {exc}")
+        return 1
     except KeyboardInterrupt:
         print(f"infotaxis-bench {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def _error(command: str, exc: BaseException | str) -> None:
+    """One line on stderr: `infotaxis-bench CMD: error: reason`."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    print(f"infotaxis-bench {command}: error: {text}", file=sys.stderr)
 
 
 if __name__ == "__main__":  # pragma: no cover
