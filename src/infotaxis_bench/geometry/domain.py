@@ -15,6 +15,7 @@ from ..physics.fem import P1Space
 from .mesh import MeshData, load_mesh
 
 _BARY_TOL = 1e-10
+_LOCATE_CHUNK = 2048  # query points per vectorised batch in `locate`
 
 
 class Domain:
@@ -87,25 +88,29 @@ class Domain:
         cells = np.full(k, -1, dtype=np.int64)
         bary = np.zeros((k, 3))
         todo = np.arange(k)
-        # candidates: every cell whose centroid is within one cell radius (plus slack)
+        g = self.space.geometry
+        # candidates: the cells with the nearest centroids, all tested at once (vectorised);
+        # the first candidate (nearest centroid) that contains the point wins
         for nn in (8, 32):
             if len(todo) == 0:
                 break
-            _, cand = self._tree.query(x[todo], k=min(nn, len(self.triangles)))
-            cand = np.atleast_2d(cand)
-            for j in range(cand.shape[1]):
-                if len(todo) == 0:
-                    break
-                c = cand[:, j]
-                b = self.barycentric(c, x[todo])
-                hit = b.min(1) >= -_BARY_TOL
-                cells[todo[hit]] = c[hit]
-                bary[todo[hit]] = b[hit]
-                todo, cand = todo[~hit], cand[~hit]
+            nn = min(nn, len(self.triangles))
+            for s in range(0, len(todo), _LOCATE_CHUNK):  # bounded memory: (chunk, nn, 2)
+                t = todo[s : s + _LOCATE_CHUNK]
+                _, cand = self._tree.query(x[t], k=nn)
+                cand = cand.reshape(len(t), nn)
+                xi = np.einsum("tnij,tnj->tni", g.invJ[cand], x[t, None, :] - g.x0[cand])
+                b = np.concatenate([1.0 - xi.sum(-1, keepdims=True), xi], axis=-1)  # (t, nn, 3)
+                hit = b.min(-1) >= -_BARY_TOL
+                found = hit.any(1)
+                first = hit.argmax(1)[found]
+                cells[t[found]] = cand[found, first]
+                bary[t[found]] = b[found, first]
+            todo = todo[cells[todo] < 0]
         if len(todo):
             # exhaustive check for the few left (rare: badly shaped neighbourhoods)
             r = self._tree.query_ball_point(x[todo], 2 * self._max_cell_radius)
-            for t, cand_list in zip(todo, r):
+            for t, cand_list in zip(todo, r, strict=True):
                 if not cand_list:
                     continue
                 c = np.asarray(cand_list)
@@ -169,10 +174,9 @@ class Domain:
         node_area = np.bincount(self.triangles.ravel(), np.repeat(area, 3), self.n)
         out = []
         for d in range(2):
-            w = (area[:, None, None] * np.broadcast_to(grad[:, None, :, d], (c, 3, 3))).reshape(c, 9)
-            out.append(
-                sp.diags(1.0 / node_area) @ sp.csr_matrix((w.ravel(), (rows, cols)), (self.n, self.n))
-            )
+            w = area[:, None, None] * np.broadcast_to(grad[:, None, :, d], (c, 3, 3))
+            avg = sp.csr_matrix((w.ravel(), (rows, cols)), (self.n, self.n))
+            out.append(sp.diags(1.0 / node_area) @ avg)
         return tuple(out)
 
     def nodal_gradient(self, values: np.ndarray) -> np.ndarray:
@@ -206,13 +210,13 @@ class Domain:
     @cached_property
     def _edge_cell(self) -> np.ndarray:
         """For every boundary edge, the centroid of the cell it belongs to."""
-        key = {}
-        for c, tri in enumerate(self.triangles):
-            for i in range(3):
-                a, b = tri[i], tri[(i + 1) % 3]
-                key[(min(a, b), max(a, b))] = c
-        be = self.boundary_edges
-        cells = np.array([key[(min(a, b), max(a, b))] for a, b in be])
+        n = self.n
+        local = np.sort(self.triangles[:, [[0, 1], [1, 2], [2, 0]]], axis=-1).reshape(-1, 2)
+        keys = local[:, 0] * n + local[:, 1]  # every cell edge, 3 per cell
+        order = np.argsort(keys, kind="stable")
+        be = np.sort(self.boundary_edges, axis=1)
+        pos = order[np.searchsorted(keys[order], be[:, 0] * n + be[:, 1])]
+        cells = pos // 3
         return self.centroids[cells]
 
     def project_inside(self, x: np.ndarray, inset: float = 1e-3) -> np.ndarray:

@@ -78,6 +78,57 @@ def scatter(dofs: np.ndarray, local: np.ndarray, shape: tuple[int, int]) -> sp.c
     return sp.coo_matrix((local.ravel(), (rows, cols)), shape=shape).tocsr()
 
 
+class CsrPattern:
+    """The CSR sparsity pattern of a cell dof map, computed once per mesh.
+
+    Assembling is then one `bincount` of the local matrices `(c, a, b)` into the CSR data
+    array (no COO -> CSR conversion, no sorting), and every matrix assembled through the same
+    pattern has the same `indptr`/`indices`, so sums of them are sums of data arrays.
+    `rows (c, a)`, `cols (c, b)` are the cell dof maps, `shape` the global shape.
+    """
+
+    def __init__(self, rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]) -> None:
+        c, a, b = len(rows), rows.shape[1], cols.shape[1]
+        r = np.broadcast_to(np.asarray(rows, dtype=np.int64)[:, :, None], (c, a, b)).ravel()
+        k = np.broadcast_to(np.asarray(cols, dtype=np.int64)[:, None, :], (c, a, b)).ravel()
+        keys, slot = np.unique(r * shape[1] + k, return_inverse=True)
+        self.shape = shape
+        self.local_shape = (c, a, b)
+        self.slot = slot.ravel()
+        self.nnz = len(keys)
+        idx = np.int32 if max(shape) < 2**31 - 1 and self.nnz < 2**31 - 1 else np.int64
+        self.indices = (keys % shape[1]).astype(idx)
+        counts = np.bincount(keys // shape[1], minlength=shape[0])
+        self.indptr = np.concatenate([[0], np.cumsum(counts)]).astype(idx)
+
+    def data(self, local: np.ndarray) -> np.ndarray:
+        """CSR data `(nnz,)` of the sum of local matrices `(c, a, b)`."""
+        if local.shape != self.local_shape:
+            raise ValueError(
+                f"local matrices must have shape {self.local_shape}, got {local.shape}"
+            )
+        return np.bincount(self.slot, local.ravel(), self.nnz)
+
+    def matrix(self, data: np.ndarray) -> sp.csr_matrix:
+        """CSR matrix with this pattern and `data (nnz,)` (own copies of the index arrays)."""
+        m = sp.csr_matrix((data, self.indices.copy(), self.indptr.copy()), shape=self.shape)
+        m.has_sorted_indices = True
+        return m
+
+    def assemble(self, local: np.ndarray) -> sp.csr_matrix:
+        return self.matrix(self.data(local))
+
+    def has_pattern(self, m: sp.spmatrix) -> bool:
+        """Whether `m` is a CSR matrix with exactly this pattern."""
+        return (
+            sp.isspmatrix_csr(m)
+            and m.shape == self.shape
+            and m.nnz == self.nnz
+            and np.array_equal(m.indptr, self.indptr)
+            and np.array_equal(m.indices, self.indices)
+        )
+
+
 class P1Space:
     """P1 Lagrange space on a triangle mesh: the fine space of the package.
 
@@ -94,9 +145,17 @@ class P1Space:
         self.wq, self.phi, dphi = reference_tabulation(1, self.QUAD_DEGREE)
         self.grad = self.geometry.physical_gradients(dphi)  # (c, q, 3, 2); constant over q
         self.dx = self.wq[None, :] * self.geometry.detJ[:, None]  # (c, q) quadrature measure
+        self.pattern = CsrPattern(self.triangles, self.triangles, (self.n, self.n))
+        # P1 gradients are constant per cell, so every form below factors into a reference
+        # 3 x 3 (or 3) array from the basix tabulation times per-cell geometry: exact, and far
+        # cheaper than summing over the quadrature points cell by cell.
+        self._g = self.grad[:, 0]  # (c, 3, 2)
+        self._measure = self.dx.sum(axis=1)  # (c,) cell areas
+        self._ref_mass = np.einsum("q,qa,qb->ab", self.wq, self.phi, self.phi)  # (3, 3)
+        self._ref_int = self.wq @ self.phi  # (3,) reference integrals of phi_a
 
     def _assemble(self, local: np.ndarray) -> sp.csr_matrix:
-        return scatter(self.triangles, local, (self.n, self.n))
+        return self.pattern.assemble(local)
 
     @cached_property
     def K(self) -> sp.csr_matrix:
@@ -115,26 +174,30 @@ class P1Space:
 
     def stiffness(self) -> sp.csr_matrix:
         """K_ij = int grad phi_i . grad phi_j."""
-        return self._assemble(np.einsum("cq,cqad,cqbd->cab", self.dx, self.grad, self.grad))
+        gx, gy = self._g[..., 0], self._g[..., 1]  # (c, 3)
+        gg = gx[:, :, None] * gx[:, None, :] + gy[:, :, None] * gy[:, None, :]
+        return self._assemble(self._measure[:, None, None] * gg)
 
     def mass(self) -> sp.csr_matrix:
         """Consistent mass M_ij = int phi_i phi_j."""
-        return self._assemble(np.einsum("cq,qa,qb->cab", self.dx, self.phi, self.phi))
+        return self._assemble(self.geometry.detJ[:, None, None] * self._ref_mass)
 
     def advection(self, velocity: np.ndarray) -> sp.csr_matrix:
         """C_ij = int phi_i (v . grad phi_j) for a nodal P1 velocity `velocity (n, 2)`."""
         velocity = np.asarray(velocity, dtype=float)
         if velocity.shape != (self.n, 2):
             raise ValueError(f"velocity must have shape ({self.n}, 2), got {velocity.shape}")
-        vq = np.einsum("qa,cad->cqd", self.phi, velocity[self.triangles])
-        return self._assemble(np.einsum("cq,qa,cqd,cqbd->cab", self.dx, self.phi, vq, self.grad))
+        # int phi_a (sum_k phi_k v_k) . grad phi_b = detJ * sum_k refmass[a, k] v_k . g_b
+        w = velocity[self.triangles].transpose(0, 2, 1) @ self._ref_mass.T  # (c, 2, a)
+        w *= self.geometry.detJ[:, None, None]
+        gx, gy = self._g[..., 0], self._g[..., 1]
+        return self._assemble(w[:, 0, :, None] * gx[:, None, :] + w[:, 1, :, None] * gy[:, None, :])
 
     def constant_advection(self, direction: tuple[float, float]) -> sp.csr_matrix:
         """Advection matrix of a spatially constant velocity (cheaper path, same numbers)."""
         v = np.asarray(direction, dtype=float)
-        return self._assemble(
-            np.einsum("cq,qa,d,cqbd->cab", self.dx, self.phi, v, self.grad)
-        )
+        vg = self.geometry.detJ[:, None] * (self._g @ v)  # (c, b)
+        return self._assemble(self._ref_int[None, :, None] * vg[:, None, :])
 
     def load(self, f: np.ndarray) -> np.ndarray:
         """Load vector `M f` for nodal sources `f (..., n)`."""
