@@ -28,10 +28,21 @@ from ..scenarios import get_scenario
 
 MAX_SOURCES = 5
 
+# one scenario per (name, kwargs) and process: its mesh, matrices and flow caches are built
+# once per worker, not once per chunk
+_SCENARIOS: dict[tuple, object] = {}
+
+
+def _scenario(name: str, kwargs: dict):
+    key = (name, tuple(sorted(kwargs.items())))
+    if key not in _SCENARIOS:
+        _SCENARIOS[key] = get_scenario(name, **kwargs)
+    return _SCENARIOS[key]
+
 
 def _sample_chunk(args: tuple) -> list[dict]:
     scenario_name, scenario_kwargs, seeds = args
-    scenario = get_scenario(scenario_name, **scenario_kwargs)
+    scenario = _scenario(scenario_name, scenario_kwargs)
     out = []
     for s in seeds:
         inst = scenario.sample(np.random.default_rng(s))
@@ -61,8 +72,7 @@ def generate(
         raise UserInputError(f"number of samples must be a positive integer, got {n!r}")
     if workers < 1:
         raise UserInputError(f"workers must be >= 1, got {workers}")
-    sc = get_scenario(scenario, **scenario_kwargs)
-    domain = sc.domain
+    sc = _scenario(scenario, scenario_kwargs)
     seeds = np.random.SeedSequence(seed).spawn(n)
     chunk = max(1, min(64, n // (4 * workers) or 1))
     jobs = [(scenario, scenario_kwargs, seeds[i : i + chunk]) for i in range(0, n, chunk)]
@@ -119,7 +129,9 @@ def to_dataset(sc, rows: list[dict], seed: int) -> xr.Dataset:
         attrs=attrs,
     )
     ds["f"].attrs["description"] = "nodal source density (sum of weights * f = 1)"
-    ds["u"].attrs["description"] = "nodal P1 solution of -(1/Pe) Lap u + v.grad u = f, u = 0 on the boundary"
+    ds["u"].attrs["description"] = (
+        "nodal P1 solution of -(1/Pe) Lap u + v.grad u = f, u = 0 on the boundary"
+    )
     ds["weights"].attrs["description"] = "lumped P1 mass (node weights)"
     return ds
 
@@ -145,5 +157,7 @@ def load_dataset(path: str | os.PathLike) -> xr.Dataset:
         raise UserInputError(f"{path} is not a readable netCDF dataset ({exc})") from None
     missing = {"f", "u", "triangles", "velocity"} - set(ds.variables)
     if missing:
-        raise UserInputError(f"{path} is not an infotaxis-bench dataset (missing {sorted(missing)})")
+        raise UserInputError(
+            f"{path} is not an infotaxis-bench dataset (missing {sorted(missing)})"
+        )
     return ds

@@ -8,8 +8,8 @@ scaled to unit mean speed over Omega, stored as the nodal P1 field of its vertex
 
 Each combination is solved once per mesh and cached in memory (per process) and on disk under
 `paths.cache_dir("flows")`, keyed by the mesh hash and the outlet set; a corrupt cache file is
-rebuilt with a warning. The advection-diffusion matrix of each combination is cached in
-memory as well, so an instance costs one sparse LU solve.
+rebuilt with a warning. The LU factorisation of each combination's advection-diffusion
+system is cached in memory as well, so an instance costs two triangular solves.
 """
 
 from __future__ import annotations
@@ -17,11 +17,11 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
-import scipy.sparse as sp
 
 from ..errors import UserInputError
 from ..geometry.mesh import HALLWAY_INLETS, HALLWAY_OUTLETS
 from ..paths import atomic_write, cache_dir
+from ..physics.advection_diffusion import Factorization
 from ..physics.stokes import mean_speed, stokes_velocity
 from .base import SCENARIOS, Flow, Scenario
 
@@ -65,7 +65,8 @@ class Hallway(Scenario):
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
-        self._matrices: dict[str, sp.csr_matrix] = {}
+        # LU of the advection-diffusion system of each cached flow (at most 63, ~0.5 MB each)
+        self._factors: dict[str, Factorization] = {}
 
     # ---- flows ------------------------------------------------------------------------------
     def _cache_path(self, mask: np.ndarray):
@@ -137,13 +138,13 @@ class Hallway(Scenario):
 
     # ---- solve ------------------------------------------------------------------------------
     def solve(self, f: np.ndarray, flow: Flow) -> np.ndarray:
-        """Advection-diffusion solution `(n,)` (or `(b, n)`); the matrix of each of the 63
-        cached flows is assembled once, any other velocity is assembled on the fly."""
+        """Advection-diffusion solution `(n,)` (or `(b, n)`); the system of each of the 63
+        cached flows is assembled and factorised once, any other velocity on the fly."""
         mask = flow.params.get("open_outlets")
         key = None if mask is None else _key(_as_mask(mask))
         if key is None or flow.velocity is not _FLOWS.get((self.domain.hash, key)):
             return self.solver.solve(f, flow.velocity)
-        A = self._matrices.get(key)
-        if A is None:
-            A = self._matrices[key] = self.solver.matrix(flow.velocity)
-        return self.solver.solve(f, matrix=A)
+        fac = self._factors.get(key)
+        if fac is None:
+            fac = self._factors[key] = self.solver.factorize(flow.velocity)
+        return fac.solve(f)
