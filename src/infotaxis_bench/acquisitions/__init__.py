@@ -1,0 +1,38 @@
+"""Acquisitions: utilities on the mesh nodes from posterior samples, registered by name.
+
+`bald` (paper eq. 1, Houlsby et al. 2011), `variance` (the paper's baseline), `random`.
+"""
+
+from __future__ import annotations
+
+from .bald import BALD, BALDConfig, mixture_entropy, two_level_entropies
+from .base import (
+    ACQUISITIONS,
+    ERR_NEEDS_FORWARD_MODEL,
+    Acquisition,
+    ExactPredictive,
+    available_acquisitions,
+    check_compatible,
+    get_acquisition,
+    register_acquisition,
+)
+from .random import Random
+from .variance import Variance, VarianceConfig
+
+__all__ = [
+    "ACQUISITIONS",
+    "BALD",
+    "ERR_NEEDS_FORWARD_MODEL",
+    "Acquisition",
+    "BALDConfig",
+    "ExactPredictive",
+    "Random",
+    "Variance",
+    "VarianceConfig",
+    "available_acquisitions",
+    "check_compatible",
+    "get_acquisition",
+    "mixture_entropy",
+    "register_acquisition",
+    "two_level_entropies",
+]

@@ -1,0 +1,151 @@
+"""The acquisition contract: `PosteriorSamples -> utility U on the mesh nodes (n,)`.
+
+An acquisition sees only the posterior samples (BoTorch's model/posterior split), never a
+model's internals. Each one declares whether it needs a forward model `G(f)` (BALD, paper
+eq. 1, does: its second term needs field draws grouped by source draw) and has its own
+dataclass config, validated on construction. Acquisitions are registered by name with
+`@register_acquisition(name)` and built with `get_acquisition(name, **config)`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from abc import ABC, abstractmethod
+from typing import Any, ClassVar, Protocol
+
+import numpy as np
+
+from ..errors import UserInputError
+from ..posteriors.base import PosteriorSamples
+from ..registry import Registry
+
+ERR_NEEDS_FORWARD_MODEL = (
+    "acquisition {acq!r} needs a forward model G(f); surrogate {sur!r} has none — use {alts}, "
+    "or a surrogate with a forward model"
+)
+
+
+class ExactPredictive(Protocol):
+    """What a closed-form predictive carried in `PosteriorSamples.exact` provides.
+
+    `weights (H,)`, `mean (H, n)`, `var (H, n)`: a Gaussian mixture over hypotheses of the
+    noise-free field at each node; a reading adds the sensor noise `sigma`.
+    """
+
+    weights: np.ndarray
+    mean: np.ndarray
+    var: np.ndarray
+
+
+def build_config(config_cls: type, options: dict[str, Any], kind: str, name: str):
+    """Build `config_cls(**options)`, turning unknown keys into a `UserInputError` that lists
+    the known ones (the dataclass' `__post_init__` validates the values)."""
+    known = [f.name for f in dataclasses.fields(config_cls)]
+    bad = sorted(set(options) - set(known))
+    if bad:
+        raise UserInputError(
+            f"unknown option(s) {', '.join(map(repr, bad))} for {kind} {name!r}; "
+            f"known: {', '.join(known) if known else '(none)'}"
+        )
+    return config_cls(**options)
+
+
+def check_positive_int(what: str, v: Any, minimum: int = 1) -> None:
+    if not (isinstance(v, int | np.integer) and not isinstance(v, bool) and v >= minimum):
+        raise UserInputError(f"{what} must be an integer >= {minimum}, got {v!r}")
+
+
+def check_positive(what: str, v: Any) -> None:
+    if not (isinstance(v, int | float | np.number) and np.isfinite(v) and v > 0):
+        raise UserInputError(f"{what} must be a positive finite number, got {v!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class NoConfig:
+    """An acquisition without options."""
+
+
+class Acquisition(ABC):
+    """Maps `PosteriorSamples` to a utility `(n,)` on the mesh nodes (larger = sample there).
+
+    Subclasses set `name`, `needs_forward_model`, `Config` (a dataclass) and implement
+    `utility`; `__call__` validates the input and the output.
+    """
+
+    name: ClassVar[str] = ""
+    needs_forward_model: ClassVar[bool] = False
+    Config: ClassVar[type] = NoConfig
+
+    def __init__(self, config=None, **options) -> None:
+        if config is not None and options:
+            raise UserInputError("pass either a config object or keyword options, not both")
+        if config is None:
+            config = build_config(self.Config, options, "acquisition", self.name)
+        elif not isinstance(config, self.Config):
+            raise UserInputError(
+                f"acquisition {self.name!r} expects a {self.Config.__name__}, "
+                f"got {type(config).__name__}"
+            )
+        self.config = config
+
+    def __call__(self, samples: PosteriorSamples, rng: np.random.Generator) -> np.ndarray:
+        """Utility `(n,)` from samples with `field (S, T, n)`; `rng` for randomised ones."""
+        if not isinstance(samples, PosteriorSamples):
+            raise UserInputError(
+                f"acquisition {self.name!r} expects PosteriorSamples, got {type(samples).__name__}"
+            )
+        if not np.all(np.isfinite(samples.field)):
+            raise UserInputError(
+                "posterior field draws contain NaN or infinite values; check the surrogate's "
+                "solve (PosteriorSamples.info may carry convergence flags)"
+            )
+        if not samples.sigma > 0:
+            raise UserInputError(f"sensor noise sigma must be positive, got {samples.sigma}")
+        u = np.asarray(self.utility(samples, rng), dtype=float)
+        n = samples.field.shape[-1]
+        if u.shape != (n,) or not np.all(np.isfinite(u)):  # pragma: no cover - a bug if hit
+            raise RuntimeError(f"acquisition {self.name!r} returned a bad utility {u.shape}")
+        return u
+
+    @abstractmethod
+    def utility(self, samples: PosteriorSamples, rng: np.random.Generator) -> np.ndarray: ...
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.config})"
+
+
+ACQUISITIONS: Registry[type[Acquisition]] = Registry("acquisition")
+
+
+def register_acquisition(name: str):
+    """Class decorator: register an `Acquisition` subclass under `name` (sets `cls.name`)."""
+
+    def deco(cls: type[Acquisition]) -> type[Acquisition]:
+        cls.name = name
+        return ACQUISITIONS.register(name)(cls)
+
+    return deco
+
+
+def get_acquisition(name: str, **config) -> Acquisition:
+    """Build a registered acquisition; unknown names and options list the known ones."""
+    return ACQUISITIONS.get(name)(**config)
+
+
+def available_acquisitions() -> list[str]:
+    return ACQUISITIONS.names()
+
+
+def check_compatible(acquisition: Acquisition | type[Acquisition] | str, surrogate) -> None:
+    """Raise `UserInputError` if the acquisition needs a forward model the surrogate lacks."""
+    cls = ACQUISITIONS.get(acquisition) if isinstance(acquisition, str) else acquisition
+    if cls.needs_forward_model and not getattr(surrogate, "has_forward_model", False):
+        alts = [n for n in ACQUISITIONS.names() if not ACQUISITIONS.get(n).needs_forward_model]
+        alts.sort(key=lambda n: (n != "variance", n))  # the paper's baseline first
+        raise UserInputError(
+            ERR_NEEDS_FORWARD_MODEL.format(
+                acq=cls.name,
+                sur=getattr(surrogate, "name", type(surrogate).__name__),
+                alts=" or ".join(repr(a) for a in alts) or "another acquisition",
+            )
+        )

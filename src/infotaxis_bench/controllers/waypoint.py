@@ -1,0 +1,97 @@
+"""Global waypoint control: every robot is sent to a maximiser of U over the mesh nodes.
+
+The paper's global acquisition strategy, `x* = argmax_x U(x)` ("Active sensing via mutual
+information"; U is BALD, Houlsby et al. 2011, or a baseline), made a team rule:
+
+* **Greedy with an exclusion radius** (default): sites are picked in decreasing utility, each
+  pick removing the nodes within `exclusion_radius` of it (default 0.1 x the domain's
+  bounding-box diameter: 0.2 on the unit disk, about one source-width-plus-plume), so robots
+  do not pile onto one site. With one field per robot `(R, n)` robot i takes the best node of
+  its own field not excluded by robots 0..i-1; with one team field `(n,)` the R sites are
+  assigned to the robots by minimum total travel (Hungarian assignment), so trajectories are
+  short and the set of sites is unchanged. If the discs cover every node before each robot has
+  a site, the remaining robots take the best not-yet-chosen nodes.
+* Greedy batch selection with fantasised observations (conditioning on the earlier picks'
+  predicted readings) is not implemented: it needs the posterior inside the controller, which
+  this contract keeps out (controllers see utilities only).
+
+Robots jump to their sites (waypoints are reached within one iteration).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from .base import (
+    Controller,
+    ControllerState,
+    check_length,
+    check_utilities,
+    register_controller,
+    with_positions,
+)
+
+DEFAULT_EXCLUSION = 0.1  # x domain diameter
+
+
+@dataclass(frozen=True)
+class WaypointConfig:
+    """`exclusion_radius` in domain length units (None: 0.1 x diameter; 0: distinct nodes)."""
+
+    exclusion_radius: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.exclusion_radius is not None:
+            check_length("exclusion_radius", self.exclusion_radius)
+
+    def radius(self, domain) -> float:
+        r = self.exclusion_radius
+        return DEFAULT_EXCLUSION * domain.diameter if r is None else float(r)
+
+
+def greedy_sites(U: np.ndarray, points: np.ndarray, radius: float) -> np.ndarray:
+    """Node indices `(R,)`: row i's best node outside the discs of radius `radius` around the
+    sites of rows < i (`U (R, n)`, `points (n, 2)`); falls back to distinct nodes, then to any."""
+    R, n = U.shape
+    free = np.ones(n, dtype=bool)
+    unused = np.ones(n, dtype=bool)
+    sites = np.empty(R, dtype=np.int64)
+    for i in range(R):
+        pool = free if free.any() else unused if unused.any() else np.ones(n, dtype=bool)
+        sites[i] = int(np.argmax(np.where(pool, U[i], -np.inf)))
+        unused[sites[i]] = False
+        free &= np.sum((points - points[sites[i]]) ** 2, axis=1) > radius**2
+        free[sites[i]] = False
+    return sites
+
+
+@register_controller("global_waypoint")
+class GlobalWaypoint(Controller):
+    """Centralised: robots go to distinct high-utility nodes (greedy with exclusion)."""
+
+    distributed = False
+    Config = WaypointConfig
+
+    def targets(self, state: ControllerState, utilities: np.ndarray, domain) -> np.ndarray:
+        """Next positions `(R, 2)` (mesh nodes) for the team."""
+        team = np.ndim(utilities) == 1
+        U = check_utilities(utilities, state.n_robots, domain.n)
+        radius = self.config.radius(domain)
+        sites = greedy_sites(U, domain.points, radius)
+        if team and state.n_robots > 1:  # same field for all: assign sites by least travel
+            cost = np.linalg.norm(state.positions[:, None] - domain.points[sites][None], axis=-1)
+            rows, cols = linear_sum_assignment(cost)
+            sites = sites[cols[np.argsort(rows)]]
+        return domain.points[sites].copy()
+
+    def move(self, state, utilities, domain, rng):
+        return with_positions(state, self.targets(state, utilities, domain))
+
+
+def independent_maxima(state: ControllerState, utilities: np.ndarray, domain) -> np.ndarray:
+    """Each robot to the best node of its own field, no coordination (distributed use)."""
+    U = check_utilities(utilities, state.n_robots, domain.n)
+    return domain.points[np.argmax(U, axis=1)].copy()

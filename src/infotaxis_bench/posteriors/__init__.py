@@ -1,0 +1,46 @@
+"""Posteriors: ways of drawing `PosteriorSamples` from a surrogate conditioned on observations.
+
+`exact` (conjugate update of the exact-physics reference) is always available; the learned
+posteriors `mc_dropout` and `variational` register when their modules (and torch/pyro) import.
+"""
+
+from __future__ import annotations
+
+import inspect
+
+from ..errors import UserInputError
+from .base import POSTERIORS, Posterior, PosteriorSamples
+from .exact import ExactPhysicsPosterior
+
+try:
+    from . import mc_dropout  # noqa: F401  (registers 'mc_dropout')
+except ImportError:  # pragma: no cover - module written separately
+    pass
+try:
+    from . import variational  # noqa: F401  (registers 'variational')
+except ImportError:  # pragma: no cover - module written separately
+    pass
+
+
+def get_posterior(name: str, **cfg) -> Posterior:
+    """Instantiate a registered posterior by name (unknown names list the known ones)."""
+    cls = POSTERIORS.get(name)
+    try:
+        inspect.signature(cls).bind(**cfg)
+    except TypeError as e:
+        raise UserInputError(f"bad options for posterior {name!r}: {e}") from None
+    return cls(**cfg)
+
+
+def available_posteriors() -> list[str]:
+    return POSTERIORS.names()
+
+
+__all__ = [
+    "POSTERIORS",
+    "ExactPhysicsPosterior",
+    "Posterior",
+    "PosteriorSamples",
+    "available_posteriors",
+    "get_posterior",
+]
