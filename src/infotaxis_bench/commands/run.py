@@ -30,7 +30,16 @@ def add_parser(sub):
     return p
 
 
+# Trials, not BLAS threads, are the parallel unit (see studies.runner); set before numpy loads.
+_SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+
+
 def run(args) -> int:
+    import os
+
+    for key, value in _SINGLE_THREAD_ENV.items():
+        os.environ.setdefault(key, value)
+
     from ..errors import UserInputError
     from ..studies import load_study
 

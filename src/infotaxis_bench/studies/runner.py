@@ -13,6 +13,7 @@ is deterministic, so caching changes no result). Worker processes are started wi
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing
 import os
@@ -30,6 +31,9 @@ from .storage import TrialStore
 from .trial import Context, build_context, run_trial
 
 EXECUTORS = ("serial", "processes", "dask")
+# A trial's dense algebra is small: with trials as the parallel unit, more BLAS threads per
+# worker only oversubscribe the cores (measured 6x slower on 2 busy cores).
+SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
 
 _CONTEXTS: dict[str, Context] = {}
 
@@ -165,12 +169,28 @@ def run_study(
     return ds
 
 
+@contextlib.contextmanager
+def _single_threaded_children():
+    """Children spawned inside read one-thread BLAS/OpenMP settings (as dask's nannies set)."""
+    saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
+    os.environ.update(SINGLE_THREAD_ENV)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def _run_processes(config_json: str, todo: list[int], workers: int | None, done) -> None:
     n = min(len(todo), workers or os.cpu_count() or 1)
     ctx = multiprocessing.get_context("spawn")  # fork is unsafe once torch has threads
     pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_single_thread)
     try:
-        pending = {pool.submit(_trial_task, config_json, i) for i in todo}
+        with _single_threaded_children():  # spawn-context workers start on the first submit
+            pending = {pool.submit(_trial_task, config_json, i) for i in todo}
         while pending:
             finished, pending = wait(pending, return_when=FIRST_EXCEPTION)
             for fut in finished:

@@ -38,7 +38,11 @@ def default_posterior(surrogate: str) -> str:
 
 @dataclass(frozen=True)
 class Arm:
-    """One compared variant. `posterior=None` picks the surrogate's default posterior."""
+    """One compared variant. `posterior=None` picks the surrogate's default posterior.
+
+    The `*_config` dicts are keyword arguments of each component (`load_surrogate(name,
+    scenario, **surrogate_config)`, `get_posterior(name, **posterior_config)`, ...).
+    """
 
     label: str
     surrogate: str = "exact"
@@ -48,11 +52,13 @@ class Arm:
     acquisition_config: dict = field(default_factory=dict)
     controller_config: dict = field(default_factory=dict)
     posterior_config: dict = field(default_factory=dict)
+    surrogate_config: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.posterior is None:
             object.__setattr__(self, "posterior", default_posterior(self.surrogate))
-        for name in ("acquisition_config", "controller_config", "posterior_config"):
+        for name in ("acquisition_config", "controller_config", "posterior_config",
+                     "surrogate_config"):
             value = getattr(self, name)
             if not isinstance(value, dict):
                 raise UserInputError(f"arm {self.label!r}: {name} must be a dict, got {value!r}")

@@ -16,6 +16,7 @@ W2(clip(E[f | D], 0), f) (not squared, exact `emd2`) is recorded.
 from __future__ import annotations
 
 import importlib
+import json
 import time
 import zlib
 from dataclasses import dataclass
@@ -78,7 +79,7 @@ def _surrogate_registry():
     return SURROGATES
 
 
-def load_surrogate_by_name(name: str, scenario):
+def load_surrogate_by_name(name: str, scenario, **config):
     """Load a registered surrogate; an unregistered name is looked up as `models.<name>`."""
     registry = _surrogate_registry()
     if name not in registry:
@@ -89,7 +90,10 @@ def load_surrogate_by_name(name: str, scenario):
                 raise
     from ..models.base import load_surrogate
 
-    return load_surrogate(name, scenario)
+    try:
+        return load_surrogate(name, scenario, **config)
+    except TypeError as exc:
+        raise UserInputError(f"bad surrogate_config {config} for {name!r}: {exc}") from None
 
 
 def _build(kind: str, getter, label: str, name: str, config: dict):
@@ -127,15 +131,18 @@ def build_context(study: Study) -> Context:
     acq_mod = importlib.import_module("infotaxis_bench.acquisitions")
     check_compatible = getattr(acq_mod, "check_compatible", None)
 
-    surrogates: dict[str, object] = {}
+    surrogates: dict[str, object] = {}  # arms with the same surrogate and config share it
     parts = []
     for arm in study.arms:
-        if arm.surrogate not in surrogates:
+        key = json.dumps([arm.surrogate, arm.surrogate_config], sort_keys=True)
+        if key not in surrogates:
             try:
-                surrogates[arm.surrogate] = load_surrogate_by_name(arm.surrogate, scenario)
+                surrogates[key] = load_surrogate_by_name(
+                    arm.surrogate, scenario, **arm.surrogate_config
+                )
             except UserInputError as exc:
                 raise UserInputError(f"arm {arm.label!r}: {exc}") from None
-        surrogate = surrogates[arm.surrogate]
+        surrogate = surrogates[key]
         posterior = _build(
             "posterior", get_posterior, arm.label, arm.posterior, arm.posterior_config
         )
@@ -343,10 +350,11 @@ def run_arm(ctx: Context, parts: ArmParts, instance, x0: np.ndarray, d0: np.ndar
         out["wall_time"][k] = now - t0
         t0 = now
     if distributed and hasattr(ctl, "knowledge_fraction"):
+        # columns are iterations 0..K; lag j is iteration K - j
         kf = np.asarray(ctl.knowledge_fraction(state, K1), dtype=float)
         if kf.shape != (R, K1):
             raise RuntimeError(f"knowledge_fraction returned {kf.shape}, expected {(R, K1)}")
-        out["knowledge"] = kf
+        out["knowledge"] = kf[:, ::-1]
     return out
 
 

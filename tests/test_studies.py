@@ -1,0 +1,339 @@
+"""Studies: spec and validation, the trial loop, executors, storage/resume, schema, CLI.
+
+Everything runs on the tiny circle mesh (h = 0.2), 2 robots, 1-2 iterations, S = 4, T = 2.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from infotaxis_bench.errors import UserInputError
+from infotaxis_bench.studies import Arm, Study, load_study, trial_seed
+from infotaxis_bench.studies.results import ARM_VARIABLES, ERROR_METRIC, TRIAL_VARIABLES
+from infotaxis_bench.studies.trial import build_context, initial_positions
+
+H = 0.2
+
+
+def tiny(**changes) -> Study:
+    base = dict(
+        name="tiny",
+        arms=Arm.product(acquisition=["bald", "random"], controller="global_waypoint"),
+        scenario="circle",
+        scenario_kwargs={"h": H},
+        n_robots=2,
+        n_iterations=2,
+        n_trials=2,
+        n_source=4,
+        n_field=2,
+        seed=3,
+    )
+    base.update(changes)
+    return Study(**base)
+
+
+def without_wall_time(ds: xr.Dataset) -> xr.Dataset:
+    return ds.drop_vars("wall_time")
+
+
+@pytest.fixture(scope="module")
+def reference() -> xr.Dataset:
+    return tiny().run(progress=False)
+
+
+# ---- spec -----------------------------------------------------------------------------------
+def test_trial_seed_is_the_spawned_child_whatever_the_number_of_trials():
+    for n in (3, 10):
+        child = np.random.SeedSequence(7).spawn(n)[2]
+        assert np.array_equal(child.generate_state(4), trial_seed(7, 2).generate_state(4))
+
+
+def test_config_round_trips_through_json():
+    st = tiny(init="explicit", initial_positions=[[0.1, 0.2], [-0.3, 0.0]])
+    cfg = json.loads(json.dumps(st.to_config()))
+    again = Study.from_config(cfg)
+    assert again.to_json() == st.to_json()
+    assert again.arms == st.arms
+    assert again.trial_hash() == st.trial_hash()
+    # trials do not depend on n_trials or the name, so stored trials stay valid for both
+    assert st.replace(n_trials=5, name="other").trial_hash() == st.trial_hash()
+    assert st.replace(seed=4).trial_hash() != st.trial_hash()
+
+
+def test_arm_product_labels_and_default_posterior():
+    arms = Arm.product(acquisition=["bald", "variance"], controller="global_waypoint")
+    assert [a.label for a in arms] == ["bald", "variance"]
+    assert all(a.posterior == "exact" for a in arms)  # the exact surrogate's default
+    two = Arm.product(acquisition=["bald", "random"], controller=["global_waypoint", "gossip"])
+    assert [a.label for a in two] == [
+        "bald/global_waypoint", "bald/gossip", "random/global_waypoint", "random/gossip"
+    ]
+    assert Arm("x", surrogate="cnwf").posterior == "mc_dropout"
+    with pytest.raises(UserInputError, match="unknown arm field"):
+        Arm.product(acquisitions=["bald"])
+
+
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        ({"n_robots": 0}, "n_robots"),
+        ({"n_iterations": -1}, "n_iterations"),
+        ({"n_trials": 0}, "n_trials"),
+        ({"n_source": 0}, "n_source"),
+        ({"n_sources": 6}, "n_sources"),
+        ({"arms": []}, "at least one arm"),
+        ({"arms": [Arm("a"), Arm("a", acquisition="random")]}, "unique"),
+        ({"init": "spiral"}, "unknown init 'spiral'; known: uniform, cluster, line, explicit"),
+        ({"init": "cluster", "init_config": {"radius": -1.0}}, "radius"),
+        ({"init": "cluster", "init_config": {"centre": [3.0, 0.0]}}, "outside"),
+        ({"init": "uniform", "init_config": {"radius": 0.2}}, "do not apply"),
+        ({"initial_positions": [[0.0, 0.0]]}, r"shape \(n_robots, 2\)"),
+        ({"initial_positions": [[0.0, 0.0], [1.5, 0.0]]}, "outside the domain"),
+        ({"scenario": "disk"}, "unknown scenario 'disk'; known: circle"),
+        ({"scenario_kwargs": {"h": H, "colour": 1}}, "bad scenario_kwargs"),
+        ({"arms": [Arm("a", acquisition="bal")]}, "unknown acquisition 'bal'; known: bald"),
+        ({"arms": [Arm("a", controller="teleport")]}, "unknown controller 'teleport'"),
+        ({"arms": [Arm("a", surrogate="oracle", posterior="exact")]}, "unknown surrogate 'oracle'"),
+        ({"arms": [Arm("a", posterior="laplace")]}, "unknown posterior 'laplace'"),
+    ],
+)
+def test_validation_errors_are_clear_and_nothing_is_written(tmp_path, changes, message):
+    out = tmp_path / "res.nc"
+    with pytest.raises(UserInputError, match=message):
+        tiny(**changes).run(out=out, progress=False)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_bald_refuses_a_surrogate_without_forward_model(tmp_path):
+    from infotaxis_bench.models.base import SURROGATES
+
+    class FieldOnly:
+        name = "field_only"
+        has_forward_model = False
+        mesh_hash = ""
+
+    if "_test_field_only" not in SURROGATES:
+        SURROGATES.register("_test_field_only")(lambda scenario, **kw: FieldOnly())
+    st = tiny(arms=[Arm("a", surrogate="_test_field_only", posterior="exact", acquisition="bald")])
+    with pytest.raises(UserInputError, match="needs a forward model"):
+        st.run(out=tmp_path / "res.nc", progress=False)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_bad_executor_arguments():
+    with pytest.raises(UserInputError, match="unknown executor 'threads'; known: serial"):
+        tiny().run(executor="threads", progress=False)
+    with pytest.raises(UserInputError, match="workers"):
+        tiny().run(executor="processes", workers=0, progress=False)
+    with pytest.raises(UserInputError, match="needs executor='dask'"):
+        tiny().run(executor="serial", address="tcp://127.0.0.1:8786", progress=False)
+
+
+# ---- initial configurations --------------------------------------------------------------------
+def test_initial_configurations_lie_in_omega():
+    st = tiny(n_robots=6, init="cluster", init_config={"centre": [0.5, 0.0], "radius": 0.15})
+    ctx = build_context(st)
+    rng = np.random.default_rng(0)
+    x = initial_positions(st, ctx.domain, rng)
+    assert x.shape == (6, 2)
+    assert np.all(np.linalg.norm(x - [0.5, 0.0], axis=1) <= 0.15)
+    assert np.all(ctx.domain.contains(x))
+    line = tiny(n_robots=4, init="line", init_config={"start": [-0.6, 0.1], "end": [0.6, 0.1]})
+    x = initial_positions(line, ctx.domain, rng)
+    assert np.allclose(np.diff(x[:, 0]), 0.4) and np.allclose(x[:, 1], 0.1)
+    x = initial_positions(tiny(n_robots=50), ctx.domain, rng)
+    assert np.all(ctx.domain.contains(x))
+
+
+# ---- results -----------------------------------------------------------------------------------
+def test_result_schema(reference):
+    ds = reference
+    A, N, K1, R = 2, 2, 3, 2
+    assert dict(ds.sizes) == {
+        "arm": A, "trial": N, "iteration": K1, "robot": R, "xy": 2, "lag": K1, "source": 5,
+        "node": ds.sizes["node"], "cell": ds.sizes["cell"], "vertex": 3,
+    }
+    for name, dims in ARM_VARIABLES.items():
+        assert ds[name].dims == ("arm", "trial", *dims), name
+    for name, dims in TRIAL_VARIABLES.items():
+        assert ds[name].dims == ("trial", *dims), name
+    assert ds["triangles"].dims == ("cell", "vertex")
+    for c in ("acquisition", "posterior", "surrogate", "controller", "label"):
+        assert ds[c].dims == ("arm",)
+    assert list(ds["label"].values) == ["bald", "random"]
+    assert ds["x"].dims == ("node",) and ds["y"].dims == ("node",)
+    for key in ("study", "study_type", "config", "package_version", "seed", "scenario"):
+        assert key in ds.attrs
+    assert ds.attrs["study_type"] == "active_sensing"
+    assert ds.attrs["error_metric"] == ERROR_METRIC
+    assert Study.from_config(ds.attrs["config"]).to_json() == tiny().to_json()
+    # values
+    assert np.all(np.isfinite(ds["w2"])) and np.all(ds["w2"] >= 0)
+    assert ds["w2_robot"].isnull().all() and ds["knowledge"].isnull().all()  # centralised arms
+    assert ds["converged"].dtype == bool
+    assert np.all(ds["wall_time"] > 0)
+    assert np.all(np.isfinite(ds["utility"]))
+    # common random numbers: the same instance and iteration-0 readings for every arm
+    for name in ("position", "measurement"):
+        first = ds[name].isel(iteration=0).values
+        assert np.array_equal(first[0], first[1]), name
+    # the trials differ from each other
+    assert not np.allclose(ds["true_source"][0], ds["true_source"][1])
+
+
+def test_arm_results_do_not_depend_on_the_other_arms(reference):
+    alone = tiny(arms=[Arm("random", acquisition="random")]).run(progress=False)
+    xr.testing.assert_equal(  # attrs differ (the config names other arms)
+        without_wall_time(alone).drop_vars(["arm"]).isel(arm=0),
+        without_wall_time(reference).drop_vars(["arm"]).isel(arm=1),
+    )
+
+
+def test_fixed_number_of_sources():
+    ds = tiny(n_sources=3, n_trials=1, n_iterations=0, arms=[Arm("bald")]).run(progress=False)
+    assert int(np.isfinite(ds["source_xy"][0, :, 0]).sum()) == 3
+    assert ds["utility"].isnull().all()  # K = 0: no utility was computed
+
+
+def test_distributed_arm_records_per_robot_errors_and_knowledge():
+    st = tiny(
+        n_robots=3, n_iterations=2, n_trials=1,
+        arms=[Arm("central", controller="gradient_ascent"), Arm("gossip", controller="gossip")],
+    )
+    ds = st.run(progress=False)
+    g = ds.isel(arm=1)
+    assert np.all(np.isfinite(g["w2_robot"])) and np.all(np.isfinite(g["knowledge"]))
+    assert np.all((g["knowledge"] >= 0) & (g["knowledge"] <= 1))
+    np.testing.assert_allclose(g["w2"], g["w2_robot"].mean("robot"))
+    assert ds["w2_robot"].isel(arm=0).isnull().all()
+
+
+# ---- executors ---------------------------------------------------------------------------------
+def test_processes_and_dask_give_the_serial_result(reference):
+    procs = tiny().run(executor="processes", workers=2, progress=False)
+    xr.testing.assert_identical(without_wall_time(procs), without_wall_time(reference))
+    dask = tiny().run(executor="dask", workers=2, progress=False)
+    xr.testing.assert_identical(without_wall_time(dask), without_wall_time(reference))
+
+
+def test_progress_bar_shows_trials_and_running_mean_per_arm(capsys):
+    tiny(n_trials=1, n_iterations=1).run(progress=True)
+    err = capsys.readouterr().err
+    assert "1/1" in err and "bald=" in err and "random=" in err
+
+
+# ---- storage and resume ------------------------------------------------------------------------
+class Killed(Exception):
+    pass
+
+
+def kill(trial, result):
+    raise Killed
+
+
+def test_resume_after_a_kill_gives_the_uninterrupted_dataset(tmp_path, reference):
+    st = tiny(n_trials=3)
+    full = tmp_path / "full.nc"
+    st.run(out=full, progress=False)
+
+    out = tmp_path / "resumed.nc"
+    with pytest.raises(Killed):  # killed right after the first trial was stored
+        st.run(out=out, progress=False, on_trial=kill)
+    parts = out.with_name(out.name + ".parts")
+    assert not out.exists() and sorted(p.name for p in parts.glob("trial-*")) == ["trial-00000.npz"]
+
+    rerun = []
+    st.run(out=out, progress=False, on_trial=lambda t, r: rerun.append(t))
+    assert sorted(rerun) == [1, 2]  # the finished trial was not run again
+    assert out.exists() and not parts.exists()
+    with xr.open_dataset(full) as a, xr.open_dataset(out) as b:
+        xr.testing.assert_identical(without_wall_time(a.load()), without_wall_time(b.load()))
+        xr.testing.assert_equal(  # the first two trials are those of the 2-trial study
+            without_wall_time(b.load()).isel(trial=[0, 1]).drop_vars("trial"),
+            without_wall_time(reference).drop_vars("trial"),
+        )
+
+
+def test_parts_of_another_configuration_are_refused(tmp_path):
+    out = tmp_path / "res.nc"
+    with pytest.raises(Killed):
+        tiny().run(out=out, progress=False, on_trial=kill)
+    with pytest.raises(UserInputError, match="different study configuration"):
+        tiny(seed=99).run(out=out, progress=False)
+    assert not out.exists()
+
+
+def test_a_finished_output_is_reused_and_another_study_refused(tmp_path):
+    out = tmp_path / "res.nc"
+    st = tiny(n_trials=1, n_iterations=1)
+    first = st.run(out=out, progress=False)
+    ran = []
+    again = st.run(out=out, progress=False, on_trial=lambda t, r: ran.append(t))
+    assert ran == []
+    xr.testing.assert_identical(again, first)
+    with pytest.raises(UserInputError, match="holds a different study"):
+        st.replace(seed=5).run(out=out, progress=False)
+    with pytest.raises(UserInputError, match=r"must end in \.nc"):
+        st.run(out=tmp_path / "res.zarr", progress=False)
+
+
+# ---- study files and the CLI -------------------------------------------------------------------
+STUDY_FILE = """
+from infotaxis_bench.studies import Arm, Study
+
+study = Study(
+    name="cli",
+    arms=[Arm("bald")],
+    scenario_kwargs={"h": 0.2},
+    n_robots=2, n_iterations=1, n_trials=3, n_source=4, n_field=2,
+)
+"""
+
+
+def test_load_study_file(tmp_path):
+    p = tmp_path / "s.py"
+    p.write_text(STUDY_FILE)
+    st = load_study(p, trials=1, seed=9)
+    assert (st.n_trials, st.seed, st.name) == (1, 9, "cli")
+    p.write_text("def make_study(trials=None):\n" + "\n".join(
+        "    " + line for line in STUDY_FILE.strip().splitlines()) + "\n    return study\n")
+    assert load_study(p).name == "cli"
+
+
+def test_cli_run(tmp_path, capsys):
+    from infotaxis_bench.cli import main
+
+    p = tmp_path / "s.py"
+    p.write_text(STUDY_FILE)
+    out = tmp_path / "r.nc"
+    assert main(["run", str(p), "--trials", "1", "--quiet", "--out", str(out)]) == 0
+    with xr.open_dataset(out) as ds:
+        assert ds.sizes["trial"] == 1 and ds.attrs["study"] == "cli"
+
+
+@pytest.mark.parametrize(
+    "content, args, message",
+    [
+        (None, [], "does not exist"),
+        ("x = 1\n", [], "defines neither"),
+        ("study = 3\n", [], "expected a Study"),
+        ("raise RuntimeError('boom')\n", [], "failed to load: RuntimeError: boom"),
+        (STUDY_FILE, ["--trials", "0"], "--trials"),
+        (STUDY_FILE.replace("n_robots=2", "n_robots=0"), [], "n_robots"),
+    ],
+)
+def test_cli_run_bad_input_is_one_line_exit_2(tmp_path, capsys, content, args, message):
+    from infotaxis_bench.cli import main
+
+    p = tmp_path / "s.py"
+    if content is not None:
+        p.write_text(content)
+    out = tmp_path / "r.nc"
+    assert main(["run", str(p), *args, "--quiet", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err
+    assert not out.exists()
