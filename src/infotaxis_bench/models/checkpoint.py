@@ -1,0 +1,79 @@
+"""Checkpoints: written atomically, loaded with `torch.load(weights_only=True)`.
+
+A checkpoint is a plain dict: `model` ("cnwf" | "transformer"), `config` (SurrogateConfig as a
+dict), `scenario` (the scenario's `describe()`), `mesh_hash`, `state` (weights), and optionally
+`optimizer`, `step`, `metrics`, `history`. Loading it for a scenario whose mesh hash differs is
+refused with a clear error.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import torch
+
+from ..errors import UserInputError
+from ..paths import atomic_write
+from .cnwf import CNWF
+from .fine import FineMesh
+from .learned import LearnedSurrogate, SurrogateConfig
+from .transformer import TransformerBaseline
+
+MODEL_CLASSES = {"cnwf": CNWF, "transformer": TransformerBaseline}
+DEFAULT_DIR = Path(__file__).parent / "default"
+
+
+def build_model(name: str, scenario, config: SurrogateConfig | dict | None = None) -> LearnedSurrogate:
+    if name not in MODEL_CLASSES:
+        from ..errors import unknown_name
+
+        raise unknown_name("model", name, list(MODEL_CLASSES))
+    if isinstance(config, dict):
+        config = SurrogateConfig(**config)
+    return MODEL_CLASSES[name](FineMesh(scenario.domain), config or SurrogateConfig())
+
+
+def save_checkpoint(path: str | os.PathLike, model: LearnedSurrogate, scenario, **extra) -> None:
+    blob = {
+        "model": model.name,
+        "config": model.config.to_dict(),
+        "scenario": scenario.describe(),
+        "mesh_hash": model.mesh_hash,
+        "state": model.state_dict(),
+        **extra,
+    }
+    atomic_write(path, lambda tmp: torch.save(blob, tmp))
+
+
+def read_checkpoint(path: str | os.PathLike) -> dict:
+    path = Path(path)
+    if not path.exists():
+        raise UserInputError(f"checkpoint {path} does not exist")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001
+        raise UserInputError(f"{path} is not a readable infotaxis-bench checkpoint ({exc})") from None
+
+
+def load_checkpoint(path: str | os.PathLike, scenario) -> tuple[LearnedSurrogate, dict]:
+    """Model (eval mode) and the raw checkpoint dict; refuses a checkpoint for another mesh."""
+    blob = read_checkpoint(path)
+    for key in ("model", "config", "mesh_hash", "state"):
+        if key not in blob:
+            raise UserInputError(f"{path} is not an infotaxis-bench checkpoint (missing {key!r})")
+    if blob["mesh_hash"] != scenario.domain.hash:
+        raise UserInputError(
+            f"checkpoint {path} was trained on mesh {blob['mesh_hash']} "
+            f"({blob.get('scenario', {}).get('scenario', '?')}, h={blob.get('scenario', {}).get('mesh_h', '?')}), "
+            f"but scenario {scenario.name!r} uses mesh {scenario.domain.hash} (h={scenario.domain.mesh.params['h']}); "
+            "train a model for this mesh or use the matching mesh size"
+        )
+    model = build_model(blob["model"], scenario, blob["config"])
+    model.load_state_dict(blob["state"])
+    model.eval()
+    return model, blob
+
+
+def default_checkpoint(model: str, scenario_name: str) -> Path:
+    return DEFAULT_DIR / f"{model}-{scenario_name}.pt"

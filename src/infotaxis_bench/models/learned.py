@@ -1,0 +1,114 @@
+"""Common trunk of the learned surrogates: encoder + node decoder + source head.
+
+`Context` bundles what the encoder produced for a batch of sensor sets: node features
+`h (B, n, d)` and the pooled vector `zbar (B, d)`. Dropout modules are split in two groups so
+that MC dropout can draw at two levels (paper, BALD): `source_modules` (encoder, node decoder,
+source head) give the source draws f_s; `field_modules` (basis and flux heads for the CNWF,
+the field head for the baseline) give the forward-model draws u_st.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..sensing import Observations, pad
+from .fine import FineMesh
+from .nn import Encoder, NodeDecoder, mlp
+
+
+@dataclass
+class SurrogateConfig:
+    d_model: int = 48
+    heads: int = 4
+    enc_depth: int = 2
+    dec_depth: int = 1
+    dropout: float = 0.1
+    n_fourier: int = 32
+    fourier_scale: float = 1.0
+    d_scale: float = 1.0  # readings are divided by this (set from the training data)
+    extra: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class Context:
+    h: torch.Tensor  # (B, n, d)
+    zbar: torch.Tensor  # (B, d)
+
+    def repeat(self, t: int) -> Context:
+        """Each context repeated t times consecutively: (B,) -> (B*t,)."""
+        return Context(self.h.repeat_interleave(t, 0), self.zbar.repeat_interleave(t, 0))
+
+
+class LearnedSurrogate(nn.Module):
+    name = ""
+    has_forward_model = False
+
+    def __init__(self, mesh: FineMesh, config: SurrogateConfig) -> None:
+        super().__init__()
+        self.mesh = mesh
+        self.config = config
+        c = config
+        self.encoder = Encoder(c.d_model, c.heads, c.enc_depth, c.dropout, c.n_fourier, c.fourier_scale, c.d_scale)
+        self.decoder = NodeDecoder(c.d_model, c.heads, c.dec_depth, c.dropout, c.n_fourier, c.fourier_scale)
+        self.source_head = mlp(2 * c.d_model, c.d_model, 1, depth=3, dropout=c.dropout)
+
+    @property
+    def mesh_hash(self) -> str:
+        return self.mesh.mesh_hash
+
+    # ---- modules by dropout level ----------------------------------------------------------
+    def source_modules(self) -> list[nn.Module]:
+        return [self.encoder, self.decoder, self.source_head]
+
+    def field_modules(self) -> list[nn.Module]:
+        raise NotImplementedError
+
+    # ---- encoding ---------------------------------------------------------------------------
+    def tensors(self, obs: list[Observations]):
+        x, d, m = pad(obs)
+        dt = self.mesh.points.dtype
+        return (self.mesh.normalise(torch.as_tensor(x, dtype=dt)), torch.as_tensor(d, dtype=dt),
+                torch.as_tensor(m))
+
+    def context(self, x: torch.Tensor, d: torch.Tensor, mask: torch.Tensor) -> Context:
+        """Encode sensor sets: `x (B, K, 2)` normalised coordinates, `d (B, K)`, `mask (B, K)`."""
+        tok, zbar, padm = self.encoder(x, d, mask)
+        h = self.decoder(self.mesh.nodes_normalised, tok, zbar, padm)
+        return Context(h, zbar)
+
+    def _cat(self, ctx: Context) -> torch.Tensor:
+        return torch.cat([ctx.h, ctx.zbar[:, None, :].expand_as(ctx.h)], dim=-1)
+
+    def source(self, ctx: Context) -> torch.Tensor:
+        """Source density `(B, n)`, non-negative with sum_i m_i f_i = 1."""
+        raw = nn.functional.softplus(self.source_head(self._cat(ctx))[..., 0]) + 1e-8
+        return raw / (raw * self.mesh.weights).sum(-1, keepdim=True)
+
+    def field_from_context(self, ctx: Context, f: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Predicted field `(B, n)` and convergence flags `(B,)` for sources `f (B, n)`."""
+        raise NotImplementedError
+
+    def forward(self, x, d, mask):
+        ctx = self.context(x, d, mask)
+        f = self.source(ctx)
+        u, conv = self.field_from_context(ctx, f)
+        return f, u, conv
+
+    # ---- numpy conveniences -----------------------------------------------------------------
+    @torch.no_grad()
+    def predict(self, obs: Observations) -> dict[str, np.ndarray]:
+        """Deterministic (dropout off) source and field estimates for one sensor set."""
+        was = self.training
+        self.eval()
+        try:
+            f, u, conv = self(*self.tensors([obs]))
+        finally:
+            self.train(was)
+        return {"source": f[0].double().numpy(), "field": u[0].double().numpy(), "converged": bool(conv[0])}

@@ -1,0 +1,144 @@
+"""Batched Newton solve of the coarse CNWF residual, with an implicit-function-theorem backward.
+
+Residual on the P interior coarse unknowns `u (B, P)` (the boundary coarse value is pinned to
+0 and appended as the last graph node):
+
+    R(u) = L u - gamma * [delta0^T N(u)]_I - b,
+    N_e(u) = tanh(alpha_e * s_e + beta_e * d_e + c_e),   s = Avg u_full, d = delta0 u_full,
+
+with `L (B, P, P)` the linear part (diffusion + learned advection + learned diffusion),
+`alpha, beta, c (B, E)` per-edge flux coefficients on the complete graph of P+1 nodes,
+`gamma (B,)` the (capped) strength of the nonlinear flux and `b (B, P)` the coarse load.
+
+Newton uses the analytic Jacobian, a per-sample backtracking line search on ||R||, a residual
+tolerance and an iteration cap; non-convergence is reported in the returned flags, never
+hidden. The backward pass solves J^T lam = dL/du at the solution and back-propagates -lam
+through R (Kinch et al. 2025; standard implicit differentiation).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import torch
+
+
+@lru_cache(maxsize=16)
+def incidence(n_nodes: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """delta0 `(E, n)` of the complete graph (edge (i, j), i < j: u_j - u_i) and Avg = |delta0|/2."""
+    i, j = torch.triu_indices(n_nodes, n_nodes, offset=1)
+    E = len(i)
+    d0 = torch.zeros(E, n_nodes, dtype=torch.float64)
+    d0[torch.arange(E), j] = 1.0
+    d0[torch.arange(E), i] = -1.0
+    return d0, d0.abs() / 2
+
+
+def lipschitz_bound(n_nodes: int) -> float:
+    """Bound on Lip(u -> delta0^T N(u)) for |alpha|,|beta| <= 1 on the complete graph K_n.
+
+    ||delta0|| = sqrt(n), ||Avg|| = sqrt(2 (n - 1)) / 2, tanh is 1-Lipschitz.
+    """
+    return n_nodes**0.5 * (n_nodes**0.5 + (2 * (n_nodes - 1)) ** 0.5 / 2)
+
+
+@dataclass
+class NewtonOptions:
+    rtol: float = 1e-5
+    atol: float = 1e-9
+    max_iter: int = 25
+
+
+def _full(u: torch.Tensor) -> torch.Tensor:
+    return torch.cat([u, torch.zeros_like(u[:, :1])], dim=1)
+
+
+def residual(u, L, alpha, beta, c, gamma, b):
+    P = u.shape[1]
+    d0, avg = incidence(P + 1)
+    d0, avg = d0.to(u), avg.to(u)
+    uf = _full(u)
+    z = alpha * (uf @ avg.T) + beta * (uf @ d0.T) + c
+    flux = torch.tanh(z) @ d0  # (B, P+1) = delta0^T N
+    return torch.einsum("bpq,bq->bp", L, u) - gamma[:, None] * flux[:, :P] - b
+
+
+def jacobian(u, L, alpha, beta, c, gamma):
+    P = u.shape[1]
+    d0, avg = incidence(P + 1)
+    d0, avg = d0.to(u), avg.to(u)
+    uf = _full(u)
+    z = alpha * (uf @ avg.T) + beta * (uf @ d0.T) + c
+    sech2 = 1.0 - torch.tanh(z) ** 2  # (B, E)
+    dz = (alpha * sech2)[..., None] * avg + (beta * sech2)[..., None] * d0  # (B, E, P+1)
+    jn = torch.einsum("ep,beq->bpq", d0, dz)[:, :P, :P]
+    return L - gamma[:, None, None] * jn
+
+
+def newton(L, alpha, beta, c, gamma, b, opts: NewtonOptions | None = None):
+    """Solve R(u) = 0. Returns `(u (B,P), converged (B,), iterations (B,), residual_norm (B,))`."""
+    opts = opts or NewtonOptions()
+    with torch.no_grad():
+        u = torch.linalg.solve(L, b)  # exact when gamma = 0; a good start otherwise
+        tol = opts.atol + opts.rtol * b.norm(dim=1)
+        r = residual(u, L, alpha, beta, c, gamma, b)
+        rn = r.norm(dim=1)
+        iters = torch.zeros(len(b), dtype=torch.long)
+        for _ in range(opts.max_iter):
+            active = rn > tol
+            if not active.any():
+                break
+            du = torch.linalg.solve(jacobian(u, L, alpha, beta, c, gamma), r)
+            step = torch.ones_like(rn)
+            new_u, new_rn = u, rn
+            for _ in range(8):  # backtracking: accept sufficient decrease per sample
+                cand = u - step[:, None] * du
+                cr = residual(cand, L, alpha, beta, c, gamma, b).norm(dim=1)
+                ok = cr < (1 - 1e-4 * step) * rn
+                take = ok & active & (new_rn == rn)
+                new_u = torch.where(take[:, None], cand, new_u)
+                new_rn = torch.where(take, cr, new_rn)
+                if bool((ok | ~active).all()):
+                    break
+                step = torch.where(ok, step, step / 2)
+            stalled = active & (new_rn == rn)
+            if stalled.all():
+                break
+            u, rn = new_u, new_rn
+            r = residual(u, L, alpha, beta, c, gamma, b)
+            iters += active.long()
+        converged = torch.isfinite(rn) & (rn <= tol)
+    return u, converged, iters, rn
+
+
+class ImplicitSolve(torch.autograd.Function):
+    """u* = argsol R(u; L, alpha, beta, c, gamma, b) = 0 with the IFT backward."""
+
+    @staticmethod
+    def forward(ctx, L, alpha, beta, c, gamma, b, opts):
+        u, conv, iters, rn = newton(L, alpha, beta, c, gamma, b, opts)
+        ctx.save_for_backward(u, L, alpha, beta, c, gamma, b)
+        ctx.mark_non_differentiable(conv)
+        return u, conv
+
+    @staticmethod
+    def backward(ctx, grad_u, _grad_conv):
+        u, *inputs = ctx.saved_tensors
+        L, alpha, beta, c, gamma, b = inputs
+        J = jacobian(u, L, alpha, beta, c, gamma)
+        lam = torch.linalg.solve(J.transpose(1, 2), grad_u)
+        with torch.enable_grad():
+            ins = [t.detach().requires_grad_(ctx.needs_input_grad[k]) for k, t in enumerate(inputs)]
+            r = residual(u.detach(), *ins)
+            wanted = [t for t in ins if t.requires_grad]
+            grads = torch.autograd.grad(r, wanted, grad_outputs=-lam, allow_unused=True) if wanted else []
+        out, it = [], iter(grads)
+        for t in ins:
+            out.append(next(it) if t.requires_grad else None)
+        return (*out, None)
+
+
+def solve(L, alpha, beta, c, gamma, b, opts: NewtonOptions | None = None):
+    """Differentiable coarse solve: `(u (B, P), converged (B,))`."""
+    return ImplicitSolve.apply(L, alpha, beta, c, gamma, b, opts or NewtonOptions())

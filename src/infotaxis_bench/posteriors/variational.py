@@ -1,0 +1,78 @@
+"""Variational posterior: mean-field Gaussian over the head weights, fitted online with SVI.
+
+The source head and the field heads (CNWF basis/flux heads, or the baseline's field head) get
+priors `Normal(trained weight, prior_scale * (|w| + 0.01))` (models/pyro_model.py); an
+`AutoNormal` guide (initialised at the prior means) is fitted to the current observations by
+`Trace_ELBO` for `steps` Adam steps, with dropout off. Draws: source-head weights from guide
+draw s give f_s; field-head weights from T further guide draws give u_st = G_t(f_s). Cost:
+`steps` model evaluations per posterior plus S*T head evaluations.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyro
+import torch
+from pyro.infer import SVI, Trace_ELBO
+from pyro.infer.autoguide import AutoNormal, init_to_mean
+
+from ..sensing import Observations
+from .base import POSTERIORS, Posterior, PosteriorSamples
+from .mc_dropout import _check
+
+
+@POSTERIORS.register("variational")
+class VariationalPosterior(Posterior):
+    name = "variational"
+
+    def __init__(self, steps: int = 50, lr: float = 0.01, prior_scale: float = 0.05) -> None:
+        from ..errors import UserInputError
+
+        if steps < 0 or lr <= 0 or prior_scale <= 0:
+            raise UserInputError(f"need steps >= 0, lr > 0, prior_scale > 0; got {steps}, {lr}, {prior_scale}")
+        self.steps, self.lr, self.prior_scale = steps, lr, prior_scale
+
+    def sample(self, surrogate, obs: Observations, n_source: int, n_field: int,
+               rng: np.random.Generator) -> PosteriorSamples:
+        from ..models.pyro_model import FIELD_SITE, SOURCE_SITE, SurrogateModel, bayesian_heads
+
+        _check(surrogate, n_source, n_field)
+        bayes, src_names, fld_names = bayesian_heads(surrogate, self.prior_scale)
+        bayes.eval()
+        domain = getattr(surrogate, "_domain", None)
+        if domain is None:
+            raise ValueError("surrogate has no domain attached; load it with load_surrogate")
+        model = SurrogateModel(bayes, domain, obs.sigma)
+        seed = int(rng.integers(0, 2**62))
+        pyro.clear_param_store()  # the guide's parameters live in Pyro's store for this call only
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            guide = AutoNormal(model, init_loc_fn=init_to_mean, init_scale=1e-3)
+            svi = SVI(model, guide, pyro.optim.Adam({"lr": self.lr}), Trace_ELBO())
+            for _ in range(self.steps if len(obs) else 0):
+                svi.step(obs)
+            guide(obs)  # make sure the guide is initialised even with 0 steps
+            with torch.no_grad():
+                draws = [guide() for _ in range(n_source * (n_field + 1))]
+                S, T = n_source, n_field
+                src, fld, conv = [], [], []
+                for s in range(S):
+                    base = draws[s * (T + 1)]
+                    cond = {k: v for k, v in base.items() if k in src_names}
+                    tr = pyro.poutine.trace(pyro.poutine.condition(model, data={**base})).get_trace(obs)
+                    f = tr.nodes[SOURCE_SITE]["value"]
+                    src.append(f)
+                    row, crow = [], []
+                    for t in range(T):
+                        fdraw = draws[s * (T + 1) + 1 + t]
+                        data = {**cond, **{k: v for k, v in fdraw.items() if k in fld_names}}
+                        tr = pyro.poutine.trace(pyro.poutine.condition(model, data=data)).get_trace(obs)
+                        row.append(tr.nodes[FIELD_SITE]["value"])
+                        crow.append(bool(tr.nodes["_RETURN"]["value"][2][0]))
+                    fld.append(torch.stack(row))
+                    conv.append(crow)
+        pyro.clear_param_store()
+        return PosteriorSamples(
+            torch.stack(src).double().numpy(), torch.stack(fld).double().numpy(), obs.sigma,
+            info={"converged": np.array(conv)},
+        )

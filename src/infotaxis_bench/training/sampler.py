@@ -1,0 +1,52 @@
+"""Training-time observation sets drawn from dataset fields.
+
+Defaults (documented in docs/models.md): m ~ U{5..40} sensors per set, positions uniform in
+Omega (a cell with probability proportional to its area, then a uniform point in it), readings
+`u(x) + N(0, sigma^2)` with sigma = 0.02 in field units (the scenario's sensor noise).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import Domain
+
+
+@dataclass
+class ObservationSampler:
+    domain: Domain
+    m_range: tuple[int, int] = (5, 40)
+    sigma: float = 0.02
+
+    def __post_init__(self) -> None:
+        area = self.domain.space.geometry.detJ / 2
+        self._p = area / area.sum()
+
+    def points(self, rng: np.random.Generator, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`k` uniform points in Omega: coordinates `(k, 2)`, cells `(k,)`, barycentric `(k, 3)`."""
+        cells = rng.choice(len(self._p), size=k, p=self._p)
+        r1, r2 = rng.random(k), rng.random(k)
+        s = np.sqrt(r1)
+        bary = np.column_stack([1 - s, s * (1 - r2), s * r2])
+        x = np.einsum("kv,kvd->kd", bary, self.domain.points[self.domain.triangles[cells]])
+        return x, cells, bary
+
+    def sample(self, rng: np.random.Generator, u: np.ndarray, m: int | np.ndarray | None = None):
+        """Sensor sets for fields `u (B, n)`: padded `x (B, K, 2)`, `d (B, K)`, `mask (B, K)`."""
+        B = len(u)
+        if m is None:
+            m = rng.integers(self.m_range[0], self.m_range[1] + 1, size=B)
+        m = np.broadcast_to(np.asarray(m), (B,))
+        K = int(m.max())
+        x = np.zeros((B, K, 2))
+        d = np.zeros((B, K))
+        mask = np.zeros((B, K), dtype=bool)
+        for b in range(B):
+            xb, cells, bary = self.points(rng, int(m[b]))
+            vals = np.einsum("kv,kv->k", bary, u[b][self.domain.triangles[cells]])
+            x[b, : m[b]] = xb
+            d[b, : m[b]] = vals + self.sigma * rng.standard_normal(m[b])
+            mask[b, : m[b]] = True
+        return x, d, mask
