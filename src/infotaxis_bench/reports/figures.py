@@ -145,7 +145,10 @@ def _palette(labels: list[str]) -> dict[str, tuple]:
 
 def error_curves(entries: list[Entry], log: bool | None = None) -> Figure:
     """Mean W2 vs iteration per arm with 95 % t bands; several files are overlaid (line style
-    per file, colour per arm label)."""
+    per file, colour per arm label). For one file with several arms a second panel shows each
+    arm's W2 minus the best arm's, paired trial by trial (the arms of a trial share its
+    instance and start, so this removes the trial-to-trial spread the first panel's bands
+    carry)."""
     rows, bands = [], []
     for e in entries:
         for a, lab in enumerate(arm_labels(e.ds)):
@@ -158,9 +161,10 @@ def error_curves(entries: list[Entry], log: bool | None = None) -> Figure:
             bands.append((lab, e.name, its, lo, hi))
     df = pd.DataFrame(rows)
     pal = _palette(list(df["arm"]))
-    fig, axes = _figure(size=(6.0, 4.2))
-    ax = axes[0, 0]
     multi = len(entries) > 1
+    paired = not multi and entries[0].ds.sizes["arm"] > 1
+    fig, axes = _figure(1, 2 if paired else 1, size=(5.4, 4.2))
+    ax = axes[0, 0]
     sns.lineplot(
         data=df,
         x="iteration",
@@ -169,6 +173,7 @@ def error_curves(entries: list[Entry], log: bool | None = None) -> Figure:
         style="file" if multi else None,
         palette=pal,
         markers=True,
+        marker=None if multi else "o",
         dashes=True,
         ax=ax,
         errorbar=None,
@@ -185,10 +190,36 @@ def error_curves(entries: list[Entry], log: bool | None = None) -> Figure:
     ax.set_xlabel("iteration (0 = after the initial measurements)")
     ax.set_ylabel("W2(source estimate, true source)")
     ax.set_xticks(sorted(df["iteration"].unique()))
-    sns.move_legend(ax, "upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     ntr = "/".join(str(e.ds.sizes["trial"]) for e in entries)
-    ax.set_title(f"Source error per iteration (mean over {ntr} trials, 95 % band)")
+    ax.set_title(f"Mean over {ntr} trials, 95 % band", fontsize=10)
+    if paired:
+        ax.get_legend().remove()
+        _paired_panel(axes[0, 1], entries[0], pal)
+    else:
+        sns.move_legend(ax, "upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    fig.suptitle("Source error per iteration", fontsize=11)
     return fig
+
+
+def _paired_panel(ax, entry: Entry, pal: dict) -> None:
+    ds = entry.ds
+    labels = arm_labels(ds)
+    w = ds["w2"].transpose("arm", "iteration", "trial").values
+    with np.errstate(all="ignore"):
+        best = int(np.nanargmin(np.nanmean(w[:, -1], axis=1)))
+    its = ds["iteration"].values.astype(int)
+    ax.axhline(0.0, color=pal[labels[best]], lw=1.6, label=f"{labels[best]} (best, reference)")
+    for a, lab in enumerate(labels):
+        if a == best:
+            continue
+        m, lo, hi, _ = mean_interval(w[a] - w[best], axis=1)
+        ax.plot(its, m, marker="o", color=pal[lab], label=lab)
+        ax.fill_between(its, lo, hi, color=pal[lab], alpha=0.18, lw=0)
+    ax.set_xticks(its)
+    ax.set_xlabel("iteration (0 = after the initial measurements)")
+    ax.set_ylabel(f"W2 minus {labels[best]}'s W2, same trial")
+    ax.set_title("Paired difference to the best arm, 95 % band", fontsize=10)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False, title="arm")
 
 
 # ---- one trial on the mesh -----------------------------------------------------------------------
@@ -199,7 +230,7 @@ def _draw_trajectories(ax, pos: np.ndarray, color="black") -> None:
         p = p[np.all(np.isfinite(p), axis=1)]
         if len(p) == 0:
             continue
-        ax.plot(p[:, 0], p[:, 1], color=color, lw=1.2, alpha=0.9, zorder=3)
+        ax.plot(p[:, 0], p[:, 1], color=color, lw=0.9, alpha=0.75, zorder=3)
         ax.scatter(p[:, 0], p[:, 1], s=6, color=color, zorder=3)
         ax.scatter(
             p[0, 0],
@@ -224,47 +255,70 @@ def _draw_trajectories(ax, pos: np.ndarray, color="black") -> None:
 
 
 def trial_map(entry: Entry, trial: int, arms: list[int] | None = None) -> Figure:
-    """Predicted source (colour), true field (contours), trajectories and true source centres,
-    one panel per arm."""
+    """One trial on the mesh: a first panel with the true source, then one panel per arm with
+    its final predicted source (colour, clipped at 0 as scored, one colour scale for all
+    panels), the true field (contours), robot paths and the true source centres."""
     ds = entry.ds
     labels = arm_labels(ds)
     arms = list(range(ds.sizes["arm"])) if arms is None else arms
-    ncols = min(3, len(arms))
-    nrows = int(np.ceil(len(arms) / ncols))
-    fig, axes = _figure(nrows, ncols, size=(4.6, 4.3), style="white")
+    panels = [None, *arms]  # None: the truth
+    ncols = min(4, len(panels))
+    nrows = int(np.ceil(len(panels) / ncols))
+    fig, axes = _figure(nrows, ncols, size=(3.9, 3.9), style="white")
     tri = triangulation(ds)
     centres = _true_sources(ds, trial)
     final = ds["w2"].isel(trial=trial, iteration=-1).values
+    fields = {
+        a: np.clip(np.nan_to_num(ds["source_estimate"].isel(arm=a, trial=trial).values), 0, None)
+        for a in arms
+    }
+    truth = (
+        np.nan_to_num(ds["true_source"].isel(trial=trial).values) if "true_source" in ds else None
+    )
+    # one scale, set by the estimates (a peaked truth saturates rather than washing them out)
+    vmax = max([float(f.max()) for f in fields.values()] + [0.0])
+    if vmax <= 0:
+        vmax = float(truth.max()) if truth is not None and truth.max() > 0 else 1.0
+    extend = "max" if truth is not None and truth.max() > vmax * 1.001 else "neither"
+    pc = None
     for k, ax in enumerate(axes.ravel()):
-        if k >= len(arms):
+        if k >= len(panels):
             ax.set_visible(False)
             continue
-        a = arms[k]
-        f = ds["source_estimate"].isel(arm=a, trial=trial).values
-        pc = ax.tripcolor(tri, np.nan_to_num(f), shading="gouraud", cmap=SOURCE_CMAP)
-        fig.colorbar(pc, ax=ax, shrink=0.8, label="predicted source density")
+        a = panels[k]
+        f = truth if a is None else fields[a]
+        if f is not None:
+            pc = ax.tripcolor(tri, f, shading="gouraud", cmap=SOURCE_CMAP, vmin=0.0, vmax=vmax)
         _field_contours(ax, tri, ds, trial, "white")
         _outline(ax, ds)
-        _draw_trajectories(ax, _positions(ds, a, trial))
+        if a is not None:
+            _draw_trajectories(ax, _positions(ds, a, trial))
         if len(centres):
             ax.scatter(
                 centres[:, 0],
                 centres[:, 1],
                 marker="X",
-                s=90,
+                s=80,
                 color="red",
                 edgecolor="white",
                 lw=0.8,
                 zorder=5,
-                label="true source",
+                label="true source centre",
             )
         _frame(ax, ds)
-        ax.set_title(f"{labels[a]}: final W2 {final[a]:.3g}", fontsize=10)
-        if k == 0:
+        if a is None:
+            ax.set_title("truth: source and field", fontsize=10)
+        else:
+            ax.set_title(f"{labels[a]}: final W2 {final[a]:.3g}", fontsize=10)
+        if k == 1:
             ax.legend(loc="lower left", fontsize=7, framealpha=0.8)
+    if pc is not None:
+        fig.colorbar(
+            pc, ax=axes.ravel().tolist(), shrink=0.7, label="source density", extend=extend
+        )
     fig.suptitle(
-        f"Trial {int(ds['trial'].values[trial])}: predicted source (colour), true field "
-        "(white contours), robot paths (black)",
+        f"Trial {int(ds['trial'].values[trial])}: source (colour; arms: final estimate clipped "
+        "at 0), true field (white contours), robot paths (black)",
         fontsize=10,
     )
     return fig

@@ -227,9 +227,21 @@ def final_errors(entries: list[Entry]) -> list[dict]:
                 "mean": m,
                 "iterations": np.asarray(its),
                 "final_iteration": its[-1],
+                "final_per_trial": e.ds["w2"].isel(arm=a, iteration=-1).values.astype(float),
             }
         )
     return out
+
+
+def paired_difference(r: dict, ref: dict) -> tuple[float, float, float] | None:
+    """Mean and 95 % t interval of `final W2(r) - final W2(ref)` over the trials both arms ran
+    (arms of one file share each trial's instance and start, so the pairing removes the
+    trial-to-trial spread); None for arms of different files."""
+    if r["entry"] is not ref["entry"]:
+        return None
+    d = r["final_per_trial"] - ref["final_per_trial"]
+    m, lo, hi, _ = mean_interval(d, axis=0)
+    return float(m), float(lo), float(hi)
 
 
 def _wall_time_per_trial(ds: xr.Dataset, arm: int) -> float:
@@ -249,8 +261,16 @@ def arm_table(entries: list[Entry]) -> Table:
     """Per arm: components, final error, iterations needed to reach the target, time."""
     target = target_error(entries)
     rows = []
-    for r in final_errors(entries):
+    finals = final_errors(entries)
+    ranked = sorted((r for r in finals if np.isfinite(r["final"][0])), key=lambda r: r["final"][0])
+    for r in finals:
         e, a = r["entry"], r["arm"]
+        best = next((b for b in ranked if b["entry"] is e), None)
+        if best is None or best is r:
+            diff = "(best)" if best is r else "n/a"
+        else:
+            d = paired_difference(r, best)
+            diff = fmt_interval(*d)
         comp = []
         for c in ("acquisition", "posterior", "surrogate", "controller"):
             comp.append(str(e.ds[c].values[a]) if c in e.ds.coords or c in e.ds else "")
@@ -266,6 +286,7 @@ def arm_table(entries: list[Entry]) -> Table:
                 fmt(r["initial"]),
                 fmt(r["one"]),
                 fmt_interval(*r["final"]),
+                diff,
                 reach,
                 fmt(_wall_time_per_trial(e.ds, a)),
             ]
@@ -284,14 +305,18 @@ def arm_table(entries: list[Entry]) -> Table:
             "W2 at 0",
             "W2 at 1",
             "final W2 [95 % CI]",
+            "minus best, paired [95 % CI]",
             "iterations to reach target",
             "wall time / trial (s)",
         ],
         rows=rows,
         note=(
-            "Target: the best arm's mean W2 after one iteration" + tgt + "; 'iterations to reach "
-            f"target' is the first iteration whose mean W2 is at or below it, '{NOT_REACHED}' when "
-            "no iteration does."
+            "'minus best, paired': the arm's final W2 minus that of the file's best arm, trial "
+            "by trial (the arms of a trial share its instance and start), mean with a 95 % t "
+            "interval; an interval above 0 means the best arm is better beyond trial noise. "
+            "Target: the best arm's mean W2 after one iteration" + tgt + "; 'iterations to "
+            "reach target' is the first iteration whose mean W2 is at or below it, "
+            f"'{NOT_REACHED}' when no iteration does."
         ),
         key="arms",
     )
@@ -339,11 +364,24 @@ def summary_paragraph(entries: list[Entry]) -> str:
     )
     if len(ok) > 1:
         run = ok[1]
-        sep = win["final"][2] < run["final"][1]
-        text += (
-            f" The winner's interval {'lies below' if sep else 'overlaps'} the runner-up's "
-            f"({run['label']})" + ("." if sep else "; more trials are needed to separate them.")
-        )
+        d = paired_difference(run, win)
+        if d is not None and np.isfinite(d[1]):
+            sep = d[1] > 0
+            text += (
+                f" Paired over the same trials, the runner-up {run['label']} is worse by "
+                f"{fmt_interval(*d)}: "
+                + (
+                    "the difference is beyond trial noise."
+                    if sep
+                    else "the interval includes 0, so more trials are needed to separate them."
+                )
+            )
+        else:
+            sep = win["final"][2] < run["final"][1]
+            text += (
+                f" The winner's interval {'lies below' if sep else 'overlaps'} the runner-up's "
+                f"({run['label']})" + ("." if sep else "; more trials are needed to separate them.")
+            )
     target = target_error(entries)
     if target is not None:
         slow = []

@@ -1,0 +1,202 @@
+"""CLI conventions: --help everywhere, exit code 2 and one clear line for a user's mistake."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from infotaxis_bench import cli
+from infotaxis_bench.errors import SolverError
+
+FIXTURES = Path(__file__).parent / "fixtures"
+ACTIVE = FIXTURES / "active_small.nc"
+SURROGATE = FIXTURES / "surrogate_small.nc"
+
+
+def built_commands() -> list[str]:
+    """The commands this install has (modules of commands not yet written are skipped)."""
+    parser = cli.build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    return sorted(sub.choices)
+
+
+def run_cli(capsys, *argv: str) -> tuple[int, str, str]:
+    try:
+        rc = cli.main(list(argv))
+    except SystemExit as exc:  # argparse: --help (0) and usage errors (2)
+        rc = exc.code
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def assert_one_line_error(err: str, *needles: str) -> None:
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    assert lines[0].startswith("infotaxis-bench ")
+    for n in needles:
+        assert n in lines[0], (n, lines[0])
+
+
+def test_report_and_demo_are_commands():
+    assert {"report", "demo"} <= set(built_commands())
+
+
+def test_top_level_help(capsys):
+    rc, out, _ = run_cli(capsys, "--help")
+    assert rc == 0
+    assert "report" in out and "demo" in out
+
+
+@pytest.mark.parametrize("command", built_commands())
+def test_every_command_has_help(capsys, command):
+    rc, out, _ = run_cli(capsys, command, "--help")
+    assert rc == 0
+    assert out.startswith("usage: infotaxis-bench " + command)
+
+
+@pytest.mark.parametrize("command", ["report", "demo"])
+def test_quiet_flag(capsys, command):
+    _, out, _ = run_cli(capsys, command, "--help")
+    assert "--quiet" in out
+
+
+def test_no_command_is_bad_usage(capsys):
+    rc, out, _ = run_cli(capsys)
+    assert rc == 2
+    assert "usage:" in out
+
+
+def test_usage_error_exit_2(capsys):
+    rc, _, err = run_cli(capsys, "report")  # RESULTS.nc missing
+    assert rc == 2
+    assert "required" in err
+    rc, _, err = run_cli(capsys, "demo", "--trials", "many")
+    assert rc == 2
+    assert "invalid int value" in err
+
+
+def test_missing_file(capsys, tmp_path):
+    rc, _, err = run_cli(capsys, "report", str(tmp_path / "nope.nc"), "--out", str(tmp_path / "r"))
+    assert rc == 2
+    assert_one_line_error(err, "no such file", "nope.nc")
+    assert not (tmp_path / "r").exists()
+
+
+def test_text_file(capsys, tmp_path):
+    bad = tmp_path / "notes.txt"
+    bad.write_text("not a netCDF file\n")
+    rc, _, err = run_cli(capsys, "report", str(bad), "--out", str(tmp_path / "r"))
+    assert rc == 2
+    assert_one_line_error(err, "notes.txt", "is not a netCDF file")
+
+
+def test_directory_instead_of_file(capsys, tmp_path):
+    rc, _, err = run_cli(capsys, "report", str(tmp_path), "--out", str(tmp_path / "r"))
+    assert rc == 2
+    assert_one_line_error(err, "is a directory")
+
+
+def test_dataset_from_generate_is_refused(capsys, tmp_path):
+    from infotaxis_bench.data import generate, write_dataset
+
+    path = tmp_path / "dataset.nc"
+    write_dataset(generate("circle", 2, 0, progress=False, h=0.3), path)
+    rc, _, err = run_cli(capsys, "report", str(path), "--out", str(tmp_path / "r"))
+    assert rc == 2
+    assert_one_line_error(err, "dataset.nc", "not a results file", "study_type")
+    assert not (tmp_path / "r").exists()
+
+
+def test_unknown_study_type(capsys, tmp_path):
+    path = tmp_path / "odd.nc"
+    xr.Dataset({"a": ("t", np.zeros(2))}, attrs={"study_type": "weather"}).to_netcdf(path)
+    rc, _, err = run_cli(capsys, "report", str(path), "--out", str(tmp_path / "r"))
+    assert rc == 2
+    assert_one_line_error(err, "'weather'", "active_sensing", "surrogate_evaluation")
+
+
+def test_results_without_required_variables(capsys, tmp_path):
+    path = tmp_path / "cut.nc"
+    xr.load_dataset(ACTIVE).drop_vars(["position"]).to_netcdf(path)
+    rc, _, err = run_cli(capsys, "report", str(path), "--out", str(tmp_path / "r"))
+    assert rc == 2
+    assert_one_line_error(err, "cut.nc", "position")
+
+
+def test_mixed_study_types(capsys, tmp_path):
+    rc, _, err = run_cli(
+        capsys, "report", str(ACTIVE), str(SURROGATE), "--out", str(tmp_path / "r")
+    )
+    assert rc == 2
+    assert_one_line_error(err, "different study types", "active_sensing", "surrogate_evaluation")
+    assert not (tmp_path / "r").exists()
+
+
+def test_trial_out_of_range(capsys, tmp_path):
+    rc, _, err = run_cli(capsys, "report", str(ACTIVE), "--trial", "99", "--out", str(tmp_path))
+    assert rc == 2
+    assert_one_line_error(err, "--trial 99", "out of range")
+
+
+def test_out_is_a_file(capsys, tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    rc, _, err = run_cli(capsys, "report", str(ACTIVE), "--out", str(f))
+    assert rc == 2
+    assert_one_line_error(err, "not a folder")
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--trials", "0"], "--trials"),
+        (["--iterations", "-1"], "--iterations"),
+        (["--robots", "0"], "--robots"),
+        (["--seed", "-3"], "--seed"),
+        (["--executor", "cloud"], "invalid choice"),
+    ],
+)
+def test_demo_bad_values(capsys, tmp_path, args, needle):
+    rc, _, err = run_cli(capsys, "demo", *args, "--out", str(tmp_path / "d"), "--quiet")
+    assert rc == 2
+    assert needle in err
+    assert "Traceback" not in err
+    assert not (tmp_path / "d").exists()
+
+
+def test_report_ok_and_quiet(capsys, tmp_path):
+    rc, out, err = run_cli(capsys, "report", str(ACTIVE), "--out", str(tmp_path / "r"))
+    assert rc == 0, err
+    assert "Winner:" in out and "report.html" in out
+    rc, out, _ = run_cli(capsys, "report", str(ACTIVE), "--out", str(tmp_path / "q"), "--quiet")
+    assert rc == 0 and out == ""
+    assert (tmp_path / "q" / "report.html").stat().st_size > 0
+
+
+def test_numerical_failure_is_exit_1(capsys, tmp_path, monkeypatch):
+    import infotaxis_bench.reports as reports
+
+    def boom(*a, **k):
+        raise SolverError("Newton did not converge in 50 steps")
+
+    monkeypatch.setattr(reports, "write_report", boom)
+    rc, _, err = run_cli(capsys, "report", str(ACTIVE), "--out", str(tmp_path))
+    assert rc == 1
+    assert_one_line_error(err, "numerical failure", "Newton")
+
+
+def test_console_exit_code_in_a_real_process(tmp_path):
+    res = subprocess.run(
+        [sys.executable, "-m", "infotaxis_bench.cli", "report", str(tmp_path / "missing.nc")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 2
+    assert_one_line_error(res.stderr, "no such file")

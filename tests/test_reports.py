@@ -1,0 +1,246 @@
+"""Reports: tables reproduce stored numbers, figures are real PNGs, comparison and the demo."""
+
+from __future__ import annotations
+
+import base64
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+from scipy import stats
+
+from infotaxis_bench.reports import load_entries, write_report
+from infotaxis_bench.reports import tables as T
+from infotaxis_bench.reports.figures import domain_of, utility_gradient
+
+FIXTURES = Path(__file__).parent / "fixtures"
+ACTIVE = FIXTURES / "active_small.nc"
+GOSSIP = FIXTURES / "gossip_small.nc"
+SURROGATE = FIXTURES / "surrogate_small.nc"
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def assert_png(path: Path) -> None:
+    data = path.read_bytes()
+    assert data[:8] == PNG_MAGIC, path
+    assert len(data) > 5000, (path, len(data))  # a drawn figure, not an empty canvas
+
+
+def assert_self_contained(files) -> None:
+    html = files.html.read_text()
+    imgs = re.findall(r'<img[^>]*src="([^"]+)"', html)
+    assert len(imgs) == len(files.figures) > 0
+    for src in imgs:
+        assert src.startswith("data:image/png;base64,")
+        assert base64.b64decode(src.split(",", 1)[1])[:8] == PNG_MAGIC
+    md = files.markdown.read_text()
+    for f in files.figures:
+        assert_png(f)
+        assert f"]({f.name})" in md
+    assert not [p for p in files.out.iterdir() if p.name.endswith(".tmp")]  # atomic writes
+
+
+def md_table(md: str, header_start: str) -> list[list[str]]:
+    """The rows of the markdown table whose header line starts with `header_start`."""
+    lines = md.splitlines()
+    i = next(k for k, line in enumerate(lines) if line.startswith(header_start))
+    rows = []
+    for line in lines[i + 2 :]:
+        if not line.startswith("|"):
+            break
+        rows.append([c.strip() for c in line.strip("|").split(" | ")])
+    return rows
+
+
+# ---- statistics ----------------------------------------------------------------------------------
+def test_mean_interval_is_the_student_t_interval(rng):
+    x = rng.normal(3.0, 2.0, size=(4, 17))
+    m, lo, hi, n = T.mean_interval(x, axis=1)
+    for i in range(4):
+        a, b = stats.t.interval(0.95, 16, loc=x[i].mean(), scale=stats.sem(x[i]))
+        assert m[i] == pytest.approx(x[i].mean())
+        assert (lo[i], hi[i]) == pytest.approx((a, b))
+    assert np.all(n == 17)
+
+
+def test_mean_interval_ignores_nan_and_single_values():
+    m, lo, hi, n = T.mean_interval(np.array([[1.0, np.nan, 3.0], [5.0, np.nan, np.nan]]), axis=1)
+    assert m.tolist() == [2.0, 5.0] and n.tolist() == [2, 1]
+    assert np.isfinite(lo[0]) and np.isnan(lo[1]) and np.isnan(hi[1])
+    assert T.fmt_interval(m[1], lo[1], hi[1]) == "5"
+
+
+def test_iterations_to_reach():
+    its = np.arange(5)
+    assert T.iterations_to_reach([1.0, 0.5, 0.4, 0.3, 0.2], its, 0.4) == 2
+    assert T.iterations_to_reach([1.0, 0.9, 0.8, 0.7, 0.6], its, 0.4) is None
+
+
+def test_ratio_interval_brackets_the_ratio(rng):
+    num, den = rng.lognormal(0, 0.3, 50), rng.lognormal(1, 0.3, 50)
+    r, lo, hi = T.ratio_interval(num, den)
+    assert r == pytest.approx(num.mean() / den.mean())
+    assert lo < r < hi
+    assert T.ratio_interval(num, den) == (r, lo, hi)  # fixed seed: deterministic
+
+
+# ---- active-sensing report on the stored fixture -------------------------------------------------
+def test_report_reproduces_the_stored_table(tmp_path):
+    files = write_report([ACTIVE], tmp_path / "r")
+    md = files.markdown.read_text()
+    expected = (FIXTURES / "expected_w2_table.md").read_text().strip()
+    assert expected in md
+
+
+def test_w2_table_matches_numbers_recomputed_from_the_file(tmp_path):
+    ds = xr.load_dataset(ACTIVE)
+    files = write_report([ACTIVE], tmp_path / "r")
+    rows = md_table(files.markdown.read_text(), "| iteration |")
+    labels = [str(v) for v in ds["label"].values]
+    assert len(rows) == ds.sizes["iteration"]
+    for j, row in enumerate(rows):
+        assert int(row[0]) == int(ds["iteration"].values[j])
+        for a, lab in enumerate(labels):
+            w = ds["w2"].isel(arm=a, iteration=j).values
+            w = w[np.isfinite(w)]
+            lo, hi = stats.t.interval(0.95, len(w) - 1, loc=w.mean(), scale=stats.sem(w))
+            got = re.match(r"(\S+) \[(\S+), (\S+)\]", row[1 + a]).groups()
+            assert [float(g) for g in got] == pytest.approx([w.mean(), lo, hi], rel=5e-3), lab
+
+
+def test_iterations_to_reach_column(tmp_path):
+    ds = xr.load_dataset(ACTIVE)
+    files = write_report([ACTIVE], tmp_path / "r")
+    md = files.markdown.read_text()
+    header = next(line for line in md.splitlines() if line.startswith("| arm |"))
+    col = [c.strip() for c in header.strip("|").split(" | ")].index("iterations to reach target")
+    rows = md_table(md, "| arm |")
+    mean = ds["w2"].mean("trial").transpose("arm", "iteration").values
+    target = mean[:, 1].min()
+    for a, row in enumerate(rows):
+        hit = np.flatnonzero(mean[a] <= target * (1 + 1e-12))
+        want = str(int(hit[0])) if len(hit) else "not reached"
+        assert row[col] == want, row
+
+
+def test_active_report_files(tmp_path):
+    files = write_report([ACTIVE], tmp_path / "r")
+    names = {f.name for f in files.figures}
+    assert {"error_vs_iteration.png", "trial_map.png", "utility_map.png"} <= names
+    assert_self_contained(files)
+    cfg = (files.out / "config.json").read_text()
+    assert '"study_type": "active_sensing"' in cfg
+    assert "Winner:" in files.markdown.read_text()
+
+
+def test_report_is_a_function_of_the_file(tmp_path):
+    a = write_report([ACTIVE], tmp_path / "a")
+    b = write_report([ACTIVE], tmp_path / "b")
+    assert a.markdown.read_text() == b.markdown.read_text()
+    for fa, fb in zip(a.figures, b.figures, strict=True):
+        assert fa.read_bytes() == fb.read_bytes()
+
+
+def test_gossip_sections(tmp_path):
+    files = write_report([GOSSIP], tmp_path / "g")
+    names = {f.name for f in files.figures}
+    assert {"gossip_errors.png", "knowledge_vs_lag.png"} <= names
+    md = files.markdown.read_text()
+    assert "per-robot error against the centralised error" in md
+    ds = xr.load_dataset(GOSSIP)
+    k = ds["knowledge"].isel(arm=1).transpose("lag", "trial", "robot").values
+    rows = md_table(md, "| lag |")
+    for j, row in enumerate(rows):
+        assert float(row[1].split()[0]) == pytest.approx(np.nanmean(k[j]), rel=5e-3)
+    assert_self_contained(files)
+
+
+def test_multi_file_comparison(tmp_path):
+    files = write_report([ACTIVE, GOSSIP], tmp_path / "cmp")
+    md = files.markdown.read_text()
+    header = next(line for line in md.splitlines() if line.startswith("| iteration |"))
+    for col in ("active_small: bald", "active_small: random", "gossip_small: gossip"):
+        assert col in header
+    names = {f.name for f in files.figures}
+    assert {
+        "error_vs_iteration.png",
+        "active_small-trial_map.png",
+        "gossip_small-trial_map.png",
+        "gossip_small-gossip_errors.png",
+    } <= names
+    assert_self_contained(files)
+
+
+def test_same_file_twice_gets_distinct_names():
+    entries = load_entries([ACTIVE, ACTIVE])
+    assert [e.name for e in entries] == ["active_small", "active_small-2"]
+
+
+# ---- surrogate evaluation ------------------------------------------------------------------------
+def test_surrogate_report(tmp_path):
+    ds = xr.load_dataset(SURROGATE)
+    files = write_report([SURROGATE], tmp_path / "s")
+    md = files.markdown.read_text()
+    rows = md_table(md, "| model |")
+    first = rows[0]  # model 0 at the first m
+    w = ds["w2_sq"].isel(model=0, m=0).values
+    assert first[0] == str(ds["model"].values[0]) and first[1] == str(int(ds["m"].values[0]))
+    assert float(first[2].split()[0]) == pytest.approx(w.mean(), rel=5e-3)
+    ratio = md_table(md, "| sensors m |")
+    c, t = ds["w2_sq"].isel(model=0, m=0).values, ds["w2_sq"].isel(model=1, m=0).values
+    assert float(ratio[0][1].split()[0]) == pytest.approx(c.mean() / t.mean(), rel=5e-3)
+    assert "Forward-model error" in md
+    assert {"error_histograms.png", "error_vs_m.png"} <= {f.name for f in files.figures}
+    assert_self_contained(files)
+
+
+# ---- the information gradient --------------------------------------------------------------------
+def test_utility_gradient_of_a_linear_field_is_exact():
+    ds = xr.load_dataset(ACTIVE)
+    dom = domain_of(ds)
+    u = 2.0 * ds["x"].values - 3.0 * ds["y"].values + 1.0
+    xy = np.array([[0.1, 0.2], [-0.3, 0.0], [0.4, -0.4]])
+    assert utility_gradient(dom, u, xy) == pytest.approx(np.tile([2.0, -3.0], (3, 1)))
+
+
+# ---- the demo, end to end ------------------------------------------------------------------------
+@pytest.mark.slow
+def test_demo_end_to_end(tmp_path):
+    from infotaxis_bench.commands import demo
+
+    res = demo.run_demo(
+        trials=1,
+        iterations=1,
+        h=0.2,
+        n_robots=2,
+        n_source=4,
+        n_field=2,
+        executor="serial",
+        out=tmp_path,
+        quiet=True,
+    )
+    ds = xr.load_dataset(tmp_path / "results.nc")
+    assert ds.attrs["study_type"] == "active_sensing"
+    assert [str(v) for v in ds["label"].values] == ["bald", "variance", "random"]
+    assert ds.sizes["iteration"] == 2 and ds.sizes["robot"] == 2
+    assert np.all(np.isfinite(ds["w2"].values))
+    assert (tmp_path / "report.md").exists() and (tmp_path / "report.html").exists()
+    assert len(res.report.figures) >= 3
+    assert_self_contained(res.report)
+    assert "Winner:" in res.summary and res.surrogate in res.summary
+    # the same call again reuses the stored results
+    again = demo.run_demo(
+        trials=1,
+        iterations=1,
+        h=0.2,
+        n_robots=2,
+        n_source=4,
+        n_field=2,
+        executor="serial",
+        out=tmp_path,
+        quiet=True,
+    )
+    assert again.reused
+    assert again.dataset["w2"].values.tolist() == ds["w2"].values.tolist()
