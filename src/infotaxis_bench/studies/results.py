@@ -1,7 +1,7 @@
 """Study results as an `xarray.Dataset` (written as netCDF by `Study.run(out=...)`).
 
 Dimensions
-    arm        compared variants, 0..A-1 (`ds.swap_dims(arm="label")` to index by label)
+    arm        compared variants, 0..A-1 (`ds.swap_dims(arm="label").sel(label=...)`)
     trial      random instances, 0..N-1 (trial i is seeded by `SeedSequence(seed).spawn(N)[i]`)
     iteration  0..K; iteration 0 is the measurement at the initial positions
     robot      0..R-1

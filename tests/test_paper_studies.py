@@ -1,0 +1,68 @@
+"""Each paper study in `studies/` runs end to end in a tiny configuration.
+
+The files are loaded as a user's `infotaxis-bench run` would load them, then shrunk: 1-2
+trials, 1-2 iterations, a coarse mesh, S = 4 source and T = 2 field draws.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from infotaxis_bench.scenarios import SCENARIOS
+from infotaxis_bench.studies import load_study
+
+STUDIES = Path(__file__).resolve().parents[1] / "studies"
+TINY_H = {"circle": 0.2, "hallway": 0.35}
+
+
+def shrink(study, trials: int = 1, iterations: int = 1):
+    return study.replace(
+        n_trials=trials, n_iterations=iterations, n_source=4, n_field=2,
+        scenario_kwargs={"h": TINY_H[study.scenario]},
+    )
+
+
+def run_file(name: str, **kw):
+    study = load_study(STUDIES / f"{name}.py")
+    assert study.name == name
+    assert all(a.surrogate == "exact" for a in study.arms)  # runs without trained models
+    if study.scenario not in SCENARIOS:
+        pytest.skip(f"scenario {study.scenario!r} is not available yet")
+    return study, shrink(study, **kw).run(progress=False)
+
+
+def test_bald_vs_variance():
+    study, ds = run_file("bald_vs_variance")
+    assert (study.n_trials, study.n_iterations, study.n_robots) == (128, 8, 5)
+    assert list(ds["acquisition"].values) == ["bald", "variance", "random"]
+    assert set(ds["controller"].values) == {"global_waypoint"}
+    assert np.all(np.isfinite(ds["w2"]))
+
+
+def test_gradient_ascent():
+    study, ds = run_file("gradient_ascent", iterations=2)
+    assert study.n_sources == 4
+    assert np.all(np.isfinite(ds["source_xy"].isel(source=slice(0, 4))))
+    assert ds["source_xy"].isel(source=4).isnull().all()
+    assert np.all(np.isfinite(ds["w2"]))
+
+
+def test_hallway_global():
+    study, ds = run_file("hallway_global")
+    centre = np.asarray(study.init_config["centre"])
+    start = ds["position"].isel(iteration=0).values  # (arm, trial, robot, xy)
+    assert np.all(np.linalg.norm(start - centre, axis=-1) <= study.init_config["radius"])
+    assert np.all(np.isfinite(ds["w2"]))
+
+
+def test_distributed():
+    study, ds = run_file("distributed", iterations=2)
+    by_label = ds.swap_dims(arm="label")
+    gossip, central = by_label.sel(label="gossip"), by_label.sel(label="centralised")
+    assert np.all(np.isfinite(gossip["w2_robot"])) and central["w2_robot"].isnull().all()
+    k = gossip["knowledge"]
+    assert np.all((k >= 0) & (k <= 1))
+    assert np.all(k.isel(lag=-1) >= k.isel(lag=0) - 1e-12)  # older readings spread further
