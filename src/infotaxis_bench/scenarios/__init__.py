@@ -2,11 +2,7 @@
 
 from .base import SCENARIOS, Flow, Instance, Scenario, get_scenario
 from .circle import Circle
-
-try:  # the hallway needs the Stokes solver
-    from .hallway import Hallway
-except ImportError:  # pragma: no cover - during bootstrap only
-    Hallway = None
+from .hallway import Hallway
 
 __all__ = ["SCENARIOS", "Circle", "Flow", "Hallway", "Instance", "Scenario", "get_scenario"]
 
