@@ -99,7 +99,8 @@ class GradientAscent(Controller):
         x = state.positions
         g = utility_gradient(U, x, domain)
         norm = np.linalg.norm(g, axis=1)
-        flat = norm <= 1e-12 * np.ptp(U, axis=1) / domain.diameter  # includes U constant
+        # flat: below any meaningful slope, above the round-off of a constant's gradient
+        flat = norm <= 1e-10 * np.abs(U).max(axis=1) / domain.diameter
         move = ~flat & state.alive
         new = x.copy()
         if move.any():
