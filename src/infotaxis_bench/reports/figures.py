@@ -25,6 +25,7 @@ from .tables import (
     centralised_arm,
     gossip_arms,
     mean_interval,
+    team_interval,
     w2_summary,
 )
 
@@ -435,7 +436,7 @@ def gossip_errors(entry: Entry) -> Figure:
                 alpha=0.8,
                 label="each robot" if r == 0 else None,
             )
-        m, lo, hi, _ = mean_interval(w.reshape(len(its), -1), axis=1)
+        m, lo, hi, _ = team_interval(w)
         ax.plot(its, m, color="tab:blue", lw=2.2, label=f"{labels[a]} (mean over robots)")
         ax.fill_between(its, lo, hi, color="tab:blue", alpha=0.15, lw=0)
         c = centralised_arm(ds, a)
@@ -467,7 +468,8 @@ def knowledge_vs_lag(entry: Entry) -> Figure:
             per_robot = np.nanmean(k, axis=1)
         for r in range(k.shape[2]):
             ax.plot(-lags, per_robot[:, r], color=col, lw=0.7, alpha=0.35)
-        m, lo, hi, _ = mean_interval(k.reshape(len(lags), -1), axis=1)
+        m, lo, hi, _ = team_interval(k)
+        lo, hi = np.clip(lo, 0.0, 1.0), np.clip(hi, 0.0, 1.0)
         ax.plot(-lags, m, color=col, lw=2.2, marker="o", label=f"{labels[a]} (mean; thin: robots)")
         ax.fill_between(-lags, lo, hi, color=col, alpha=0.15, lw=0)
     ax.set_ylim(0, 1.05)

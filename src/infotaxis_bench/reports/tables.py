@@ -424,6 +424,14 @@ def centralised_arm(ds: xr.Dataset, gossip_arm: int) -> int | None:
     return cands[0]
 
 
+def team_interval(values: np.ndarray):
+    """Mean and 95 % t interval over trials of the team mean: `values (x, trial, robot)` are
+    averaged over robots within each trial first (robots of one trial are not independent)."""
+    with np.errstate(all="ignore"):
+        per_trial = np.nanmean(values, axis=2)
+    return mean_interval(per_trial, axis=1)
+
+
 def gossip_table(e: Entry) -> Table | None:
     ds = e.ds
     arms = gossip_arms(ds)
@@ -435,14 +443,14 @@ def gossip_table(e: Entry) -> Table | None:
     for a in arms:
         w = ds["w2_robot"].isel(arm=a).transpose("iteration", "trial", "robot").values
         robot_mean = np.nanmean(w, axis=1)  # (iteration, robot), over trials
-        m, lo, hi, _ = mean_interval(w.reshape(w.shape[0], -1), axis=1)
+        m, lo, hi, _ = team_interval(w)
         series.append((m, lo, hi, np.nanmin(robot_mean, 1), np.nanmax(robot_mean, 1)))
         cols += [f"{labels[a]}: per-robot W2 [95 % CI]", f"{labels[a]}: robot range"]
         c = centralised_arm(ds, a)
         if c is not None:
             cm, clo, chi, _ = w2_summary(ds, c)
             series.append((cm, clo, chi))
-            cols.append(f"{labels[c]} (centralised)")
+            cols.append(labels[c] if "central" in labels[c] else f"{labels[c]} (centralised)")
     rows = []
     for j, it in enumerate(ds["iteration"].values):
         row = [str(int(it))]
@@ -456,8 +464,9 @@ def gossip_table(e: Entry) -> Table | None:
         columns=cols,
         rows=rows,
         note=(
-            "Per-robot W2: each robot's own posterior-mean source against the truth, mean over "
-            "trials and robots; robot range: lowest and highest per-robot mean over trials."
+            "Per-robot W2: each robot's own posterior-mean source against the truth, averaged "
+            "over the team, then mean over trials with a 95 % t interval over trials; robot "
+            "range: lowest and highest per-robot mean over trials."
         ),
         key="gossip",
     )
@@ -474,7 +483,8 @@ def knowledge_table(e: Entry) -> Table | None:
     stats_ = []
     for a in arms:
         k = ds["knowledge"].isel(arm=a).transpose("lag", "trial", "robot").values
-        stats_.append(mean_interval(k.reshape(len(lags), -1), axis=1))
+        m, lo, hi, n = team_interval(k)
+        stats_.append((m, np.clip(lo, 0.0, 1.0), np.clip(hi, 0.0, 1.0), n))
     rows = [
         [str(lag)] + [fmt_interval(s[0][j], s[1][j], s[2][j]) for s in stats_]
         for j, lag in enumerate(lags)
@@ -485,7 +495,8 @@ def knowledge_table(e: Entry) -> Table | None:
         rows=rows,
         note=(
             "Fraction of the measurements taken `lag` iterations before the final one that had "
-            "reached a robot by the final iteration, mean over trials and robots."
+            "reached a robot by the final iteration: team average per trial, then mean over "
+            "trials with a 95 % t interval (clipped to [0, 1])."
         ),
         key="knowledge",
     )
