@@ -13,15 +13,17 @@ Shapes: `points (n, 2)`, `triangles (c, 3)` (counter-clockwise), quadrature poin
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property, lru_cache
+from functools import cache, cached_property
 
 import basix
 import numpy as np
 import scipy.sparse as sp
 
 
-@lru_cache(maxsize=None)
-def reference_tabulation(degree: int, quad_degree: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+@cache
+def reference_tabulation(
+    degree: int, quad_degree: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Lagrange basis of `degree` on the reference triangle at a basix quadrature rule.
 
     Returns `(weights (q,), phi (q, a), dphi (2, q, a))` with `a` the local basis functions in
