@@ -8,6 +8,13 @@ import tempfile
 import numpy as np
 import pytest
 
+try:  # one intra-op thread: predictable on shared 2-core machines (no OpenMP spin-waits)
+    import torch
+
+    torch.set_num_threads(1)
+except ImportError:  # pragma: no cover
+    pass
+
 os.environ.setdefault("INFOTAXIS_BENCH_CACHE", tempfile.mkdtemp(prefix="itb-cache-"))
 
 TINY_H = {"circle": 0.2, "hallway": 0.35}

@@ -70,7 +70,8 @@ def load_checkpoint(path: str | os.PathLike, scenario) -> tuple[LearnedSurrogate
             "train a model for this mesh or use the matching mesh size"
         )
     model = build_model(blob["model"], scenario, blob["config"])
-    model.load_state_dict(blob["state"])
+    # the fine-mesh buffers are rebuilt from the scenario's mesh, never read from a file
+    model.load_state_dict({k: v for k, v in blob["state"].items() if not k.startswith("mesh.")})
     model.eval()
     return model, blob
 

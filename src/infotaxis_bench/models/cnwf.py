@@ -59,7 +59,7 @@ class CoarseOperator:
         adv = (torch.einsum("bpq,bq->bp", self.A_adv, uf) @ d0.T) / (P + 1)
         diff = -self.a_diff * (uf @ d0.T)
         z = self.alpha * (uf @ avg.T) + self.beta * (uf @ d0.T) + self.c
-        return -adv - diff + self.gamma[:, None] * torch.tanh(z)
+        return -adv + diff + self.gamma[:, None] * torch.tanh(z)
 
 
 class CNWF(LearnedSurrogate):

@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import inspect
 from dataclasses import dataclass
+from dataclasses import field as _field
 from functools import cached_property
 
 import numpy as np
@@ -88,17 +89,19 @@ class ExactPosterior:
     """Mixture-of-Gaussians posterior over the mode coefficients `a`.
 
     `weights (H,)`; `means (H, r)`; `chol (H, r, r)` lower Cholesky factors of the posterior
-    *precisions* `P_h = I + B_h^T B_h / sigma^2` (so `cov_h = P_h^{-1}`); `log_evidence (H,)`
-    the log marginal likelihood of each hypothesis.
+    *precisions* `P_h = I + B_h B_h^T / sigma^2` (so `cov_h = P_h^{-1}`); `log_evidence (H,)`
+    the log marginal likelihood of each hypothesis; `B (H, r, k)` the mode fields at the
+    observation points.
     """
 
-    model: ExactPhysicsModel
+    model: ExactPhysicsModel = _field(repr=False)
     weights: np.ndarray
-    means: np.ndarray
-    chol: np.ndarray
+    means: np.ndarray = _field(repr=False)
+    chol: np.ndarray = _field(repr=False)
     log_evidence: np.ndarray
     sigma: float
     n_obs: int
+    B: np.ndarray = _field(repr=False)
 
     @property
     def covariances(self) -> np.ndarray:
@@ -131,11 +134,21 @@ class ExactPosterior:
         keep = self.kept(min_weight)
         G = self.model.field_modes[keep]  # (H', n, r)
         mean = self.model.field_mean[keep] + np.einsum("hnr,hr->hn", G, self.means[keep])
-        var = np.empty_like(mean)
-        for j, h in enumerate(keep):
-            # g^T P^{-1} g = |L^{-1} g|^2
-            Z = sla.solve_triangular(self.chol[h], G[j].T, lower=True, check_finite=False)
-            var[j] = np.einsum("rn,rn->n", Z, Z)
+        k, r = self.n_obs, self.means.shape[1]
+        if k < r:
+            # Woodbury: g^T P^{-1} g = |g|^2 - |Lk^{-1} B^T g|^2, Lk = chol(sigma^2 I + B^T B):
+            # cost k r n per hypothesis instead of r^2 n (few readings: the usual case)
+            B = self.B[keep]  # (H', r, k)
+            S = self.sigma**2 * np.eye(k) + np.einsum("hrk,hrl->hkl", B, B)
+            BG = np.einsum("hrk,hnr->hkn", B, G)
+            Z = np.linalg.solve(np.linalg.cholesky(S), BG) if k else BG
+            var = self.model.field_prior_var[keep] - np.einsum("hkn,hkn->hn", Z, Z)
+        else:
+            var = np.empty_like(mean)
+            for j, h in enumerate(keep):
+                # g^T P^{-1} g = |L^{-1} g|^2
+                Z = sla.solve_triangular(self.chol[h], G[j].T, lower=True, check_finite=False)
+                var[j] = np.einsum("rn,rn->n", Z, Z)
         w = self.weights[keep] / self.weights[keep].sum()
         return NodalPredictive(w, mean, np.clip(var, 0.0, None), self.sigma, keep)
 
@@ -282,6 +295,11 @@ class ExactPhysicsModel:
         """`G (H, n, r)`: the field of each mode under each hypothesis (u = u0_h + G_h a)."""
         return self._forward[1]
 
+    @cached_property
+    def field_prior_var(self) -> np.ndarray:
+        """`(H, n)` prior variance of the field at each node under each hypothesis."""
+        return np.einsum("hnr,hnr->hn", self.field_modes, self.field_modes)
+
     def source(self, a: np.ndarray) -> np.ndarray:
         """Nodal sources `(..., n)` of coefficients `a (..., r)`."""
         return self.mu0 + np.asarray(a) @ self.modes.T
@@ -311,7 +329,7 @@ class ExactPhysicsModel:
         quad = np.einsum("hk,hk->h", res, res) / s2 - np.einsum("hr,hr->h", Bt_r, means)
         log_ev = -0.5 * (k * np.log(2 * np.pi * s2) + logdet + quad)
         w = np.exp(log_ev - logsumexp(log_ev))
-        return ExactPosterior(self, w / w.sum(), means, L, log_ev, float(obs.sigma), k)
+        return ExactPosterior(self, w / w.sum(), means, L, log_ev, float(obs.sigma), k, B)
 
 
 @SURROGATES.register("exact")

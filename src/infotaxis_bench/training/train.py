@@ -162,7 +162,7 @@ class Trainer:
             raise UserInputError(f"{path} holds a {blob.get('model')} run; use another --out")
         if blob["mesh_hash"] != self.scenario.domain.hash:
             raise UserInputError(f"{path} was trained on another mesh ({blob['mesh_hash']})")
-        self.model.load_state_dict(blob["state"])
+        self.model.load_state_dict({k: v for k, v in blob["state"].items() if not k.startswith("mesh.")})
         self.opt.load_state_dict(blob["optimizer"])
         self.step = int(blob["step"])
         self.elapsed = float(blob["elapsed"])
@@ -293,7 +293,8 @@ def export_default(checkpoint: str | os.PathLike, dest: str | os.PathLike) -> di
     """Strip a training checkpoint to the shipped form (weights + config + metrics)."""
     blob = read_checkpoint(checkpoint)
     keep = {k: blob[k] for k in ("model", "config", "scenario", "mesh_hash", "state")}
-    keep["state"] = {k: v.to(torch.float32) if v.is_floating_point() else v for k, v in blob["state"].items()}
+    keep["state"] = {k: v.to(torch.float32) if v.is_floating_point() else v
+                     for k, v in blob["state"].items() if not k.startswith("mesh.")}
     keep["training"] = {"step": blob.get("step"), "elapsed_s": blob.get("elapsed"),
                         "train_config": json.dumps(blob.get("train_config", {})),
                         "history": blob.get("history", "[]")}

@@ -1,0 +1,200 @@
+"""Surrogate evaluation on held-out instances (paper Table I, design note "Evaluation protocol").
+
+For each test instance (drawn with a test seed never used in training: training data seed 0,
+validation seed 1, test seed 2026 by default) and each sensor count m, one sensor set is drawn
+(uniform positions in Omega, noise sigma) and shared by every model. Per model and set:
+
+* `w2_sq`, `w2`: exact W2^2 / W2 between the source estimate and the true source (POT `emd2`,
+  squared Euclidean cost, node weights = lumped mass x density). Learned models use their
+  deterministic estimate (dropout off); the exact reference its posterior mean clipped at 0.
+* `field_error`: ||G(f_hat) - u||_M / ||u||_M, the field through the model's own source
+  estimate (the transformer: its field head; exact: the MAP-flow solve of its estimate).
+* `forward_error`: ||G(f_true) - u||_M / ||u||_M, the forward model given the TRUE source
+  (CNWF: its learned operator conditioned on the observations; exact: the exact solve under
+  the MAP flow hypothesis; NaN for the transformer, which has no forward model).
+* `converged`: the CNWF Newton solves converged.
+
+Errors are relative M-norm errors (not squared). Results: an xarray Dataset with dims
+`model`, `test`, `m` and attrs `study_type = "surrogate_evaluation"`.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import torch
+import xarray as xr
+
+from . import __version__
+from .data import generate
+from .errors import UserInputError
+from .metrics import cost_matrix, w2_squared
+from .scenarios import get_scenario
+from .sensing import Observations
+from .training.sampler import ObservationSampler
+
+DEFAULT_M = (5, 10, 20, 50, 100)
+TEST_SEED = 2026
+W2_SUPPORT_TOL = 1e-9  # drops nodes with < 1e-9 of the largest node mass (error < 1e-8 in W2^2)
+
+
+def _rel(M, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    e = a - b
+    return np.sqrt(np.einsum("bn,bn->b", e, (M @ e.T).T) / np.einsum("bn,bn->b", b, (M @ b.T).T))
+
+
+@torch.no_grad()
+def _learned(model, obs_list, f_true):
+    model.eval()
+    x, d, m = model.tensors(obs_list)
+    ctx = model.context(x, d, m)
+    f = model.source(ctx)
+    ft = torch.as_tensor(f_true, dtype=f.dtype)
+    if model.has_forward_model:
+        op = model.operator(ctx)
+        u, conv = model.field_with_operator(op, f)
+        ut, conv_t = model.field_with_operator(op, ft)
+        fwd, conv = ut.double().numpy(), (conv & conv_t).numpy()
+    else:
+        u, conv = model.field_from_context(ctx, f)
+        fwd, conv = None, conv.numpy()
+    return f.double().numpy(), u.double().numpy(), fwd, conv
+
+
+def _exact(model, scenario, obs_list, f_true):
+    fs, us, fw = [], [], []
+    for obs, ft in zip(obs_list, f_true):
+        post = model.posterior(obs)
+        flow = model.hypotheses[post.map_hypothesis()]
+        f = post.source_estimate()
+        fs.append(f)
+        us.append(scenario.solve(f, flow))
+        fw.append(scenario.solve(ft, flow))
+    return np.array(fs), np.array(us), np.array(fw), np.ones(len(fs), dtype=bool)
+
+
+def evaluate(
+    scenario: str = "circle",
+    models: tuple[str, ...] = ("cnwf", "transformer"),
+    n_test: int = 100,
+    m_values: tuple[int, ...] = DEFAULT_M,
+    test_seed: int = TEST_SEED,
+    checkpoints: dict[str, str] | None = None,
+    h: float | None = None,
+    progress: bool = True,
+) -> xr.Dataset:
+    from tqdm.auto import tqdm
+
+    from .models import load_surrogate
+
+    if n_test <= 0:
+        raise UserInputError(f"n_test must be positive, got {n_test}")
+    if not m_values or min(m_values) < 1:
+        raise UserInputError(f"sensor counts must be positive integers, got {m_values}")
+    if not models:
+        raise UserInputError("name at least one model to evaluate")
+    kw = {} if h is None else {"h": h}
+    sc = get_scenario(scenario, **kw)
+    dom = sc.domain
+    checkpoints = checkpoints or {}
+    loaded = {}
+    for name in models:
+        opts = {"checkpoint": checkpoints[name]} if name in checkpoints else {}
+        loaded[name] = load_surrogate(name, sc, **opts)
+    test = generate(scenario, n_test, test_seed, 1, progress, **kw)
+    F, U = test["f"].values, test["u"].values
+    sampler = ObservationSampler(dom, sigma=sc.sigma)
+    obs = {}
+    for m in m_values:
+        obs[m] = []
+        for i in range(n_test):
+            rng = np.random.default_rng([test_seed, i, m])
+            x, cells, bary = sampler.points(rng, m)
+            vals = np.einsum("kv,kv->k", bary, U[i][dom.triangles[cells]])
+            obs[m].append(Observations(x, vals + sc.sigma * rng.standard_normal(m), sc.sigma))
+    shape = (len(models), n_test, len(m_values))
+    out = {k: np.full(shape, np.nan) for k in ("w2_sq", "field_error", "forward_error")}
+    conv = np.ones(shape, dtype=bool)
+    C = cost_matrix(dom.points)
+    M = dom.space.M
+    bar = tqdm(total=len(models) * len(m_values) * n_test, desc=f"evaluate {scenario}", disable=not progress)
+    for a, name in enumerate(models):
+        model = loaded[name]
+        for j, m in enumerate(m_values):
+            for s in range(0, n_test, 25):
+                sl = slice(s, min(n_test, s + 25))
+                if name == "exact" or not hasattr(model, "context"):
+                    f, u, fwd, cv = _exact(model, sc, obs[m][sl], F[sl])
+                else:
+                    f, u, fwd, cv = _learned(model, obs[m][sl], F[sl])
+                out["field_error"][a, sl, j] = _rel(M, u, U[sl])
+                if fwd is not None:
+                    out["forward_error"][a, sl, j] = _rel(M, fwd, U[sl])
+                conv[a, sl, j] = cv
+                for k, i in enumerate(range(sl.start, sl.stop)):
+                    out["w2_sq"][a, i, j] = w2_squared(f[k], F[i], dom.points, dom.weights, C, W2_SUPPORT_TOL)
+                    bar.update(1)
+    bar.close()
+    dims = ("model", "test", "m")
+    ds = xr.Dataset(
+        {
+            "w2_sq": (dims, out["w2_sq"]),
+            "w2": (dims, np.sqrt(np.clip(out["w2_sq"], 0, None))),
+            "field_error": (dims, out["field_error"]),
+            "forward_error": (dims, out["forward_error"]),
+            "converged": (dims, conv),
+            "n_sources": (("test",), test["n_sources"].values),
+        },
+        coords={"model": list(models), "test": np.arange(n_test), "m": list(m_values)},
+        attrs={
+            "study_type": "surrogate_evaluation",
+            "scenario": scenario,
+            "test_seed": int(test_seed),
+            "sigma": sc.sigma,
+            "mesh_hash": dom.hash,
+            "package_version": __version__,
+            "error_metric": "w2_sq: exact W2^2 (POT emd2, squared Euclidean cost); w2 = sqrt(w2_sq)",
+            "field_error": "relative M-norm error of G(f_hat) (not squared)",
+            "forward_error": "relative M-norm error of G(f_true) (not squared); NaN without a forward model",
+            "checkpoints": json.dumps({k: str(v) for k, v in checkpoints.items()}),
+            "config": json.dumps({"models": list(models), "n_test": n_test, "m": list(m_values), "h": h}),
+        },
+    )
+    return ds
+
+
+def summary_table(ds: xr.Dataset) -> str:
+    """Markdown table: mean and 95 % t-interval of W2^2, W2 and both field errors."""
+    n = ds.sizes["test"]
+    tq = 1.96 if n > 30 else {1: 12.7, 2: 4.3, 3: 3.18, 4: 2.78, 5: 2.57}.get(n - 1, 2.3)
+
+    def fmt(v: np.ndarray) -> str:
+        v = v[np.isfinite(v)]
+        if not len(v):
+            return "–"
+        half = tq * v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else float("nan")
+        return f"{v.mean():.3g} ± {half:.2g}"
+
+    lines = [
+        f"Scenario `{ds.attrs['scenario']}`, {n} test instances (seed {ds.attrs['test_seed']}); "
+        "mean ± 95 % interval. W2² and W2 exact (POT emd2); field errors relative M-norm.",
+        "",
+        "| m | model | W2² | W2 | field error G(f̂) | forward error G(f_true) | Newton converged |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for m in ds["m"].values:
+        for model in ds["model"].values:
+            sel = ds.sel(m=m, model=model)
+            lines.append(
+                f"| {m} | {model} | {fmt(sel.w2_sq.values)} | {fmt(sel.w2.values)} | "
+                f"{fmt(sel.field_error.values)} | {fmt(sel.forward_error.values)} | "
+                f"{float(sel.converged.mean()):.0%} |"
+            )
+    models = list(ds["model"].values)
+    if "cnwf" in models and "transformer" in models:
+        lines += ["", "| m | W2² ratio CNWF / transformer (means) |", "|---|---|"]
+        for m in ds["m"].values:
+            r = float(ds.w2_sq.sel(m=m, model="cnwf").mean() / ds.w2_sq.sel(m=m, model="transformer").mean())
+            lines.append(f"| {m} | {r:.3f} |")
+    return "\n".join(lines)

@@ -1,0 +1,156 @@
+"""Training, checkpoints, posteriors and evaluation of the learned surrogates (tiny meshes)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from infotaxis_bench.errors import UserInputError
+from infotaxis_bench.models.checkpoint import build_model, load_checkpoint, save_checkpoint
+from infotaxis_bench.models.learned import SurrogateConfig
+from infotaxis_bench.sensing import Observations
+
+TINY = {"d_model": 16, "heads": 2, "enc_depth": 1, "extra": {"n_coarse": 6}}
+
+
+def _train(tmp, model="cnwf", steps=200, **kw):
+    from infotaxis_bench.training import TrainConfig, Trainer
+
+    cfg = TrainConfig(model=model, out=str(tmp), h=0.2, n_train=48, n_val=16, batch=8, lr=3e-3,
+                      max_steps=steps, max_minutes=5, eval_every=50, checkpoint_every=50, workers=1,
+                      model_config=dict(TINY) if model == "cnwf" else {k: v for k, v in TINY.items() if k != "extra"},
+                      **kw)
+    tr = Trainer(cfg, progress=False)
+    return tr, tr.run()
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    torch.manual_seed(0)
+    out = tmp_path_factory.mktemp("cnwf-run")
+    tr, res = _train(out)
+    return tr, res, out
+
+
+def test_training_lowers_both_loss_terms(trained):
+    tr, res, _ = trained
+    first, last = tr.history[0], tr.history[-1]
+    assert res["steps"] == 200
+    assert last["train_field"] < first["train_field"]
+    assert last["train_forward"] < first["train_forward"]
+    assert last["train_ot"] < first["train_ot"]
+
+
+def test_training_writes_checkpoints_curves_and_resumes(trained, tmp_path):
+    from infotaxis_bench.training import TrainConfig, Trainer
+
+    _, _, out = trained
+    assert (out / "best.pt").exists() and (out / "last.pt").exists()
+    lines = (out / "curves.csv").read_text().splitlines()
+    assert lines[0].startswith("step,") and len(lines) == 1 + 4
+    # resume: a new trainer on the same folder continues at the saved step
+    cfg = TrainConfig(model="cnwf", out=str(out), h=0.2, n_train=48, n_val=16, batch=8, max_steps=210,
+                      eval_every=50, workers=1, model_config=dict(TINY))
+    tr2 = Trainer(cfg, progress=False)
+    assert tr2.step == 200
+    assert tr2.run()["steps"] == 210
+
+
+def test_checkpoint_round_trip_and_mesh_refusal(trained, tmp_path):
+    from infotaxis_bench.scenarios import get_scenario
+
+    tr, _, _ = trained
+    path = tmp_path / "m.pt"
+    save_checkpoint(path, tr.model, tr.scenario)
+    model, blob = load_checkpoint(path, tr.scenario)
+    assert blob["mesh_hash"] == tr.scenario.domain.hash
+    rng = np.random.default_rng(0)
+    x = tr.scenario.domain.project_inside(rng.uniform(-0.7, 0.7, (8, 2)))
+    obs = Observations(x, rng.uniform(0, 1, 8))
+    tr.model.eval()
+    a, b = tr.model.predict(obs), model.predict(obs)
+    np.testing.assert_allclose(a["source"], b["source"], rtol=1e-6)
+    np.testing.assert_allclose(a["field"], b["field"], rtol=1e-5, atol=1e-7)
+    other = get_scenario("circle", h=0.25)
+    with pytest.raises(UserInputError, match="trained on mesh"):
+        load_checkpoint(path, other)
+    with pytest.raises(UserInputError, match="does not exist"):
+        load_checkpoint(tmp_path / "missing.pt", tr.scenario)
+    (tmp_path / "junk.pt").write_text("not a checkpoint")
+    with pytest.raises(UserInputError, match="not a readable"):
+        load_checkpoint(tmp_path / "junk.pt", tr.scenario)
+
+
+@pytest.mark.parametrize("name", ["mc_dropout", "variational"])
+def test_posteriors_shapes_and_spread(trained, name):
+    from infotaxis_bench.posteriors import get_posterior
+
+    tr, _, _ = trained
+    model = tr.model
+    model._domain = tr.scenario.domain
+    rng = np.random.default_rng(1)
+    inst = tr.scenario.sample(rng)
+    x = tr.scenario.domain.project_inside(rng.uniform(-0.7, 0.7, (10, 2)))
+    obs = Observations(x, inst.sense(x, rng))
+    post = get_posterior(name, **({"steps": 5} if name == "variational" else {}))
+    ps = post.sample(model, obs, 4, 3, np.random.default_rng(2))
+    n = tr.scenario.domain.n
+    assert ps.source.shape == (4, n) and ps.field.shape == (4, 3, n)
+    assert np.all(np.isfinite(ps.source)) and np.all(np.isfinite(ps.field))
+    assert ps.source.std(0).max() > 0  # source draws differ
+    assert ps.field.std(1).max() > 0  # field draws differ for a fixed source draw
+    assert ps.info["converged"].shape == (4, 3)
+    again = post.sample(model, obs, 4, 3, np.random.default_rng(2))
+    np.testing.assert_allclose(ps.source, again.source)  # deterministic for a seed
+
+
+def test_pyro_model_has_named_sites(trained):
+    import pyro
+
+    from infotaxis_bench.models.pyro_model import FIELD_SITE, OBS_SITE, SOURCE_SITE, SurrogateModel
+
+    tr, _, _ = trained
+    obs = Observations(np.array([[0.1, 0.2], [-0.3, 0.1]]), np.array([0.2, 0.4]))
+    trace = pyro.poutine.trace(SurrogateModel(tr.model, tr.scenario.domain)).get_trace(obs)
+    assert {SOURCE_SITE, FIELD_SITE, OBS_SITE} <= set(trace.nodes)
+    assert trace.nodes[OBS_SITE]["is_observed"]
+
+
+def test_transformer_has_no_forward_model(tmp_path, tiny_circle):
+    model = build_model("transformer", tiny_circle, SurrogateConfig(d_model=16, heads=2, enc_depth=1))
+    assert not model.has_forward_model
+    with pytest.raises(UserInputError, match="unknown model"):
+        build_model("gp", tiny_circle)
+
+
+def test_sinkhorn_loss_tracks_exact_w2(tiny_circle):
+    from infotaxis_bench.metrics import w2_squared
+    from infotaxis_bench.models.ot import SinkhornLoss
+
+    dom = tiny_circle.domain
+    rng = np.random.default_rng(5)
+    insts = [tiny_circle.sample(rng) for _ in range(6)]
+    loss = SinkhornLoss(dom.points, dom.weights, eps=0.005, iters=300, n_support=None)
+    a = torch.tensor(np.stack([i.f * dom.weights for i in insts[:3]]))
+    b = torch.tensor(np.stack([i.f * dom.weights for i in insts[3:]]))
+    val = loss(a.requires_grad_(), b).detach().numpy()
+    exact = [w2_squared(insts[k].f, insts[3 + k].f, dom.points, dom.weights) for k in range(3)]
+    np.testing.assert_allclose(val, exact, rtol=0.15, atol=0.01)
+    same = loss(b.clone().requires_grad_(), b).detach().numpy()
+    assert np.all(np.abs(same) < 1e-6)  # debiased: S(b, b) = 0
+
+
+def test_evaluate_reports_both_field_errors(trained, tmp_path):
+    from infotaxis_bench.evaluation import evaluate, summary_table
+
+    tr, _, out = trained
+    ds = evaluate("circle", ("cnwf", "exact"), n_test=3, m_values=(5, 10), checkpoints={"cnwf": out / "best.pt"},
+                  h=0.2, progress=False)
+    assert ds.attrs["study_type"] == "surrogate_evaluation"
+    assert ds.w2_sq.shape == (2, 3, 2) and np.all(ds.w2_sq.values >= 0)
+    assert np.all(np.isfinite(ds.forward_error.values)) and np.all(np.isfinite(ds.field_error.values))
+    text = summary_table(ds)
+    assert "forward error" in text and "| 5 | cnwf |" in text
+    with pytest.raises(UserInputError):
+        evaluate("circle", ("cnwf",), n_test=0, h=0.2, progress=False)
