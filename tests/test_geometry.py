@@ -174,3 +174,18 @@ def test_corrupt_mesh_cache_is_rebuilt(tmp_path, monkeypatch, damage):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         load_mesh("circle", 0.3)
+
+
+def test_export_for_paraview_round_trips(tmp_path):
+    import meshio
+
+    from infotaxis_bench.geometry import Domain
+
+    dom = Domain.build("circle", 0.2)
+    u = dom.points[:, 0] ** 2
+    path = tmp_path / "circle.vtu"
+    dom.export(str(path), {"u": u})
+    back = meshio.read(path)
+    np.testing.assert_allclose(back.points[:, :2], dom.points)
+    np.testing.assert_array_equal(back.cells_dict["triangle"], dom.triangles)
+    np.testing.assert_allclose(back.point_data["u"], u)

@@ -143,7 +143,9 @@ def write_dataset(ds: xr.Dataset, path: str | os.PathLike, overwrite: bool = Fal
         raise UserInputError(f"dataset path must end in .nc, got {str(path)!r}")
     if path.exists() and not overwrite:
         raise UserInputError(f"{path} exists; pass --overwrite to replace it")
-    atomic_write(path, lambda tmp: ds.to_netcdf(tmp, engine="netcdf4"))
+    # zlib level 1: sample-sized fields compress ~2-3x at little cost (velocity is mostly smooth)
+    enc = {v: {"zlib": True, "complevel": 1} for v in ("f", "u", "velocity") if v in ds}
+    atomic_write(path, lambda tmp: ds.to_netcdf(tmp, engine="netcdf4", encoding=enc))
     return path
 
 

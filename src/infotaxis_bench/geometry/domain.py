@@ -6,6 +6,7 @@ Shapes: `points (n, 2)`, `triangles (c, 3)`, query points `x (k, 2)`, nodal fiel
 from __future__ import annotations
 
 from functools import cached_property
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -15,6 +16,7 @@ from ..physics.fem import P1Space
 from .mesh import MeshData, load_mesh
 
 _BARY_TOL = 1e-10
+_MESHIO_FORMATS = {".vtu": "vtu", ".vtk": "vtk", ".xdmf": "xdmf", ".msh": "gmsh"}
 _LOCATE_CHUNK = 2048  # query points per vectorised batch in `locate`
 
 
@@ -186,6 +188,22 @@ class Domain:
         flat = v.reshape(-1, self.n).T
         g = np.stack([(gx @ flat).T, (gy @ flat).T], axis=-1)
         return g.reshape(*v.shape, 2)
+
+    # ---- export -------------------------------------------------------------------------------
+    def to_meshio(self, point_data: dict[str, np.ndarray] | None = None):
+        """A `meshio.Mesh` of the triangulation (z = 0), with optional nodal fields."""
+        import meshio
+
+        pts = np.column_stack([self.points, np.zeros(self.n)])
+        return meshio.Mesh(pts, [("triangle", self.triangles)], point_data=dict(point_data or {}))
+
+    def export(self, path: str, point_data: dict[str, np.ndarray] | None = None) -> None:
+        """Write the mesh (and nodal fields) for ParaView; the format follows the suffix (.vtu, .xdmf, ...)."""
+        from ..paths import atomic_write
+
+        suffix = Path(path).suffix
+        mesh = self.to_meshio(point_data)
+        atomic_write(path, lambda tmp: mesh.write(tmp, file_format=_MESHIO_FORMATS.get(suffix)))
 
     # ---- boundary -----------------------------------------------------------------------------
     def _closest_on_boundary(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
