@@ -205,3 +205,17 @@ def test_bald_errors():
         get_acquisition("bald", estimator="slow")
     with pytest.raises(UserInputError, match="grid_step"):
         get_acquisition("bald", grid_step=-1.0)
+
+
+@pytest.mark.parametrize("sigma", [0.02, 1e-7])
+def test_entropy_of_well_separated_components(sigma):
+    """C equal-weight components far apart: H = log C + 0.5 log(2 pi e sigma^2), also when the
+    spread is 1e7 sigma for the sample estimator (its grid then keeps only the occupied
+    points, so memory and time stay small)."""
+    centres = np.array([[0.0, 1.0, 2.0, 3.5]])
+    H = two_level_entropies(centres[None].transpose(0, 2, 1).reshape(1, 4, 1), sigma)[0]
+    expected = np.log(4) + 0.5 * np.log(2 * np.pi * np.e * sigma**2)
+    assert H[0] == pytest.approx(expected, abs=1e-4)
+    if sigma > 1e-3:  # the closed-form path grids densely at sigma spacing: keep it small
+        Hx = mixture_entropy(np.full(4, 0.25), centres.T, np.full((4, 1), sigma**2))
+        assert Hx[0] == pytest.approx(expected, abs=1e-4)

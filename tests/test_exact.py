@@ -55,14 +55,15 @@ def test_field_is_the_exact_forward_solve(model, tiny_circle, rng):
         np.testing.assert_allclose(u[i], ref, atol=1e-10 * np.abs(ref).max())
 
 
-def test_posterior_matches_textbook_gaussian_conditioning(tiny_circle, rng):
+@pytest.mark.parametrize("k", [7, 25])  # fewer / more readings than modes (two code paths)
+def test_posterior_matches_textbook_gaussian_conditioning(tiny_circle, rng, k):
     """Node-space formulas: m = mu0 + C Hg^T S^-1 (d - Hg mu0), S = Hg C Hg^T + s^2 I,
     Cf = C - C Hg^T S^-1 Hg C, log evidence = log N(d; Hg mu0, S), Hg = H A^-1 M."""
     dom = tiny_circle.domain
     m = ExactPhysicsModel(tiny_circle, n_modes=20, n_angles=3)
     inner = np.flatnonzero(~dom.boundary)
-    x = dom.points[rng.choice(inner, 7, replace=False)] + 0.01
-    d = 0.2 + 0.3 * rng.standard_normal(7)
+    x = dom.points[rng.choice(inner, k, replace=False)] + 0.01
+    d = 0.2 + 0.3 * rng.standard_normal(k)
     s = 0.05
     post = m.posterior(Observations(x, d, s))
     Hm = dom.interpolation_matrix(x).toarray()
@@ -71,7 +72,7 @@ def test_posterior_matches_textbook_gaussian_conditioning(tiny_circle, rng):
     for h, flow in enumerate(m.hypotheses):
         Gf = tiny_circle.solve(np.eye(dom.n), flow).T  # u = Gf f
         Hg = Hm @ Gf
-        S = Hg @ C @ Hg.T + s**2 * np.eye(7)
+        S = Hg @ C @ Hg.T + s**2 * np.eye(k)
         mf = m.mu0 + C @ Hg.T @ np.linalg.solve(S, d - Hg @ m.mu0)
         Cf = C - C @ Hg.T @ np.linalg.solve(S, Hg @ C)
         mine = m.mu0 + m.modes @ post.means[h]

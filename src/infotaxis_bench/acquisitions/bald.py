@@ -120,10 +120,15 @@ def equal_width_entropy(
         vals[..., 1:] = np.exp(-grid_step * z0)[..., None]
         np.cumprod(vals, axis=-1, out=vals)
         vals *= ck
-        idx = (offsets[:-1, None] + j0)[..., None] + k  # (c, C, W)
-        p = np.bincount(idx.ravel(), weights=vals.ravel(), minlength=offsets[-1])
-        p *= norm
-        out[r0 : r0 + step] = -dx * np.add.reduceat(xlogy(p, p), offsets[:-1])
+        idx = ((offsets[:-1, None] + j0)[..., None] + k).ravel()  # (c * C * W,)
+        if offsets[-1] <= 8 * idx.size:  # dense ragged grid (the usual case)
+            p = np.bincount(idx, weights=vals.ravel(), minlength=offsets[-1]) * norm
+            out[r0 : r0 + step] = -dx * np.add.reduceat(xlogy(p, p), offsets[:-1])
+        else:  # spread >> sigma: only the occupied grid points, so memory stays O(c C W)
+            occupied, inv = np.unique(idx, return_inverse=True)
+            p = np.bincount(inv, weights=vals.ravel()) * norm
+            row = np.searchsorted(offsets, occupied, side="right") - 1
+            out[r0 : r0 + step] = -dx * np.bincount(row, weights=xlogy(p, p), minlength=len(c))
     return out
 
 
@@ -153,15 +158,17 @@ def mixture_entropy(
     lo = np.min(mean - tail * sd, axis=0)
     hi = np.max(mean + tail * sd, axis=0)
     G = np.ceil((hi - lo) / (grid_step * sd.min(axis=0))).astype(np.int64) + 1
-    out = np.empty(mean.shape[1])
+    out = np.zeros(mean.shape[1])
     for rows, g in _grid_groups(G, len(w)):
-        t = np.linspace(0.0, 1.0, g)
         dx = (hi[rows] - lo[rows]) / (g - 1)
-        grid = lo[rows, None] + (hi[rows] - lo[rows])[:, None] * t  # (c, g)
         m, s = mean[:, rows].T[..., None], sd[:, rows].T[..., None]  # (c, H, 1)
-        z = (grid[:, None, :] - m) / s
-        p = np.einsum("h,chg->cg", w, np.exp(-0.5 * z * z) / (np.sqrt(2 * np.pi) * s))
-        out[rows] = _entropy(p, dx)
+        slab = max(1, _BUDGET // (len(rows) * len(w)))  # bounded memory for huge grids
+        for g0 in range(0, g, slab):
+            t = np.arange(g0, min(g, g0 + slab)) / (g - 1)
+            grid = lo[rows, None] + (hi[rows] - lo[rows])[:, None] * t  # (c, slab)
+            z = (grid[:, None, :] - m) / s
+            p = np.einsum("h,chg->cg", w, np.exp(-0.5 * z * z) / (np.sqrt(2 * np.pi) * s))
+            out[rows] += _entropy(p, dx)
     return out
 
 

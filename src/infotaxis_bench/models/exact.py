@@ -133,15 +133,17 @@ class ExactPosterior:
         """Per-hypothesis Gaussian predictive of `u` at every node (negligible weights dropped)."""
         keep = self.kept(min_weight)
         G = self.model.field_modes[keep]  # (H', n, r)
-        mean = self.model.field_mean[keep] + np.einsum("hnr,hr->hn", G, self.means[keep])
+        mean = self.model.field_mean[keep] + (G @ self.means[keep][..., None])[..., 0]
         k, r = self.n_obs, self.means.shape[1]
-        if k < r:
+        if k == 0:
+            var = self.model.field_prior_var[keep].copy()
+        elif k < r:
             # Woodbury: g^T P^{-1} g = |g|^2 - |Lk^{-1} B^T g|^2, Lk = chol(sigma^2 I + B^T B):
             # cost k r n per hypothesis instead of r^2 n (few readings: the usual case)
             B = self.B[keep]  # (H', r, k)
-            S = self.sigma**2 * np.eye(k) + np.einsum("hrk,hrl->hkl", B, B)
-            BG = np.einsum("hrk,hnr->hkn", B, G)
-            Z = np.linalg.solve(np.linalg.cholesky(S), BG) if k else BG
+            Bt = np.swapaxes(B, 1, 2)  # (H', k, r)
+            S = self.sigma**2 * np.eye(k) + Bt @ B
+            Z = np.linalg.inv(np.linalg.cholesky(S)) @ (Bt @ np.swapaxes(G, 1, 2))  # (H', k, n)
             var = self.model.field_prior_var[keep] - np.einsum("hkn,hkn->hn", Z, Z)
         else:
             var = np.empty_like(mean)
@@ -307,7 +309,7 @@ class ExactPhysicsModel:
     def field(self, a: np.ndarray, h: np.ndarray | int) -> np.ndarray:
         """Exact fields `(..., n)` of coefficients `a (..., r)` under hypotheses `h (...)`."""
         h = np.asarray(h)
-        return self.field_mean[h] + np.einsum("...nr,...r->...n", self.field_modes[h], a)
+        return self.field_mean[h] + (self.field_modes[h] @ np.asarray(a)[..., None])[..., 0]
 
     # ---- conditioning -------------------------------------------------------------------------
     def posterior(self, obs: Observations) -> ExactPosterior:
