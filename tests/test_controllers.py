@@ -220,3 +220,12 @@ def test_gradient_ascent_does_not_tunnel_through_a_hallway_wall():
     new = ctrl.move(state, dom.points[:, 0], dom, rng).positions
     assert dom.contains(new).all()
     assert 4.4 < new[0, 0] <= 4.5 + 1e-9
+
+
+def test_robots_with_the_same_readings_share_one_history_object(domain):
+    """Two pairs of adjacent robots far apart: within a pair the histories are one object."""
+    x0 = np.array([[-0.5, 0.0], [-0.45, 0.0], [0.5, 0.0], [0.55, 0.0]])
+    final = _run(get_controller("gossip", r_c=0.1), domain, x0, 2, move=False)[-1]
+    h = final.histories
+    assert h[0] is h[1] and h[2] is h[3] and h[0] is not h[2]
+    assert len(h[0]) == len(h[2]) == 4

@@ -10,7 +10,8 @@ and never modify the one passed in. One iteration k of a study:
     state = ctrl.move(state, U, domain, rng)                               # control update
 
 Centralised controllers put every reading into one shared history (all `histories[i]` are the
-same object); the distributed one (`gossip`) keeps one per robot. Readings carry the id
+same object); the distributed one (`gossip`) keeps one per robot (robots holding the same
+readings share one object). Readings carry the id
 `(iteration, robot)`; who knows what is a boolean matrix `known (R, M)` over the log of all
 readings (row i = the set of ids robot i holds), so unions are vectorised and never duplicate.
 """
@@ -208,15 +209,18 @@ class Controller(ABC):
         return np.ones_like(held), ~np.eye(R, dtype=bool)
 
     def _build_histories(self, state: ControllerState) -> list[Observations]:
+        """One `Observations` per distinct row of `known`: robots that hold the same readings
+        share one object (all of them when centralised), so a caller can group by identity
+        and compute each posterior once."""
         known, sigma = state.known, state.sigma
-        if known.all():  # one shared history (the same object for every robot)
+        if known.all():
             obs = Observations(state.log_x, state.log_d, sigma)
             return [obs] * state.n_robots
-        out = []
-        for row in known:
-            idx = np.flatnonzero(row)
-            out.append(Observations(state.log_x[idx], state.log_d[idx], sigma))
-        return out
+        rows, inverse = np.unique(known, axis=0, return_inverse=True)
+        objs = [
+            Observations(state.log_x[row], state.log_d[row], sigma) for row in rows
+        ]
+        return [objs[j] for j in np.asarray(inverse).reshape(-1)]
 
     def histories(self, state: ControllerState) -> list[Observations]:
         """Per-robot histories (what each robot conditions its posterior on)."""
