@@ -56,7 +56,7 @@ def test_config_round_trips_through_json():
     st = tiny(init="explicit", initial_positions=[[0.1, 0.2], [-0.3, 0.0]])
     cfg = json.loads(json.dumps(st.to_config()))
     again = Study.from_config(cfg)
-    assert again.to_json() == st.to_json()
+    assert again == st and again.to_json() == st.to_json()
     assert again.arms == st.arms
     assert again.trial_hash() == st.trial_hash()
     # trials do not depend on n_trials or the name, so stored trials stay valid for both
@@ -256,6 +256,16 @@ def test_resume_after_a_kill_gives_the_uninterrupted_dataset(tmp_path, reference
             without_wall_time(b.load()).isel(trial=[0, 1]).drop_vars("trial"),
             without_wall_time(reference).drop_vars("trial"),
         )
+
+
+def test_a_pool_stores_trials_as_they_finish_and_resumes_serially(tmp_path, reference):
+    out = tmp_path / "res.nc"
+    with pytest.raises(Killed):
+        tiny().run(executor="processes", workers=1, out=out, progress=False, on_trial=kill)
+    parts = out.with_name(out.name + ".parts")
+    assert len(list(parts.glob("trial-*.npz"))) == 1  # stored before the second one finished
+    ds = tiny().run(out=out, progress=False)
+    xr.testing.assert_identical(without_wall_time(ds), without_wall_time(reference))
 
 
 def test_parts_of_another_configuration_are_refused(tmp_path):

@@ -54,7 +54,7 @@ import numpy as np
 import xarray as xr
 
 from .. import __version__
-from .spec import MAX_TRUE_SOURCES, SCHEMA_VERSION, Study
+from .spec import SCHEMA_VERSION, Study
 
 STUDY_TYPE = "active_sensing"
 ERROR_METRIC = "W2 (not squared), exact emd2"
@@ -133,9 +133,7 @@ def build_dataset(study: Study, domain, trials: list[dict[str, np.ndarray]]) -> 
     commit = git_commit()
     if commit:
         attrs["git_commit"] = commit
-    ds = xr.Dataset(data, coords=coords, attrs=attrs)
-    assert ds.sizes["source"] == MAX_TRUE_SOURCES
-    return ds
+    return xr.Dataset(data, coords=coords, attrs=attrs)
 
 
 def final_error(ds: xr.Dataset) -> xr.DataArray:

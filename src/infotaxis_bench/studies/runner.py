@@ -6,9 +6,12 @@ when `out` is given, runs the remaining trials on the chosen executor, shows a p
 
 Workers receive the study as its JSON config and build the scenario, surrogates and other
 components once per process (`_CONTEXTS`, a per-process cache keyed by the config; building
-is deterministic, so caching changes no result). Worker processes are started with "spawn"
-(as dask's are): a script that runs a study on a pool must guard it with
-`if __name__ == "__main__":`.
+is deterministic, so caching changes no result).
+
+Every executor runs a trial with one BLAS and one torch thread (`one_thread`), so serial,
+process-pool and dask results are bit-identical (threaded BLAS rounds differently with a
+different thread count). Worker processes are started with "spawn" (as dask's are): a script
+that runs a study on a pool must guard it with `if __name__ == "__main__":`.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ import logging
 import multiprocessing
 import os
 from collections.abc import Callable
-from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
 import numpy as np
@@ -39,13 +42,70 @@ _CONTEXTS: dict[str, Context] = {}
 
 
 def _single_thread() -> None:
-    """One BLAS/torch thread per worker: trials, not threads, are the parallel unit."""
+    """One torch thread per worker: trials, not threads, are the parallel unit."""
     try:
         import torch
     except ImportError:  # pragma: no cover - torch is a dependency
         return
     if torch.get_num_threads() != 1:
         torch.set_num_threads(1)
+
+
+# OpenBLAS builds loaded by numpy and scipy wheels (plain, scipy-openblas, its ILP64 variant)
+_OPENBLAS_SYMBOLS = [("openblas_get_num_threads", "openblas_set_num_threads"),
+                     ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
+                     ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_")]
+
+
+def _openblas_controls() -> list[tuple[object, object]]:
+    """`(get, set)` thread-count functions of every OpenBLAS loaded in this process (Linux)."""
+    import ctypes
+
+    try:
+        with open("/proc/self/maps") as fh:
+            paths = {line.split()[-1] for line in fh if "openblas" in line.rsplit("/", 1)[-1]}
+    except OSError:  # not Linux: leave BLAS as it is
+        return []
+    out = []
+    for path in sorted(paths):
+        try:
+            lib = ctypes.CDLL(path, mode=getattr(os, "RTLD_NOLOAD", 0))
+        except OSError:
+            continue
+        for get, set_ in _OPENBLAS_SYMBOLS:
+            if hasattr(lib, get) and hasattr(lib, set_):
+                out.append((getattr(lib, get), getattr(lib, set_)))
+                break
+    return out
+
+
+@contextlib.contextmanager
+def one_thread():
+    """Run the block with one OpenBLAS and one torch thread, then restore the counts.
+
+    Threaded BLAS kernels round differently with different thread counts, so trials run this
+    way in every executor are bit-identical across executors (and a trial's small dense
+    algebra is no slower). Best effort: other BLAS builds are left alone.
+    """
+    import sys
+
+    saved = []
+    for get, set_ in _openblas_controls():
+        n = int(get())
+        if n != 1:
+            set_(1)
+            saved.append((set_, n))
+    torch = sys.modules.get("torch")
+    torch_threads = torch.get_num_threads() if torch is not None else 1
+    if torch_threads != 1:
+        torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        for set_, n in saved:
+            set_(n)
+        if torch_threads != 1:
+            torch.set_num_threads(torch_threads)
 
 
 def _trial_task(config_json: str, trial: int) -> tuple[int, dict[str, np.ndarray]]:
@@ -56,7 +116,8 @@ def _trial_task(config_json: str, trial: int) -> tuple[int, dict[str, np.ndarray
         ctx = build_context(Study.from_config(config_json))
         _CONTEXTS.clear()
         _CONTEXTS[config_json] = ctx
-    return trial, run_trial(ctx, trial)
+    with one_thread():  # also on a worker whose environment did not ask for one thread
+        return trial, run_trial(ctx, trial)
 
 
 def _check_args(executor: str, workers: int | None, address: str | None) -> None:
@@ -156,7 +217,9 @@ def run_study(
     try:
         if todo and executor == "serial":
             for i in todo:
-                done(i, run_trial(ctx, i))
+                with one_thread():
+                    result = run_trial(ctx, i)
+                done(i, result)
         elif todo and executor == "processes":
             _run_processes(config_json, todo, workers, done)
         elif todo:
@@ -192,7 +255,7 @@ def _run_processes(config_json: str, todo: list[int], workers: int | None, done)
         with _single_threaded_children():  # spawn-context workers start on the first submit
             pending = {pool.submit(_trial_task, config_json, i) for i in todo}
         while pending:
-            finished, pending = wait(pending, return_when=FIRST_EXCEPTION)
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in finished:
                 done(*fut.result())  # re-raises a worker's exception
     finally:

@@ -94,7 +94,7 @@ class Arm:
         return arms
 
 
-@dataclass
+@dataclass(eq=False)
 class Study:
     """A comparison of `arms` over `n_trials` random instances of `scenario`.
 
@@ -136,6 +136,11 @@ class Study:
             self.initial_positions = np.asarray(self.initial_positions, dtype=float)
         self.scenario_kwargs = dict(self.scenario_kwargs)
         self.init_config = dict(self.init_config)
+
+    def __eq__(self, other: object) -> bool:  # by config: `initial_positions` is an array
+        return isinstance(other, Study) and self.to_json() == other.to_json()
+
+    __hash__ = None  # mutable
 
     # ---- config ------------------------------------------------------------------------------
     def to_config(self) -> dict:
@@ -326,6 +331,8 @@ def load_study(path, trials: int | None = None, seed: int | None = None) -> Stud
             study = namespace["make_study"](trials=trials)
         except UserInputError as exc:
             raise UserInputError(f"{path}: {exc}") from None
+        except TypeError as exc:
+            raise UserInputError(f"{path}: make_study(trials=...) failed: {exc}") from None
     elif "study" in namespace:
         study = namespace["study"]
     else:
