@@ -68,8 +68,10 @@ class GossipConfig:
             check_length("dt", self.dt, allow_zero=False)
         check_fraction("drop_prob", self.drop_prob)
         check_fraction("failure_prob", self.failure_prob)
-        failed = tuple(self.failed)
-        if not all(isinstance(i, int | np.integer) and i >= 0 for i in failed):
+        failed = tuple(np.atleast_1d(self.failed).tolist()) if np.ndim(self.failed) < 2 else ()
+        if np.ndim(self.failed) > 1 or not all(
+            isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in failed
+        ):
             raise UserInputError(f"failed must list robot indices >= 0, got {self.failed!r}")
         object.__setattr__(self, "failed", tuple(int(i) for i in failed))
 

@@ -132,7 +132,8 @@ class ExactPosterior:
     def predictive(self, min_weight: float = MIN_WEIGHT) -> NodalPredictive:
         """Per-hypothesis Gaussian predictive of `u` at every node (negligible weights dropped)."""
         keep = self.kept(min_weight)
-        G = self.model.field_modes[keep]  # (H', n, r)
+        every = len(keep) == len(self.weights)
+        G = self.model.field_modes if every else self.model.field_modes[keep]  # (H', n, r)
         mean = self.model.field_mean[keep] + (G @ self.means[keep][..., None])[..., 0]
         k, r = self.n_obs, self.means.shape[1]
         if k == 0:
@@ -141,10 +142,10 @@ class ExactPosterior:
             # Woodbury: g^T P^{-1} g = |g|^2 - |Lk^{-1} B^T g|^2, Lk = chol(sigma^2 I + B^T B):
             # cost k r n per hypothesis instead of r^2 n (few readings: the usual case)
             B = self.B[keep]  # (H', r, k)
-            Bt = np.swapaxes(B, 1, 2)  # (H', k, r)
-            S = self.sigma**2 * np.eye(k) + Bt @ B
-            Z = np.linalg.inv(np.linalg.cholesky(S)) @ (Bt @ np.swapaxes(G, 1, 2))  # (H', k, n)
-            var = self.model.field_prior_var[keep] - np.einsum("hkn,hkn->hn", Z, Z)
+            S = self.sigma**2 * np.eye(k) + np.swapaxes(B, 1, 2) @ B
+            Linv_t = np.swapaxes(np.linalg.inv(np.linalg.cholesky(S)), 1, 2)
+            Z = (G @ B) @ Linv_t  # (H', n, k), rows (Lk^{-1} B^T g_i)^T
+            var = self.model.field_prior_var[keep] - np.einsum("hnk,hnk->hn", Z, Z)
         else:
             var = np.empty_like(mean)
             for j, h in enumerate(keep):
@@ -308,8 +309,14 @@ class ExactPhysicsModel:
 
     def field(self, a: np.ndarray, h: np.ndarray | int) -> np.ndarray:
         """Exact fields `(..., n)` of coefficients `a (..., r)` under hypotheses `h (...)`."""
-        h = np.asarray(h)
-        return self.field_mean[h] + (self.field_modes[h] @ np.asarray(a)[..., None])[..., 0]
+        h, a = np.asarray(h), np.asarray(a, dtype=float)
+        if h.ndim == 1 and a.ndim == 2:  # a batch: one matrix product per distinct hypothesis
+            out = self.field_mean[h].copy()
+            for hh in np.unique(h):
+                sel = h == hh
+                out[sel] += a[sel] @ self.field_modes[hh].T
+            return out
+        return self.field_mean[h] + (self.field_modes[h] @ a[..., None])[..., 0]
 
     # ---- conditioning -------------------------------------------------------------------------
     def posterior(self, obs: Observations) -> ExactPosterior:
