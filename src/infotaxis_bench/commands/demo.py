@@ -14,13 +14,14 @@ end to end in a tiny configuration.
 from __future__ import annotations
 
 import argparse
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 # Default size: about 3-5 minutes on 2 cores with the exact reference (see README).
-DEFAULT_TRIALS = 8
-DEFAULT_ITERATIONS = 4
+DEFAULT_TRIALS = 24
+DEFAULT_ITERATIONS = 8
 DEFAULT_ROBOTS = 5
 DEFAULT_OUT = "reports/demo"
 ACQUISITIONS = ("bald", "variance", "random")
@@ -57,7 +58,8 @@ def choose_surrogate(scenario: str, scenario_kwargs: dict) -> tuple[str, str, st
     try:
         load_surrogate_by_name("cnwf", get_scenario(scenario, **scenario_kwargs))
     except Exception as exc:  # a missing or mismatched checkpoint: fall back, say why
-        reason = " ".join(str(exc).split())[:160] or type(exc).__name__
+        reason = " ".join(str(exc).split()).split("; ")[0] or type(exc).__name__
+        reason = re.sub(r"(?:[A-Za-z]:)?[\\/]\S*[\\/]([^\\/\s()]+)", r"\1", reason)  # basenames
         return "exact", "exact", f"the shipped CNWF checkpoint did not load ({reason})"
     return "cnwf", "mc_dropout", "the shipped CNWF checkpoint"
 
@@ -172,9 +174,14 @@ def run_demo(
     )
     seconds = time.perf_counter() - t0
     entry = Entry(name="demo", ds=ds, path=str(results))
-    files = write_report([entry], out, title="Demo: BALD vs variance vs random")
+    header = (
+        f"Written by `infotaxis-bench demo` ({trials} trials x {iterations} iterations, seed "
+        f"{seed}, {surrogate} surrogate: {note}). Running the same command again re-creates "
+        f"`{RESULTS_NAME}` if it is not there."
+    )
+    files = write_report([entry], out, title="Demo: BALD vs variance vs random", notes=[header])
     summary = _summary(
-        summary_paragraph([entry]),
+        summary_paragraph([entry], surrogate=False),
         scenario,
         n_robots,
         trials,

@@ -34,11 +34,47 @@ SOURCE_CMAP = "viridis"
 UTILITY_CMAP = "magma"
 
 
+def _fixed_colours() -> list[int]:
+    """Colours that must survive palette reduction exactly (markers, lines, text), flat RGB."""
+    cols = [(255, 0, 0), (255, 255, 255), (0, 0, 0)]
+    cols += [tuple(int(round(255 * c)) for c in rgb) for rgb in sns.color_palette("colorblind", 8)]
+    return [v for c in cols for v in c]
+
+
 def png_bytes(fig: Figure) -> bytes:
-    """The figure as PNG bytes (no timestamp metadata, so output is reproducible)."""
+    """The figure as PNG bytes with a 256-colour palette: median-cut colours of the image plus
+    the exact marker/line colours, Floyd-Steinberg dithered (smooth colour maps, no banding).
+    About 2.5x smaller than RGBA for mesh plots, which keeps `report.html` small enough to
+    send. No timestamp metadata, so output is reproducible."""
+    from PIL import Image
+
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight", metadata={"Software": None})
-    return buf.getvalue()
+    fig.savefig(
+        buf,
+        format="png",
+        dpi=DPI,
+        bbox_inches="tight",
+        metadata={"Software": None},
+        facecolor="white",
+    )
+    buf.seek(0)
+    with Image.open(buf) as im:
+        rgb = im.convert("RGB")
+    fixed = _fixed_colours()
+    free = 256 - len(fixed) // 3
+    adaptive = rgb.quantize(colors=free, method=Image.Quantize.MEDIANCUT)
+    palette = Image.new("P", (1, 1))
+    palette.putpalette(fixed + adaptive.getpalette()[: 3 * free])  # exact colours win ties
+    pal = rgb.quantize(palette=palette, dither=Image.Dither.FLOYDSTEINBERG)
+    # PIL's palette lookup is approximate: pixels that are exactly a fixed colour get it
+    src, idx = np.asarray(rgb), np.array(pal)
+    for k, colour in enumerate(np.reshape(fixed, (-1, 3))):
+        idx[np.all(src == colour, axis=-1)] = k
+    pal = Image.fromarray(idx, mode="P")
+    pal.putpalette(palette.getpalette())
+    out = io.BytesIO()
+    pal.save(out, format="PNG", optimize=True)
+    return out.getvalue()
 
 
 def _figure(

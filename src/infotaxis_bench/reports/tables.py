@@ -47,7 +47,7 @@ class Table:
 
     def numeric_columns(self) -> list[bool]:
         """Columns whose cells are all numbers (or empty / n/a): right-aligned."""
-        num = re.compile(r"^(|n/a|[-+]?\d[\d.eE+-]*( \[.*\])?)$")
+        num = re.compile(r"^(|n/a.*|\(best\)|not reached|[-+]?\d[\d.eE+-]*( \[.*\])?)$")
         return [
             i > 0 and all(num.match(str(row[i]).strip()) for row in self.rows)
             for i in range(len(self.columns))
@@ -339,8 +339,9 @@ def convergence_note(entries: list[Entry]) -> str:
     return ("Newton convergence: " + "; ".join(parts) + ".") if parts else ""
 
 
-def summary_paragraph(entries: list[Entry]) -> str:
-    """One paragraph naming the arm with the lowest mean final W2, with numbers."""
+def summary_paragraph(entries: list[Entry], surrogate: bool = True) -> str:
+    """One paragraph naming the arm with the lowest mean final W2, with numbers (and the
+    surrogates used, unless `surrogate=False`)."""
     rows = final_errors(entries)
     if not rows:
         return "No arms."
@@ -396,7 +397,7 @@ def summary_paragraph(entries: list[Entry]) -> str:
                 + ", ".join(slow)
                 + "."
             )
-    if surr:
+    if surr and surrogate:
         text += f" Surrogate: {', '.join(surr)}."
     return text
 

@@ -283,9 +283,13 @@ def _surrogate_report(rep: Report, entries: list[Entry]) -> None:
 
 
 def build_report(
-    entries: list[Entry], trial: int | None = None, title: str | None = None
+    entries: list[Entry],
+    trial: int | None = None,
+    title: str | None = None,
+    notes: list[str] | None = None,
 ) -> Report:
-    """The report content (tables, figures as PNG bytes) of checked entries."""
+    """The report content (tables, figures as PNG bytes) of checked entries; `notes` are
+    paragraphs placed under the title."""
     kind = entries[0].ds.attrs["study_type"]
     names = ", ".join(dict.fromkeys(_attr(e.ds, "study", e.name) for e in entries))
     what = "Active-sensing study" if kind == ACTIVE else "Surrogate evaluation"
@@ -297,6 +301,8 @@ def build_report(
         + " ".join(Path(e.path).name for e in entries)
         + "`."
     )
+    for note in notes or []:
+        rep.p(note)
     rep.table(_sources_table(entries))
     if kind == ACTIVE:
         _active_report(rep, entries, trial)
@@ -409,13 +415,14 @@ def write_report(
     out: str | Path,
     trial: int | None = None,
     title: str | None = None,
+    notes: list[str] | None = None,
 ) -> ReportFiles:
     """Read result files (or checked entries), build the report and write it into `out/`."""
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise UserInputError(f"--out {out} exists and is not a folder")
     entries = paths if paths and isinstance(paths[0], Entry) else load_entries(list(paths))
-    rep = build_report(entries, trial=trial, title=title)
+    rep = build_report(entries, trial=trial, title=title, notes=notes)
     out.mkdir(parents=True, exist_ok=True)
     figs = []
     for f in rep.figures:
