@@ -217,9 +217,7 @@ class Controller(ABC):
             obs = Observations(state.log_x, state.log_d, sigma)
             return [obs] * state.n_robots
         rows, inverse = np.unique(known, axis=0, return_inverse=True)
-        objs = [
-            Observations(state.log_x[row], state.log_d[row], sigma) for row in rows
-        ]
+        objs = [Observations(state.log_x[row], state.log_d[row], sigma) for row in rows]
         return [objs[j] for j in np.asarray(inverse).reshape(-1)]
 
     def histories(self, state: ControllerState) -> list[Observations]:

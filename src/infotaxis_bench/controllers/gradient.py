@@ -78,9 +78,7 @@ def safe_step(x: np.ndarray, direction: np.ndarray, dt: float, domain) -> np.nda
     if len(hit):
         first = np.argmin(inside[hit], axis=1)  # index of the first sub-point outside
         back = domain.project_inside(pts[hit, first])
-        last_in = np.where(
-            (first > 0)[:, None], pts[hit, np.maximum(first - 1, 0)], x[hit]
-        )
+        last_in = np.where((first > 0)[:, None], pts[hit, np.maximum(first - 1, 0)], x[hit])
         ok = domain.contains(back)
         out[hit] = np.where(ok[:, None], back, last_in)
     return out

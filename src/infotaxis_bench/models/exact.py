@@ -165,9 +165,12 @@ class ExactPosterior:
         for hh in np.unique(h):
             sel = h == hh
             # a = m + L^{-T} z has covariance L^{-T} L^{-1} = P^{-1}
-            a[sel] = self.means[hh] + sla.solve_triangular(
-                self.chol[hh], z[sel].T, lower=True, trans="T", check_finite=False
-            ).T
+            a[sel] = (
+                self.means[hh]
+                + sla.solve_triangular(
+                    self.chol[hh], z[sel].T, lower=True, trans="T", check_finite=False
+                ).T
+            )
         return h, a
 
 
