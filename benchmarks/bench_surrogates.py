@@ -1,0 +1,123 @@
+"""Surrogate costs on the default circle mesh, measured side by side in one run.
+
+1. OT training loss for a batch of 16: shared-kernel Sinkhorn on the full mesh, the same with
+   the true source's support truncated (per-sample kernels), and the pooled-support loss the
+   trainer uses; each against exact `emd2` W2^2 (relative error).
+2. Posterior draws (encode + source + solve + fine field), one torch thread: one draw, and a
+   64-draw MC-dropout posterior (S=8, T=8) batched, for the CNWF and the transformer.
+3. One training step (forward + backward, batch 16) of each model.
+
+Usage: python benchmarks/bench_surrogates.py [--threads 1] [--checkpoint-dir DIR]
+Prints a markdown table; copy it to reports/benchmarks.md with the machine and date.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+
+def timeit(fn, repeat: int = 5) -> float:
+    fn()
+    ts = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts))
+
+
+class TruncatedSinkhorn:
+    """Reference variant: per-sample kernels on the true source's truncated support."""
+
+    def __init__(self, points, eps=0.01, iters=50, tol=1e-4):
+        p = torch.as_tensor(points).double()
+        self.K = torch.exp(-torch.cdist(p, p) ** 2 / eps)
+        self.eps, self.iters, self.tol = eps, iters, tol
+
+    @torch.no_grad()
+    def __call__(self, a, b):
+        srt, idx = torch.sort(b, 1, descending=True)
+        keep = (torch.cumsum(srt, 1) - srt) < (1 - self.tol)
+        m = int(keep.sum(1).max())
+        idx, w = idx[:, :m], srt[:, :m] * keep[:, :m]
+        w = w / w.sum(1, keepdim=True)
+        Kab = self.K[:, idx].permute(1, 0, 2)
+        v = torch.ones_like(w)
+        for _ in range(self.iters):
+            u = a / torch.bmm(Kab, v[..., None])[..., 0].clamp_min(1e-300)
+            v = w / torch.bmm(u[:, None, :], Kab)[:, 0].clamp_min(1e-300)
+        return m
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--checkpoint-dir", default=None, help="use trained checkpoints (cnwf-circle.pt, ...)")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    from infotaxis_bench.metrics import w2_squared
+    from infotaxis_bench.models.checkpoint import build_model, load_checkpoint
+    from infotaxis_bench.models.ot import SinkhornLoss
+    from infotaxis_bench.posteriors import get_posterior
+    from infotaxis_bench.scenarios import get_scenario
+    from infotaxis_bench.sensing import Observations
+    from infotaxis_bench.training.sampler import ObservationSampler
+    from infotaxis_bench.training.train import loss_terms
+
+    sc = get_scenario("circle")
+    dom = sc.domain
+    rng = np.random.default_rng(0)
+    insts = [sc.sample(rng) for _ in range(32)]
+    A = torch.tensor(np.stack([i.f * dom.weights for i in insts[:16]]))
+    B = torch.tensor(np.stack([i.f * dom.weights for i in insts[16:]]))
+    exact = np.array([w2_squared(insts[k].f, insts[16 + k].f, dom.points, dom.weights, support_tol=1e-9)
+                      for k in range(16)])
+    rows = [f"mesh: circle, {dom.n} nodes; torch threads {args.threads}", "",
+            "| item | time | note |", "|---|---|---|"]
+    full = SinkhornLoss(dom.points, dom.weights, n_support=None)
+    pooled = SinkhornLoss(dom.points, dom.weights)
+    trunc = TruncatedSinkhorn(dom.points)
+    for name, loss in (("full mesh, shared kernel", full), (f"pooled support ({pooled.k} points)", pooled)):
+        t = timeit(lambda: loss(A.float(), B.float()), 3)
+        err = np.abs(loss(A.float(), B.float()).detach().numpy() - exact) / exact
+        rows.append(f"| OT loss, batch 16, {name} | {1e3 * t:.0f} ms | rel. error vs emd2: median {np.median(err):.2f}, max {err.max():.2f} |")
+    m = trunc(A, B)
+    t = timeit(lambda: trunc(A, B), 3)
+    rows.append(f"| OT loss, batch 16, truncated true support (per-sample kernels, {m} nodes max) | {1e3 * t:.0f} ms | (a, b) iterations only |")
+
+    sampler = ObservationSampler(dom)
+    x, cells, bary = sampler.points(rng, 20)
+    obs = Observations(x, np.einsum("kv,kv->k", bary, insts[0].u[dom.triangles[cells]]))
+    post = get_posterior("mc_dropout")
+    for name in ("cnwf", "transformer"):
+        if args.checkpoint_dir:
+            model, _ = load_checkpoint(f"{args.checkpoint_dir}/{name}-circle.pt", sc)
+        else:
+            model = build_model(name, sc)
+        model._domain = dom
+        t1 = timeit(lambda: post.sample(model, obs, 1, 1, np.random.default_rng(0)))
+        t64 = timeit(lambda: post.sample(model, obs, 8, 8, np.random.default_rng(0)))
+        rows.append(f"| {name}: one posterior draw (S=1, T=1) | {1e3 * t1:.0f} ms | encode + source + solve + fine field |")
+        rows.append(f"| {name}: 64-draw posterior (S=8, T=8), batched | {1e3 * t64:.0f} ms | {1e3 * t64 / 64:.1f} ms per draw |")
+        idx = np.arange(16)
+        xs, ds, ms = sampler.sample(rng, np.stack([i.u for i in insts[:16]]))
+        tens = (model.mesh.normalise(torch.tensor(xs, dtype=torch.float32)), torch.tensor(ds, dtype=torch.float32),
+                torch.tensor(ms), torch.tensor(np.stack([i.f for i in insts[:16]]), dtype=torch.float32),
+                torch.tensor(np.stack([i.u for i in insts[:16]]), dtype=torch.float32))
+        model.train()
+
+        def step():
+            fe, fw, ot, _ = loss_terms(model, pooled, *tens, 1.0)
+            (fe + fw + 2 * ot).mean().backward()
+
+        del idx
+        rows.append(f"| {name}: training step, batch 16 (fwd + bwd) | {1e3 * timeit(step, 3):.0f} ms | |")
+    print("\n".join(rows))
+
+
+if __name__ == "__main__":
+    main()
