@@ -11,7 +11,9 @@ the machine gives us (the load average is printed). For dask two numbers are giv
 * "running cluster": `Study.run(executor="dask", address=...)` on a LocalCluster started
   beforehand and warmed with one trial (steady-state throughput).
 
-It also checks that every executor returns the serial dataset (wall time aside).
+It also checks that every executor returns the serial dataset (wall time aside). The last
+column is the time spent inside a trial (the dataset's `wall_time` summed over arms and
+iterations), so scheduling overhead and slower workers can be told apart.
 """
 
 from __future__ import annotations
@@ -68,12 +70,12 @@ def main() -> None:
 
     rows = []
     reference, t = timed(lambda: study.run(progress=False))
-    rows.append(("serial", "", t))
+    rows.append(("serial", "", t, reference))
     n_nodes = reference.sizes["node"]
     for workers in (1, 2):
         ds, t = timed(lambda w=workers: study.run(executor="dask", workers=w, progress=False))
         xr.testing.assert_identical(ds.drop_vars("wall_time"), reference.drop_vars("wall_time"))
-        rows.append((f"dask, {workers} worker{'s' * (workers > 1)}", "incl. start", t))
+        rows.append((f"dask, {workers} worker{'s' * (workers > 1)}", "incl. start", t, ds))
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                dashboard_address=None, silence_logs=logging.ERROR)
         try:
@@ -86,7 +88,7 @@ def main() -> None:
         finally:
             cluster.close()
         xr.testing.assert_identical(ds.drop_vars("wall_time"), reference.drop_vars("wall_time"))
-        rows.append((f"dask, {workers} worker{'s' * (workers > 1)}", "running cluster", t))
+        rows.append((f"dask, {workers} worker{'s' * (workers > 1)}", "running cluster", t, ds))
 
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"load average {os.getloadavg()[0]:.2f}")
@@ -94,10 +96,12 @@ def main() -> None:
           f"{args.iterations} iterations, 3 arms (bald/variance/random, global waypoint, "
           f"exact posterior, S=16, T=8), {args.trials} trials")
     serial = rows[0][2]
-    print("\n| executor | timing | wall (s) | trials/min | vs serial |")
-    print("|---|---|---|---|---|")
-    for name, what, t in rows:
-        print(f"| {name} | {what} | {t:.1f} | {60 * args.trials / t:.1f} | {serial / t:.2f}x |")
+    print("\n| executor | timing | wall (s) | trials/min | vs serial | in-trial s/trial |")
+    print("|---|---|---|---|---|---|")
+    for name, what, t, ds in rows:
+        per_trial = float(ds["wall_time"].sum(("arm", "iteration")).mean())
+        print(f"| {name} | {what} | {t:.1f} | {60 * args.trials / t:.1f} | {serial / t:.2f}x "
+              f"| {per_trial:.2f} |")
 
 
 if __name__ == "__main__":
