@@ -65,6 +65,13 @@ def test_mean_interval_is_the_student_t_interval(rng):
     assert np.all(n == 17)
 
 
+def test_nonnegative_interval_is_clipped_at_zero():
+    x = np.array([0.01, 0.02, 1.0])
+    _, lo, hi, _ = T.mean_interval(x, axis=0)
+    _, lo0, hi0, _ = T.mean_interval(x, axis=0, nonnegative=True)
+    assert lo < 0 and lo0 == 0.0 and hi0 == hi
+
+
 def test_mean_interval_ignores_nan_and_single_values():
     m, lo, hi, n = T.mean_interval(np.array([[1.0, np.nan, 3.0], [5.0, np.nan, np.nan]]), axis=1)
     assert m.tolist() == [2.0, 5.0] and n.tolist() == [2, 1]
@@ -106,6 +113,7 @@ def test_w2_table_matches_numbers_recomputed_from_the_file(tmp_path):
             w = ds["w2"].isel(arm=a, iteration=j).values
             w = w[np.isfinite(w)]
             lo, hi = stats.t.interval(0.95, len(w) - 1, loc=w.mean(), scale=stats.sem(w))
+            lo = max(lo, 0.0)  # W2 >= 0: the report clips the lower end
             got = re.match(r"(\S+) \[(\S+), (\S+)\]", row[1 + a]).groups()
             assert [float(g) for g in got] == pytest.approx([w.mean(), lo, hi], rel=5e-3), lab
 

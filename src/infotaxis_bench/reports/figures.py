@@ -583,7 +583,9 @@ def surrogate_error_vs_m(entries: list[Entry], var: str = "w2") -> Figure | None
     pal = _palette(list(df["model"]))
     for model, sub in df.groupby("model", sort=False):
         ms = sorted(sub["m"].unique())
-        stats_ = [mean_interval(sub[sub["m"] == m][var].to_numpy(), axis=0) for m in ms]
+        stats_ = [
+            mean_interval(sub[sub["m"] == m][var].to_numpy(), axis=0, nonnegative=True) for m in ms
+        ]
         mean = np.array([s[0] for s in stats_])
         ax.plot(ms, mean, marker="o", color=pal[model], label=model)
         ax.fill_between(

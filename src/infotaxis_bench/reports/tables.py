@@ -78,11 +78,14 @@ class Entry:
 
 
 # ---- statistics ----------------------------------------------------------------------------------
-def mean_interval(values: np.ndarray, axis: int = -1, level: float = LEVEL):
+def mean_interval(
+    values: np.ndarray, axis: int = -1, level: float = LEVEL, nonnegative: bool = False
+):
     """Mean, lower and upper bound of a Student-t interval, and the count, along `axis`.
 
     NaNs are ignored (padded or failed trials). With fewer than two finite values the bounds
-    are NaN (no interval can be stated).
+    are NaN (no interval can be stated). `nonnegative=True` (errors, distances, fractions)
+    clips the lower bound at 0, where the quantity's range ends.
     """
     v = np.asarray(values, dtype=float)
     n = np.sum(np.isfinite(v), axis=axis)
@@ -93,7 +96,10 @@ def mean_interval(values: np.ndarray, axis: int = -1, level: float = LEVEL):
         var = np.where(n > 1, (dev**2).sum(axis=axis) / np.maximum(n - 1, 1), np.nan)
         half = stats.t.ppf(0.5 + level / 2, np.maximum(n - 1, 1)) * np.sqrt(var / np.maximum(n, 1))
     half = np.where(n > 1, half, np.nan)
-    return mean, mean - half, mean + half, n
+    lo = mean - half
+    if nonnegative:
+        lo = np.where(np.isnan(lo), lo, np.maximum(lo, 0.0))
+    return mean, lo, mean + half, n
 
 
 def ratio_interval(
@@ -155,7 +161,7 @@ def curve_labels(entries: list[Entry]) -> list[tuple[Entry, int, str]]:
 def w2_summary(ds: xr.Dataset, arm: int):
     """Mean, lo, hi, n of W2 over trials per iteration for one arm, each `(iterations,)`."""
     w = ds["w2"].isel(arm=arm).transpose("iteration", "trial").values
-    return mean_interval(w, axis=1)
+    return mean_interval(w, axis=1, nonnegative=True)
 
 
 def w2_table(entries: list[Entry]) -> Table:
@@ -181,7 +187,8 @@ def w2_table(entries: list[Entry]) -> Table:
         rows=rows,
         note=(
             "Exact W2 between the posterior-mean source and the true source, mean over trials "
-            f"with a 95 % Student-t interval in brackets (trials: {ntr}). Iteration 0 is after "
+            f"with a 95 % Student-t interval in brackets, lower end clipped at 0 (trials: {ntr}). "
+            "Iteration 0 is after "
             "the initial measurements."
         ),
         key="w2",
@@ -430,7 +437,7 @@ def team_interval(values: np.ndarray):
     averaged over robots within each trial first (robots of one trial are not independent)."""
     with np.errstate(all="ignore"):
         per_trial = np.nanmean(values, axis=2)
-    return mean_interval(per_trial, axis=1)
+    return mean_interval(per_trial, axis=1, nonnegative=True)
 
 
 def gossip_table(e: Entry) -> Table | None:
@@ -535,15 +542,17 @@ def surrogate_w2_table(entries: list[Entry]) -> Table:
                 for var in ("w2_sq", "w2"):
                     if var in ds:
                         v = _select(ds, var, k, None if m is None else mi)
-                        mean, lo, hi, n = mean_interval(v, axis=0)
+                        mean, lo, hi, n = mean_interval(v, axis=0, nonnegative=True)
                         row.append(fmt_interval(mean, lo, hi))
                     else:
                         row.append("n/a")
-                row.append(
-                    str(
-                        int(np.sum(np.isfinite(_select(ds, "w2_sq", k, None if m is None else mi))))
-                    )
-                )
+                mm = None if m is None else mi
+                row.append(str(int(np.sum(np.isfinite(_select(ds, "w2_sq", k, mm))))))
+                if "converged" in ds:
+                    c = _select(ds, "converged", k, mm).astype(float)
+                    row.append(f"{100 * np.nanmean(c):.0f} %")
+                else:
+                    row.append("n/a")
                 rows.append(row)
     cols = (["file"] if len(entries) > 1 else []) + [
         "model",
@@ -551,6 +560,7 @@ def surrogate_w2_table(entries: list[Entry]) -> Table:
         "W2² [95 % CI]",
         "W2 [95 % CI]",
         "test instances",
+        "Newton converged",
     ]
     return Table(
         title="Source reconstruction (paper Table I style)",
@@ -559,7 +569,7 @@ def surrogate_w2_table(entries: list[Entry]) -> Table:
         note=(
             "Exact Wasserstein-2 between the predicted and the true source over held-out test "
             "instances; W2² is the squared distance (the paper's Table I unit is ambiguous, both "
-            "are shown). Mean with a 95 % Student-t interval."
+            "are shown). Mean with a 95 % Student-t interval, lower end clipped at 0."
         ),
         key="table1",
     )
@@ -627,7 +637,7 @@ def forward_error_table(entries: list[Entry]) -> Table | None:
                 for var in ("field_error", "forward_error"):
                     if var in ds:
                         v = _select(ds, var, k, None if m is None else mi)
-                        row.append(fmt_interval(*mean_interval(v, axis=0)[:3]))
+                        row.append(fmt_interval(*mean_interval(v, axis=0, nonnegative=True)[:3]))
                     else:
                         row.append("n/a")
                 rows.append(row)

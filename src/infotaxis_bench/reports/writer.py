@@ -181,7 +181,7 @@ def _sources_table(entries: list[Entry]) -> Table:
                 _attr(ds, "study", "-"),
                 _attr(ds, "scenario", "-"),
                 shape,
-                _attr(ds, "seed", "-"),
+                _attr(ds, "seed", _attr(ds, "test_seed", "-")),
                 _attr(ds, "package_version", "-"),
                 _attr(ds, "git_commit", "-")[:12],
             ]
