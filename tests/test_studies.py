@@ -268,6 +268,16 @@ def test_a_pool_stores_trials_as_they_finish_and_resumes_serially(tmp_path, refe
     xr.testing.assert_identical(without_wall_time(ds), without_wall_time(reference))
 
 
+def test_a_rerun_with_more_trials_reuses_the_stored_ones(tmp_path, reference):
+    out = tmp_path / "res.nc"
+    with pytest.raises(Killed):
+        tiny(n_trials=1).run(out=out, progress=False, on_trial=kill)
+    ran = []
+    ds = tiny(n_trials=2).run(out=out, progress=False, on_trial=lambda t, r: ran.append(t))
+    assert ran == [1]
+    xr.testing.assert_identical(without_wall_time(ds), without_wall_time(reference))
+
+
 def test_parts_of_another_configuration_are_refused(tmp_path):
     out = tmp_path / "res.nc"
     with pytest.raises(Killed):

@@ -165,15 +165,19 @@ class Study:
         return json.dumps(self.to_config(), sort_keys=True)
 
     def trial_hash(self) -> str:
-        """Hash of everything a trial's result depends on (not `name`, not `n_trials`).
+        """Hash of the config a trial's result depends on (not `name`, not `n_trials`), and of
+        the package version (the code itself is not hashed).
 
         Trial i's seed is `SeedSequence(seed).spawn(n)[i]` for any n > i, so stored trials stay
         valid when a study is re-run with more trials.
         """
+        from .. import __version__
+
         cfg = self.to_config()
         cfg.pop("n_trials")
         cfg.pop("name")
         cfg["schema_version"] = SCHEMA_VERSION
+        cfg["package_version"] = __version__  # trials of another release are not mixed in
         blob = json.dumps(cfg, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
