@@ -408,7 +408,9 @@ def utility_map(entry: Entry, trial: int, arm: int, domain=None) -> Figure:
     tri = triangulation(ds)
     pc = ax.tripcolor(tri, np.nan_to_num(u), shading="gouraud", cmap=UTILITY_CMAP)
     acq = str(ds["acquisition"].values[arm]) if "acquisition" in ds.coords else "utility"
-    fig.colorbar(pc, ax=ax, shrink=0.85, label=f"{acq} utility U(x)")
+    extent = np.ptp(points_of(ds), axis=0)
+    shrink = float(np.clip(0.85 * extent[1] / extent[0], 0.45, 0.85))  # about the domain's height
+    fig.colorbar(pc, ax=ax, shrink=shrink, label=f"{acq} utility U(x)")
     _field_contours(ax, tri, ds, trial, "white")
     _outline(ax, ds)
     if len(xy):
@@ -444,7 +446,7 @@ def utility_map(entry: Entry, trial: int, arm: int, domain=None) -> Figure:
     labels = arm_labels(ds)
     ax.set_title(
         f"{labels[arm]}, trial {int(ds['trial'].values[trial])}: utility (colour), true field "
-        "(contours), gradient direction at the robots (red)",
+        "(contours),\ninformation-gradient direction at the robots (red)",
         fontsize=9,
     )
     return fig

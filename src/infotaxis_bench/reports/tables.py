@@ -384,6 +384,8 @@ def summary_paragraph(entries: list[Entry], surrogate: bool = True) -> str:
                     else "the interval includes 0, so more trials are needed to separate them."
                 )
             )
+        elif not np.isfinite(win["final"][1]):
+            text += " With one trial there is no interval: run more trials to compare the arms."
         else:
             sep = win["final"][2] < run["final"][1]
             text += (
