@@ -31,21 +31,28 @@ def main() -> None:
     from infotaxis_bench.paths import atomic_write
 
     t = time.perf_counter()
-    ds = evaluate(args.scenario, tuple(args.models.split(",")), args.n_test,
-                  tuple(int(v) for v in args.m.split(",")), progress=True)
+    ds = evaluate(
+        args.scenario,
+        tuple(args.models.split(",")),
+        args.n_test,
+        tuple(int(v) for v in args.m.split(",")),
+        progress=True,
+    )
     wall = time.perf_counter() - t
     Path("runs").mkdir(exist_ok=True)
     atomic_write(f"runs/accuracy-{args.scenario}.nc", lambda tmp: ds.to_netcdf(tmp))
-    text = "\n".join([
-        f"# Surrogate accuracy: {args.scenario}",
-        "",
-        f"Command: `python benchmarks/bench_accuracy.py --scenario {args.scenario} --n-test {args.n_test} "
-        f"--m {args.m} --models {args.models}`; {platform.node()} ({platform.processor() or platform.machine()}), "
-        f"torch threads {args.threads}, {time.strftime('%Y-%m-%d')}, {wall / 60:.1f} min.",
-        "",
-        summary_table(ds),
-        "",
-    ])
+    text = "\n".join(
+        [
+            f"# Surrogate accuracy: {args.scenario}",
+            "",
+            f"Command: `python benchmarks/bench_accuracy.py --scenario {args.scenario} --n-test {args.n_test} "
+            f"--m {args.m} --models {args.models}`; {platform.node()} ({platform.processor() or platform.machine()}), "
+            f"torch threads {args.threads}, {time.strftime('%Y-%m-%d')}, {wall / 60:.1f} min.",
+            "",
+            summary_table(ds),
+            "",
+        ]
+    )
     out = Path("reports/accuracy")
     out.mkdir(parents=True, exist_ok=True)
     atomic_write(out / f"{args.scenario}.md", lambda tmp: Path(tmp).write_text(text))

@@ -35,7 +35,7 @@ class TruncatedSinkhorn:
 
     def __init__(self, points, eps=0.01, iters=50, tol=1e-4):
         p = torch.as_tensor(points).double()
-        self.K = torch.exp(-torch.cdist(p, p) ** 2 / eps)
+        self.K = torch.exp(-(torch.cdist(p, p) ** 2) / eps)
         self.eps, self.iters, self.tol = eps, iters, tol
 
     @torch.no_grad()
@@ -56,7 +56,9 @@ class TruncatedSinkhorn:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--checkpoint-dir", default=None, help="use trained checkpoints (cnwf-circle.pt, ...)")
+    ap.add_argument(
+        "--checkpoint-dir", default=None, help="use trained checkpoints (cnwf-circle.pt, ...)"
+    )
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     from infotaxis_bench.metrics import w2_squared
@@ -74,20 +76,35 @@ def main() -> None:
     insts = [sc.sample(rng) for _ in range(32)]
     A = torch.tensor(np.stack([i.f * dom.weights for i in insts[:16]]))
     B = torch.tensor(np.stack([i.f * dom.weights for i in insts[16:]]))
-    exact = np.array([w2_squared(insts[k].f, insts[16 + k].f, dom.points, dom.weights, support_tol=1e-9)
-                      for k in range(16)])
-    rows = [f"mesh: circle, {dom.n} nodes; torch threads {args.threads}", "",
-            "| item | time | note |", "|---|---|---|"]
+    exact = np.array(
+        [
+            w2_squared(insts[k].f, insts[16 + k].f, dom.points, dom.weights, support_tol=1e-9)
+            for k in range(16)
+        ]
+    )
+    rows = [
+        f"mesh: circle, {dom.n} nodes; torch threads {args.threads}",
+        "",
+        "| item | time | note |",
+        "|---|---|---|",
+    ]
     full = SinkhornLoss(dom.points, dom.weights, n_support=None)
     pooled = SinkhornLoss(dom.points, dom.weights)
     trunc = TruncatedSinkhorn(dom.points)
-    for name, loss in (("full mesh, shared kernel", full), (f"pooled support ({pooled.k} points)", pooled)):
+    for name, loss in (
+        ("full mesh, shared kernel", full),
+        (f"pooled support ({pooled.k} points)", pooled),
+    ):
         t = timeit(lambda: loss(A.float(), B.float()), 3)
         err = np.abs(loss(A.float(), B.float()).detach().numpy() - exact) / exact
-        rows.append(f"| OT loss, batch 16, {name} | {1e3 * t:.0f} ms | rel. error vs emd2: median {np.median(err):.2f}, max {err.max():.2f} |")
+        rows.append(
+            f"| OT loss, batch 16, {name} | {1e3 * t:.0f} ms | rel. error vs emd2: median {np.median(err):.2f}, max {err.max():.2f} |"
+        )
     m = trunc(A, B)
     t = timeit(lambda: trunc(A, B), 3)
-    rows.append(f"| OT loss, batch 16, truncated true support (per-sample kernels, {m} nodes max) | {1e3 * t:.0f} ms | (a, b) iterations only |")
+    rows.append(
+        f"| OT loss, batch 16, truncated true support (per-sample kernels, {m} nodes max) | {1e3 * t:.0f} ms | (a, b) iterations only |"
+    )
 
     sampler = ObservationSampler(dom)
     x, cells, bary = sampler.points(rng, 20)
@@ -101,13 +118,21 @@ def main() -> None:
         model._domain = dom
         t1 = timeit(lambda: post.sample(model, obs, 1, 1, np.random.default_rng(0)))
         t64 = timeit(lambda: post.sample(model, obs, 8, 8, np.random.default_rng(0)))
-        rows.append(f"| {name}: one posterior draw (S=1, T=1) | {1e3 * t1:.0f} ms | encode + source + solve + fine field |")
-        rows.append(f"| {name}: 64-draw posterior (S=8, T=8), batched | {1e3 * t64:.0f} ms | {1e3 * t64 / 64:.1f} ms per draw |")
+        rows.append(
+            f"| {name}: one posterior draw (S=1, T=1) | {1e3 * t1:.0f} ms | encode + source + solve + fine field |"
+        )
+        rows.append(
+            f"| {name}: 64-draw posterior (S=8, T=8), batched | {1e3 * t64:.0f} ms | {1e3 * t64 / 64:.1f} ms per draw |"
+        )
         idx = np.arange(16)
         xs, ds, ms = sampler.sample(rng, np.stack([i.u for i in insts[:16]]))
-        tens = (model.mesh.normalise(torch.tensor(xs, dtype=torch.float32)), torch.tensor(ds, dtype=torch.float32),
-                torch.tensor(ms), torch.tensor(np.stack([i.f for i in insts[:16]]), dtype=torch.float32),
-                torch.tensor(np.stack([i.u for i in insts[:16]]), dtype=torch.float32))
+        tens = (
+            model.mesh.normalise(torch.tensor(xs, dtype=torch.float32)),
+            torch.tensor(ds, dtype=torch.float32),
+            torch.tensor(ms),
+            torch.tensor(np.stack([i.f for i in insts[:16]]), dtype=torch.float32),
+            torch.tensor(np.stack([i.u for i in insts[:16]]), dtype=torch.float32),
+        )
         model.train()
 
         def step():
@@ -115,7 +140,9 @@ def main() -> None:
             (fe + fw + 2 * ot).mean().backward()
 
         del idx
-        rows.append(f"| {name}: training step, batch 16 (fwd + bwd) | {1e3 * timeit(step, 3):.0f} ms | |")
+        rows.append(
+            f"| {name}: training step, batch 16 (fwd + bwd) | {1e3 * timeit(step, 3):.0f} ms | |"
+        )
     print("\n".join(rows))
 
 

@@ -56,7 +56,9 @@ def test_conservation_identity_to_round_off(cnwf64, tiny_circle, rng):
     diffusion = torch.einsum("bpq,bq->bp", cnwf64.eta * op.K_hat, uf)
     row = diffusion - div  # eta K u - delta0^T F on every coarse row
     load = torch.einsum("bpn,bn->bp", op.W, cnwf64.mesh.mass_apply(f))
-    torch.testing.assert_close(row[:, :P], load[:, :P], atol=1e-10, rtol=1e-10)  # interior rows solved
+    torch.testing.assert_close(
+        row[:, :P], load[:, :P], atol=1e-10, rtol=1e-10
+    )  # interior rows solved
     outflow = -row[:, P]
     torch.testing.assert_close(outflow, load[:, :P].sum(1), atol=1e-10, rtol=1e-10)
     # the learned advection is exactly skew on the interior block (divergence-free velocity)
@@ -83,9 +85,14 @@ def test_ift_backward_gradcheck():
     E = (P + 1) * P // 2
     A = torch.randn(B, P, P, dtype=torch.float64)
     L = A @ A.transpose(1, 2) + P * torch.eye(P, dtype=torch.float64)
-    ins = [L, torch.tanh(torch.randn(B, E, dtype=torch.float64)), torch.tanh(torch.randn(B, E, dtype=torch.float64)),
-           torch.randn(B, E, dtype=torch.float64), torch.full((B,), 0.7, dtype=torch.float64),
-           torch.randn(B, P, dtype=torch.float64)]
+    ins = [
+        L,
+        torch.tanh(torch.randn(B, E, dtype=torch.float64)),
+        torch.tanh(torch.randn(B, E, dtype=torch.float64)),
+        torch.randn(B, E, dtype=torch.float64),
+        torch.full((B,), 0.7, dtype=torch.float64),
+        torch.randn(B, P, dtype=torch.float64),
+    ]
     ins = [t.requires_grad_() for t in ins]
     opts = NewtonOptions(rtol=1e-13, atol=1e-14)
     assert torch.autograd.gradcheck(lambda *a: solve(*a, opts)[0], ins)
@@ -97,8 +104,15 @@ def test_newton_reports_non_convergence():
     E = (P + 1) * P // 2
     L = torch.eye(P, dtype=torch.float64)[None]
     one = torch.ones(B, E, dtype=torch.float64)
-    u, conv = solve(L, one, one, one * 3, torch.full((B,), 5.0, dtype=torch.float64),
-                    torch.ones(B, P, dtype=torch.float64), NewtonOptions(max_iter=0))
+    u, conv = solve(
+        L,
+        one,
+        one,
+        one * 3,
+        torch.full((B,), 5.0, dtype=torch.float64),
+        torch.ones(B, P, dtype=torch.float64),
+        NewtonOptions(max_iter=0),
+    )
     assert not conv.any()
 
 

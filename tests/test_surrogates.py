@@ -17,10 +17,24 @@ TINY = {"d_model": 16, "heads": 2, "enc_depth": 1, "extra": {"n_coarse": 6}}
 def _train(tmp, model="cnwf", steps=200, **kw):
     from infotaxis_bench.training import TrainConfig, Trainer
 
-    cfg = TrainConfig(model=model, out=str(tmp), h=0.2, n_train=48, n_val=16, batch=8, lr=3e-3,
-                      max_steps=steps, max_minutes=5, eval_every=50, checkpoint_every=50, workers=1,
-                      model_config=dict(TINY) if model == "cnwf" else {k: v for k, v in TINY.items() if k != "extra"},
-                      **kw)
+    cfg = TrainConfig(
+        model=model,
+        out=str(tmp),
+        h=0.2,
+        n_train=48,
+        n_val=16,
+        batch=8,
+        lr=3e-3,
+        max_steps=steps,
+        max_minutes=5,
+        eval_every=50,
+        checkpoint_every=50,
+        workers=1,
+        model_config=dict(TINY)
+        if model == "cnwf"
+        else {k: v for k, v in TINY.items() if k != "extra"},
+        **kw,
+    )
     tr = Trainer(cfg, progress=False)
     return tr, tr.run()
 
@@ -50,8 +64,18 @@ def test_training_writes_checkpoints_curves_and_resumes(trained, tmp_path):
     lines = (out / "curves.csv").read_text().splitlines()
     assert lines[0].startswith("step,") and len(lines) == 1 + 4
     # resume: a new trainer on the same folder continues at the saved step
-    cfg = TrainConfig(model="cnwf", out=str(out), h=0.2, n_train=48, n_val=16, batch=8, max_steps=210,
-                      eval_every=50, workers=1, model_config=dict(TINY))
+    cfg = TrainConfig(
+        model="cnwf",
+        out=str(out),
+        h=0.2,
+        n_train=48,
+        n_val=16,
+        batch=8,
+        max_steps=210,
+        eval_every=50,
+        workers=1,
+        model_config=dict(TINY),
+    )
     tr2 = Trainer(cfg, progress=False)
     assert tr2.step == 200
     assert tr2.run()["steps"] == 210
@@ -118,7 +142,9 @@ def test_pyro_model_has_named_sites(trained):
 
 
 def test_transformer_has_no_forward_model(tmp_path, tiny_circle):
-    model = build_model("transformer", tiny_circle, SurrogateConfig(d_model=16, heads=2, enc_depth=1))
+    model = build_model(
+        "transformer", tiny_circle, SurrogateConfig(d_model=16, heads=2, enc_depth=1)
+    )
     assert not model.has_forward_model
     with pytest.raises(UserInputError, match="unknown model"):
         build_model("gp", tiny_circle)
@@ -145,11 +171,20 @@ def test_evaluate_reports_both_field_errors(trained, tmp_path):
     from infotaxis_bench.evaluation import evaluate, summary_table
 
     tr, _, out = trained
-    ds = evaluate("circle", ("cnwf", "exact"), n_test=3, m_values=(5, 10), checkpoints={"cnwf": out / "best.pt"},
-                  h=0.2, progress=False)
+    ds = evaluate(
+        "circle",
+        ("cnwf", "exact"),
+        n_test=3,
+        m_values=(5, 10),
+        checkpoints={"cnwf": out / "best.pt"},
+        h=0.2,
+        progress=False,
+    )
     assert ds.attrs["study_type"] == "surrogate_evaluation"
     assert ds.w2_sq.shape == (2, 3, 2) and np.all(ds.w2_sq.values >= 0)
-    assert np.all(np.isfinite(ds.forward_error.values)) and np.all(np.isfinite(ds.field_error.values))
+    assert np.all(np.isfinite(ds.forward_error.values)) and np.all(
+        np.isfinite(ds.field_error.values)
+    )
     text = summary_table(ds)
     assert "forward error" in text and "| 5 | cnwf |" in text
     with pytest.raises(UserInputError):

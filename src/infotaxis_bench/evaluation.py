@@ -64,7 +64,7 @@ def _learned(model, obs_list, f_true):
 
 def _exact(model, scenario, obs_list, f_true):
     fs, us, fw = [], [], []
-    for obs, ft in zip(obs_list, f_true):
+    for obs, ft in zip(obs_list, f_true, strict=False):
         post = model.posterior(obs)
         flow = model.hypotheses[post.map_hypothesis()]
         f = post.source_estimate()
@@ -118,7 +118,11 @@ def evaluate(
     conv = np.ones(shape, dtype=bool)
     C = cost_matrix(dom.points)
     M = dom.space.M
-    bar = tqdm(total=len(models) * len(m_values) * n_test, desc=f"evaluate {scenario}", disable=not progress)
+    bar = tqdm(
+        total=len(models) * len(m_values) * n_test,
+        desc=f"evaluate {scenario}",
+        disable=not progress,
+    )
     for a, name in enumerate(models):
         model = loaded[name]
         for j, m in enumerate(m_values):
@@ -133,7 +137,9 @@ def evaluate(
                     out["forward_error"][a, sl, j] = _rel(M, fwd, U[sl])
                 conv[a, sl, j] = cv
                 for k, i in enumerate(range(sl.start, sl.stop)):
-                    out["w2_sq"][a, i, j] = w2_squared(f[k], F[i], dom.points, dom.weights, C, W2_SUPPORT_TOL)
+                    out["w2_sq"][a, i, j] = w2_squared(
+                        f[k], F[i], dom.points, dom.weights, C, W2_SUPPORT_TOL
+                    )
                     bar.update(1)
     bar.close()
     dims = ("model", "test", "m")
@@ -158,7 +164,9 @@ def evaluate(
             "field_error": "relative M-norm error of G(f_hat) (not squared)",
             "forward_error": "relative M-norm error of G(f_true) (not squared); NaN without a forward model",
             "checkpoints": json.dumps({k: str(v) for k, v in checkpoints.items()}),
-            "config": json.dumps({"models": list(models), "n_test": n_test, "m": list(m_values), "h": h}),
+            "config": json.dumps(
+                {"models": list(models), "n_test": n_test, "m": list(m_values), "h": h}
+            ),
         },
     )
     return ds
@@ -195,6 +203,9 @@ def summary_table(ds: xr.Dataset) -> str:
     if "cnwf" in models and "transformer" in models:
         lines += ["", "| m | W2² ratio CNWF / transformer (means) |", "|---|---|"]
         for m in ds["m"].values:
-            r = float(ds.w2_sq.sel(m=m, model="cnwf").mean() / ds.w2_sq.sel(m=m, model="transformer").mean())
+            r = float(
+                ds.w2_sq.sel(m=m, model="cnwf").mean()
+                / ds.w2_sq.sel(m=m, model="transformer").mean()
+            )
             lines.append(f"| {m} | {r:.3f} |")
     return "\n".join(lines)

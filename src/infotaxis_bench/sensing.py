@@ -24,7 +24,9 @@ class Observations:
         x = np.asarray(self.x, dtype=float).reshape(-1, 2) if np.size(self.x) else np.zeros((0, 2))
         d = np.asarray(self.d, dtype=float).reshape(-1)
         if len(x) != len(d):
-            raise UserInputError(f"observations need one reading per point: {len(x)} points, {len(d)} readings")
+            raise UserInputError(
+                f"observations need one reading per point: {len(x)} points, {len(d)} readings"
+            )
         if not np.all(np.isfinite(x)) or not np.all(np.isfinite(d)):
             raise UserInputError("observations contain NaN or infinite values")
         if not self.sigma > 0:
@@ -36,7 +38,9 @@ class Observations:
         return len(self.d)
 
     def concat(self, other: Observations) -> Observations:
-        return Observations(np.vstack([self.x, other.x]), np.concatenate([self.d, other.d]), self.sigma)
+        return Observations(
+            np.vstack([self.x, other.x]), np.concatenate([self.d, other.d]), self.sigma
+        )
 
     @classmethod
     def empty(cls, sigma: float = 0.02) -> Observations:

@@ -23,6 +23,7 @@ DEFAULT_TRIALS = 24
 DEFAULT_ITERATIONS = 8
 DEFAULT_ROBOTS = 5
 DEFAULT_OUT = "reports/demo"
+LEARNED_DRAWS = (8, 4)  # (S, T) posterior draws per robot update with a learned surrogate
 ACQUISITIONS = ("bald", "variance", "random")
 RESULTS_NAME = "results.nc"
 
@@ -149,6 +150,11 @@ def run_demo(
         from ..studies.spec import default_posterior
 
         posterior, note = default_posterior(surrogate), f"surrogate {surrogate!r} as requested"
+    if surrogate != "exact":
+        # learned posteriors cost ~0.4 s for 8 x 4 draws on one core (reports/benchmarks.md);
+        # the study default of 16 x 8 would make the demo ~5x slower
+        n_source = LEARNED_DRAWS[0] if n_source is None else n_source
+        n_field = LEARNED_DRAWS[1] if n_field is None else n_field
     study = demo_study(
         trials, iterations, scenario, seed, h, n_robots, n_source, n_field, surrogate, posterior
     )

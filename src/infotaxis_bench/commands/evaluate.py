@@ -4,15 +4,24 @@ from __future__ import annotations
 
 
 def add_parser(sub):
-    p = sub.add_parser("evaluate", help="source W2 and forward-model error of surrogates on test instances")
+    p = sub.add_parser(
+        "evaluate", help="source W2 and forward-model error of surrogates on test instances"
+    )
     p.add_argument("--scenario", default="circle")
-    p.add_argument("--models", default="cnwf,transformer", help="comma list: cnwf, transformer, exact")
+    p.add_argument(
+        "--models", default="cnwf,transformer", help="comma list: cnwf, transformer, exact"
+    )
     p.add_argument("--n-test", type=int, default=100)
     p.add_argument("--m", default="5,10,20,50,100", help="comma list of sensor counts")
     p.add_argument("--seed", type=int, default=2026, help="test seed (never used in training)")
     p.add_argument("--h", type=float, default=None, help="mesh size (default: the scenario's)")
-    p.add_argument("--checkpoint", action="append", default=[], metavar="MODEL=PATH",
-                   help="use this checkpoint instead of the shipped one (repeatable)")
+    p.add_argument(
+        "--checkpoint",
+        action="append",
+        default=[],
+        metavar="MODEL=PATH",
+        help="use this checkpoint instead of the shipped one (repeatable)",
+    )
     p.add_argument("--out", default=None, help="write the numbers to this .nc file")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--quiet", action="store_true")
@@ -39,7 +48,9 @@ def run(args) -> int:
         k, v = item.split("=", 1)
         ckpt[k] = v
     models = tuple(s.strip() for s in args.models.split(",") if s.strip())
-    ds = evaluate(args.scenario, models, args.n_test, m_values, args.seed, ckpt, args.h, not args.quiet)
+    ds = evaluate(
+        args.scenario, models, args.n_test, m_values, args.seed, ckpt, args.h, not args.quiet
+    )
     print(summary_table(ds))
     if args.out:
         atomic_write(args.out, lambda tmp: ds.to_netcdf(tmp))

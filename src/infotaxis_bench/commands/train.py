@@ -6,27 +6,45 @@ import json
 
 
 def add_parser(sub):
-    p = sub.add_parser("train", help="train a learned surrogate (cnwf or transformer) on a scenario")
+    p = sub.add_parser(
+        "train", help="train a learned surrogate (cnwf or transformer) on a scenario"
+    )
     p.add_argument("--model", default="cnwf", help="cnwf or transformer")
     p.add_argument("--scenario", default="circle", help="circle or hallway")
     p.add_argument("--h", type=float, default=None, help="mesh size (default: the scenario's)")
     p.add_argument("--dataset", default=None, help="training dataset .nc (default: generate one)")
-    p.add_argument("--n-train", type=int, default=4096, help="instances to generate when no --dataset")
+    p.add_argument(
+        "--n-train", type=int, default=4096, help="instances to generate when no --dataset"
+    )
     p.add_argument("--data-seed", type=int, default=0, help="seed of the generated training data")
     p.add_argument("--seed", type=int, default=0, help="seed of batches and sensor sets")
-    p.add_argument("--out", default=None, help="run folder (checkpoints, curves); default runs/MODEL-SCENARIO")
-    p.add_argument("--max-minutes", type=float, default=30.0, help="wall-clock budget (summed over resumes)")
+    p.add_argument(
+        "--out", default=None, help="run folder (checkpoints, curves); default runs/MODEL-SCENARIO"
+    )
+    p.add_argument(
+        "--max-minutes", type=float, default=30.0, help="wall-clock budget (summed over resumes)"
+    )
     p.add_argument("--max-steps", type=int, default=100_000)
     p.add_argument("--batch", type=int, default=16)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--lambda-ot", type=float, default=2.0, help="weight of the entropic W2^2 term")
-    p.add_argument("--teacher", type=float, default=1.0, help="weight of the G(f_true) field term (cnwf)")
+    p.add_argument(
+        "--teacher", type=float, default=1.0, help="weight of the G(f_true) field term (cnwf)"
+    )
     p.add_argument("--eval-every", type=int, default=250)
-    p.add_argument("--patience", type=int, default=12, help="evaluations without improvement before stopping")
+    p.add_argument(
+        "--patience", type=int, default=12, help="evaluations without improvement before stopping"
+    )
     p.add_argument("--workers", type=int, default=2, help="processes for data generation")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
-    p.add_argument("--model-config", default="{}", help='JSON overrides, e.g. \'{"d_model": 64, "extra": {"n_coarse": 32}}\'')
-    p.add_argument("--export", default=None, help="after training, write the stripped best model here (.pt)")
+    p.add_argument(
+        "--model-config",
+        default="{}",
+        help='JSON overrides, e.g. \'{"d_model": 64, "extra": {"n_coarse": 32}}\'',
+    )
+    p.add_argument(
+        "--export", default=None, help="after training, write the stripped best model here (.pt)"
+    )
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -44,12 +62,25 @@ def run(args) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     cfg = TrainConfig(
-        model=args.model, scenario=args.scenario, h=args.h, dataset=args.dataset,
-        n_train=args.n_train, data_seed=args.data_seed, seed=args.seed,
-        out=args.out or f"runs/{args.model}-{args.scenario}", max_minutes=args.max_minutes,
-        max_steps=args.max_steps, batch=args.batch, lr=args.lr, lambda_ot=args.lambda_ot,
-        teacher=args.teacher, eval_every=args.eval_every, checkpoint_every=args.eval_every,
-        patience=args.patience, workers=args.workers, model_config=mc,
+        model=args.model,
+        scenario=args.scenario,
+        h=args.h,
+        dataset=args.dataset,
+        n_train=args.n_train,
+        data_seed=args.data_seed,
+        seed=args.seed,
+        out=args.out or f"runs/{args.model}-{args.scenario}",
+        max_minutes=args.max_minutes,
+        max_steps=args.max_steps,
+        batch=args.batch,
+        lr=args.lr,
+        lambda_ot=args.lambda_ot,
+        teacher=args.teacher,
+        eval_every=args.eval_every,
+        checkpoint_every=args.eval_every,
+        patience=args.patience,
+        workers=args.workers,
+        model_config=mc,
     )
     trainer = Trainer(cfg, progress=not args.quiet)
     result = trainer.run()

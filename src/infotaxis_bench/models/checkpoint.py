@@ -24,7 +24,9 @@ MODEL_CLASSES = {"cnwf": CNWF, "transformer": TransformerBaseline}
 DEFAULT_DIR = Path(__file__).parent / "default"
 
 
-def build_model(name: str, scenario, config: SurrogateConfig | dict | None = None) -> LearnedSurrogate:
+def build_model(
+    name: str, scenario, config: SurrogateConfig | dict | None = None
+) -> LearnedSurrogate:
     if name not in MODEL_CLASSES:
         from ..errors import unknown_name
 
@@ -53,7 +55,9 @@ def read_checkpoint(path: str | os.PathLike) -> dict:
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001
-        raise UserInputError(f"{path} is not a readable infotaxis-bench checkpoint ({exc})") from None
+        raise UserInputError(
+            f"{path} is not a readable infotaxis-bench checkpoint ({exc})"
+        ) from None
 
 
 def load_checkpoint(path: str | os.PathLike, scenario) -> tuple[LearnedSurrogate, dict]:

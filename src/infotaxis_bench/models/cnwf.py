@@ -105,8 +105,15 @@ class CNWF(LearnedSurrogate):
         cen = torch.einsum("bpn,n,nd->bpd", W, mesh.weights, mesh.nodes_normalised) / mu[..., None]
         i, j = torch.triu_indices(P + 1, P + 1, offset=1)
         feats = torch.cat(
-            [cen[:, i], cen[:, j], torch.log(mu[:, i])[..., None], torch.log(mu[:, j])[..., None],
-             ctx.zbar[:, None, :].expand(-1, len(i), -1)], dim=-1)
+            [
+                cen[:, i],
+                cen[:, j],
+                torch.log(mu[:, i])[..., None],
+                torch.log(mu[:, j])[..., None],
+                ctx.zbar[:, None, :].expand(-1, len(i), -1),
+            ],
+            dim=-1,
+        )
         e = self.edge_head(feats)  # (B, E, 4)
         a_diff = 0.01 * nn.functional.softplus(e[..., 0] - 2.0)
         d0, _ = incidence(P + 1)

@@ -31,7 +31,9 @@ class FineMesh(torch.nn.Module):
         k_local = area[:, None, None] * np.einsum("cad,cbd->cab", grad, grad)
         m_local = area[:, None, None] * (np.ones((3, 3)) + np.eye(3)) / 12.0
         t = lambda a: torch.as_tensor(np.asarray(a), dtype=dtype)  # noqa: E731
-        self.register_buffer("tri", torch.as_tensor(domain.triangles, dtype=torch.long), persistent=False)
+        self.register_buffer(
+            "tri", torch.as_tensor(domain.triangles, dtype=torch.long), persistent=False
+        )
         self.register_buffer("points", t(domain.points), persistent=False)
         self.register_buffer("weights", t(domain.weights), persistent=False)
         self.register_buffer("area", t(area), persistent=False)
@@ -46,7 +48,9 @@ class FineMesh(torch.nn.Module):
         scale = np.max(domain.points.max(0) - domain.points.min(0))
         centre = 0.5 * (domain.points.max(0) + domain.points.min(0))
         # coordinates normalised to about [-1, 1] for the networks
-        self.register_buffer("nodes_normalised", t((domain.points - centre) / (scale / 2)), persistent=False)
+        self.register_buffer(
+            "nodes_normalised", t((domain.points - centre) / (scale / 2)), persistent=False
+        )
         self.register_buffer("centre", t(centre), persistent=False)
         self.length_scale = float(scale / 2)
 

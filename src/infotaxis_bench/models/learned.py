@@ -55,8 +55,12 @@ class LearnedSurrogate(nn.Module):
         self.mesh = mesh
         self.config = config
         c = config
-        self.encoder = Encoder(c.d_model, c.heads, c.enc_depth, c.dropout, c.n_fourier, c.fourier_scale, c.d_scale)
-        self.decoder = NodeDecoder(c.d_model, c.heads, c.dec_depth, c.dropout, c.n_fourier, c.fourier_scale)
+        self.encoder = Encoder(
+            c.d_model, c.heads, c.enc_depth, c.dropout, c.n_fourier, c.fourier_scale, c.d_scale
+        )
+        self.decoder = NodeDecoder(
+            c.d_model, c.heads, c.dec_depth, c.dropout, c.n_fourier, c.fourier_scale
+        )
         self.source_head = mlp(2 * c.d_model, c.d_model, 1, depth=3, dropout=c.dropout)
 
     @property
@@ -74,8 +78,11 @@ class LearnedSurrogate(nn.Module):
     def tensors(self, obs: list[Observations]):
         x, d, m = pad(obs)
         dt = self.mesh.points.dtype
-        return (self.mesh.normalise(torch.as_tensor(x, dtype=dt)), torch.as_tensor(d, dtype=dt),
-                torch.as_tensor(m))
+        return (
+            self.mesh.normalise(torch.as_tensor(x, dtype=dt)),
+            torch.as_tensor(d, dtype=dt),
+            torch.as_tensor(m),
+        )
 
     def context(self, x: torch.Tensor, d: torch.Tensor, mask: torch.Tensor) -> Context:
         """Encode sensor sets: `x (B, K, 2)` normalised coordinates, `d (B, K)`, `mask (B, K)`."""
@@ -91,7 +98,9 @@ class LearnedSurrogate(nn.Module):
         raw = nn.functional.softplus(self.source_head(self._cat(ctx))[..., 0]) + 1e-8
         return raw / (raw * self.mesh.weights).sum(-1, keepdim=True)
 
-    def field_from_context(self, ctx: Context, f: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def field_from_context(
+        self, ctx: Context, f: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Predicted field `(B, n)` and convergence flags `(B,)` for sources `f (B, n)`."""
         raise NotImplementedError
 
@@ -111,4 +120,8 @@ class LearnedSurrogate(nn.Module):
             f, u, conv = self(*self.tensors([obs]))
         finally:
             self.train(was)
-        return {"source": f[0].double().numpy(), "field": u[0].double().numpy(), "converged": bool(conv[0])}
+        return {
+            "source": f[0].double().numpy(),
+            "field": u[0].double().numpy(),
+            "converged": bool(conv[0]),
+        }

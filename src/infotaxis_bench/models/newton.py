@@ -132,7 +132,11 @@ class ImplicitSolve(torch.autograd.Function):
             ins = [t.detach().requires_grad_(ctx.needs_input_grad[k]) for k, t in enumerate(inputs)]
             r = residual(u.detach(), *ins)
             wanted = [t for t in ins if t.requires_grad]
-            grads = torch.autograd.grad(r, wanted, grad_outputs=-lam, allow_unused=True) if wanted else []
+            grads = (
+                torch.autograd.grad(r, wanted, grad_outputs=-lam, allow_unused=True)
+                if wanted
+                else []
+            )
         out, it = [], iter(grads)
         for t in ins:
             out.append(next(it) if t.requires_grad else None)

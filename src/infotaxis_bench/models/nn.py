@@ -31,7 +31,9 @@ class FourierFeatures(nn.Module):
         return torch.cat([torch.sin(proj), torch.cos(proj), x], dim=-1)
 
 
-def mlp(d_in: int, d_hidden: int, d_out: int, depth: int = 2, dropout: float = 0.0) -> nn.Sequential:
+def mlp(
+    d_in: int, d_hidden: int, d_out: int, depth: int = 2, dropout: float = 0.0
+) -> nn.Sequential:
     layers: list[nn.Module] = []
     d = d_in
     for _ in range(depth - 1):
@@ -51,7 +53,11 @@ class Block(nn.Module):
         self.attn = nn.MultiheadAttention(d, heads, dropout=dropout, batch_first=True)
         self.norm_ff = nn.LayerNorm(d)
         self.ff = nn.Sequential(
-            nn.Linear(d, 2 * d), nn.GELU(), nn.Dropout(dropout), nn.Linear(2 * d, d), nn.Dropout(dropout)
+            nn.Linear(d, 2 * d),
+            nn.GELU(),
+            nn.Dropout(dropout),
+            nn.Linear(2 * d, d),
+            nn.Dropout(dropout),
         )
         self.drop = nn.Dropout(dropout)
 
@@ -69,8 +75,16 @@ class Encoder(nn.Module):
     real tokens. A set with no real token gets a learned "no data" vector.
     """
 
-    def __init__(self, d: int = 64, heads: int = 4, depth: int = 3, dropout: float = 0.1,
-                 n_fourier: int = 32, fourier_scale: float = 1.0, d_scale: float = 1.0) -> None:
+    def __init__(
+        self,
+        d: int = 64,
+        heads: int = 4,
+        depth: int = 3,
+        dropout: float = 0.1,
+        n_fourier: int = 32,
+        fourier_scale: float = 1.0,
+        d_scale: float = 1.0,
+    ) -> None:
         super().__init__()
         self.ff = FourierFeatures(n_fourier, fourier_scale, seed=1)
         self.embed = mlp(self.ff.out_dim + 1, d, d, depth=2, dropout=dropout)
@@ -98,8 +112,15 @@ class Encoder(nn.Module):
 class NodeDecoder(nn.Module):
     """Node coordinates `(n, 2)` query the tokens -> node features `h (B, n, d)`."""
 
-    def __init__(self, d: int = 64, heads: int = 4, depth: int = 2, dropout: float = 0.1,
-                 n_fourier: int = 32, fourier_scale: float = 1.0) -> None:
+    def __init__(
+        self,
+        d: int = 64,
+        heads: int = 4,
+        depth: int = 2,
+        dropout: float = 0.1,
+        n_fourier: int = 32,
+        fourier_scale: float = 1.0,
+    ) -> None:
         super().__init__()
         self.ff = FourierFeatures(n_fourier, fourier_scale, seed=2)
         self.embed = mlp(self.ff.out_dim, d, d, depth=2)
@@ -110,7 +131,9 @@ class NodeDecoder(nn.Module):
         self.norm = nn.LayerNorm(d)
         self.drop = nn.Dropout(dropout)
 
-    def forward(self, nodes: torch.Tensor, tok: torch.Tensor, zbar: torch.Tensor, pad: torch.Tensor):
+    def forward(
+        self, nodes: torch.Tensor, tok: torch.Tensor, zbar: torch.Tensor, pad: torch.Tensor
+    ):
         B = tok.shape[0]
         q = self.embed(self.ff(nodes)).expand(B, -1, -1)
         for blk in self.blocks:

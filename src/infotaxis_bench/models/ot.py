@@ -27,8 +27,16 @@ import torch
 
 
 class SinkhornLoss(torch.nn.Module):
-    def __init__(self, points, weights=None, eps: float = 0.01, iters: int = 50,
-                 sym_iters: int = 15, n_support: int | None = 384, seed: int = 0) -> None:
+    def __init__(
+        self,
+        points,
+        weights=None,
+        eps: float = 0.01,
+        iters: int = 50,
+        sym_iters: int = 15,
+        n_support: int | None = 384,
+        seed: int = 0,
+    ) -> None:
         super().__init__()
         import numpy as np
         from scipy.cluster.vq import kmeans2
@@ -41,8 +49,9 @@ class SinkhornLoss(torch.nn.Module):
             remap[used] = np.arange(len(used))
             label = remap[label]
             w = np.ones(len(pts)) if weights is None else np.asarray(weights, dtype=float)
-            centres = np.stack([np.bincount(label, w * pts[:, d]) / np.bincount(label, w)
-                                for d in range(2)], 1)
+            centres = np.stack(
+                [np.bincount(label, w * pts[:, d]) / np.bincount(label, w) for d in range(2)], 1
+            )
         else:
             label, centres = np.arange(len(pts)), pts
         self.register_buffer("label", torch.as_tensor(label, dtype=torch.long))
@@ -77,7 +86,9 @@ class SinkhornLoss(torch.nn.Module):
             v = b64 / (u @ self.K).clamp_min(1e-300)
         f_ab, g_ab = self._log(u), self._log(v)
         f_aa, f_bb = self._sym(a64), self._sym(b64)
-        value = (a64 * f_ab).sum(1) + (b64 * g_ab).sum(1) - (a64 * f_aa).sum(1) - (b64 * f_bb).sum(1)
+        value = (
+            (a64 * f_ab).sum(1) + (b64 * g_ab).sum(1) - (a64 * f_aa).sum(1) - (b64 * f_bb).sum(1)
+        )
         return value, f_ab - f_aa
 
     def forward(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

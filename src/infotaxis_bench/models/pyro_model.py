@@ -56,8 +56,11 @@ class SurrogateModel(PyroModule):
         if len(obs):
             nodes, bary = _interp_weights(s, obs.x)
             ux = (u[nodes] * bary).sum(-1)
-            pyro.sample(OBS_SITE, dist.Normal(ux, self.sigma).to_event(1),
-                        obs=torch.as_tensor(obs.d, dtype=ux.dtype))
+            pyro.sample(
+                OBS_SITE,
+                dist.Normal(ux, self.sigma).to_event(1),
+                obs=torch.as_tensor(obs.d, dtype=ux.dtype),
+            )
         return f, u, conv
 
 

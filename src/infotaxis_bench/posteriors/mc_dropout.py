@@ -29,8 +29,9 @@ def _check(surrogate, n_source: int, n_field: int) -> None:
 class MCDropoutPosterior(Posterior):
     name = "mc_dropout"
 
-    def sample(self, surrogate, obs: Observations, n_source: int, n_field: int,
-               rng: np.random.Generator) -> PosteriorSamples:
+    def sample(
+        self, surrogate, obs: Observations, n_source: int, n_field: int, rng: np.random.Generator
+    ) -> PosteriorSamples:
         _check(surrogate, n_source, n_field)
         gen_seed = int(rng.integers(0, 2**62))
         was = surrogate.training
@@ -39,14 +40,19 @@ class MCDropoutPosterior(Posterior):
             with torch.no_grad(), torch.random.fork_rng(devices=[]):
                 torch.manual_seed(gen_seed)
                 x, d, m = surrogate.tensors([obs])
-                ctx = surrogate.context(x.expand(n_source, -1, -1), d.expand(n_source, -1),
-                                        m.expand(n_source, -1))
+                ctx = surrogate.context(
+                    x.expand(n_source, -1, -1), d.expand(n_source, -1), m.expand(n_source, -1)
+                )
                 f = surrogate.source(ctx)
-                u, conv = surrogate.field_from_context(ctx.repeat(n_field), f.repeat_interleave(n_field, 0))
+                u, conv = surrogate.field_from_context(
+                    ctx.repeat(n_field), f.repeat_interleave(n_field, 0)
+                )
         finally:
             surrogate.train(was)
         n = f.shape[1]
         return PosteriorSamples(
-            f.double().numpy(), u.double().numpy().reshape(n_source, n_field, n), obs.sigma,
+            f.double().numpy(),
+            u.double().numpy().reshape(n_source, n_field, n),
+            obs.sigma,
             info={"converged": conv.numpy().reshape(n_source, n_field)},
         )

@@ -29,11 +29,14 @@ class VariationalPosterior(Posterior):
         from ..errors import UserInputError
 
         if steps < 0 or lr <= 0 or prior_scale <= 0:
-            raise UserInputError(f"need steps >= 0, lr > 0, prior_scale > 0; got {steps}, {lr}, {prior_scale}")
+            raise UserInputError(
+                f"need steps >= 0, lr > 0, prior_scale > 0; got {steps}, {lr}, {prior_scale}"
+            )
         self.steps, self.lr, self.prior_scale = steps, lr, prior_scale
 
-    def sample(self, surrogate, obs: Observations, n_source: int, n_field: int,
-               rng: np.random.Generator) -> PosteriorSamples:
+    def sample(
+        self, surrogate, obs: Observations, n_source: int, n_field: int, rng: np.random.Generator
+    ) -> PosteriorSamples:
         from ..models.pyro_model import FIELD_SITE, SOURCE_SITE, SurrogateModel, bayesian_heads
 
         _check(surrogate, n_source, n_field)
@@ -59,20 +62,26 @@ class VariationalPosterior(Posterior):
                 for s in range(S):
                     base = draws[s * (T + 1)]
                     cond = {k: v for k, v in base.items() if k in src_names}
-                    tr = pyro.poutine.trace(pyro.poutine.condition(model, data={**base})).get_trace(obs)
+                    tr = pyro.poutine.trace(pyro.poutine.condition(model, data={**base})).get_trace(
+                        obs
+                    )
                     f = tr.nodes[SOURCE_SITE]["value"]
                     src.append(f)
                     row, crow = [], []
                     for t in range(T):
                         fdraw = draws[s * (T + 1) + 1 + t]
                         data = {**cond, **{k: v for k, v in fdraw.items() if k in fld_names}}
-                        tr = pyro.poutine.trace(pyro.poutine.condition(model, data=data)).get_trace(obs)
+                        tr = pyro.poutine.trace(pyro.poutine.condition(model, data=data)).get_trace(
+                            obs
+                        )
                         row.append(tr.nodes[FIELD_SITE]["value"])
                         crow.append(bool(tr.nodes["_RETURN"]["value"][2][0]))
                     fld.append(torch.stack(row))
                     conv.append(crow)
         pyro.clear_param_store()
         return PosteriorSamples(
-            torch.stack(src).double().numpy(), torch.stack(fld).double().numpy(), obs.sigma,
+            torch.stack(src).double().numpy(),
+            torch.stack(fld).double().numpy(),
+            obs.sigma,
             info={"converged": np.array(conv)},
         )

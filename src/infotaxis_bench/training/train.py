@@ -144,7 +144,9 @@ class Trainer:
             extra.setdefault("eta", 1.0 / self.scenario.pe)
             mc["extra"] = extra
         self.model = build_model(cfg.model, self.scenario, SurrogateConfig(**mc))
-        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.opt = torch.optim.AdamW(
+            self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay
+        )
         self.ot = SinkhornLoss(dom.points, dom.weights)
         self.sampler = ObservationSampler(dom, cfg.m_range, self.scenario.sigma)
         vrng = np.random.default_rng([cfg.val_seed, 7])
@@ -162,7 +164,9 @@ class Trainer:
             raise UserInputError(f"{path} holds a {blob.get('model')} run; use another --out")
         if blob["mesh_hash"] != self.scenario.domain.hash:
             raise UserInputError(f"{path} was trained on another mesh ({blob['mesh_hash']})")
-        self.model.load_state_dict({k: v for k, v in blob["state"].items() if not k.startswith("mesh.")})
+        self.model.load_state_dict(
+            {k: v for k, v in blob["state"].items() if not k.startswith("mesh.")}
+        )
         self.opt.load_state_dict(blob["optimizer"])
         self.step = int(blob["step"])
         self.elapsed = float(blob["elapsed"])
@@ -172,16 +176,27 @@ class Trainer:
 
     def _save(self, name: str) -> None:
         save_checkpoint(
-            self.out / name, self.model, self.scenario,
-            optimizer=self.opt.state_dict(), step=self.step, elapsed=self.elapsed, best=self.best,
-            bad_evals=self.bad_evals, history=json.dumps(self.history),
+            self.out / name,
+            self.model,
+            self.scenario,
+            optimizer=self.opt.state_dict(),
+            step=self.step,
+            elapsed=self.elapsed,
+            best=self.best,
+            bad_evals=self.bad_evals,
+            history=json.dumps(self.history),
             train_config=json.loads(json.dumps(asdict(self.cfg))),
         )
 
     def _tensors(self, x, d, mask, idx, f, u):
         dt = torch.float32
-        return (self.model.mesh.normalise(torch.as_tensor(x, dtype=dt)), torch.as_tensor(d, dtype=dt),
-                torch.as_tensor(mask), torch.as_tensor(f[idx], dtype=dt), torch.as_tensor(u[idx], dtype=dt))
+        return (
+            self.model.mesh.normalise(torch.as_tensor(x, dtype=dt)),
+            torch.as_tensor(d, dtype=dt),
+            torch.as_tensor(mask),
+            torch.as_tensor(f[idx], dtype=dt),
+            torch.as_tensor(u[idx], dtype=dt),
+        )
 
     # ---- loop -------------------------------------------------------------------------------
     @torch.no_grad()
@@ -193,15 +208,21 @@ class Trainer:
         for s in range(0, len(idx), 32):
             sl = idx[s : s + 32]
             t = self._tensors(x[sl], d[sl], mask[sl], sl, self.vf, self.vu)
-            for p, v in zip(parts, loss_terms(self.model, self.ot, *t, self.cfg.teacher)):
+            for p, v in zip(parts, loss_terms(self.model, self.ot, *t, self.cfg.teacher), strict=False):
                 p.append(v.float())
         self.model.train()
         fe, fw, ot, conv = (torch.cat(p) for p in parts)
-        return {"val_field": float(fe.mean()), "val_forward": float(fw.mean()), "val_ot": float(ot.mean()),
-                "val_converged": float(conv.float().mean())}
+        return {
+            "val_field": float(fe.mean()),
+            "val_forward": float(fw.mean()),
+            "val_ot": float(ot.mean()),
+            "val_converged": float(conv.float().mean()),
+        }
 
     def score(self, m: dict) -> float:
-        return m["val_field"] + self.cfg.teacher * m["val_forward"] + self.cfg.lambda_ot * m["val_ot"]
+        return (
+            m["val_field"] + self.cfg.teacher * m["val_forward"] + self.cfg.lambda_ot * m["val_ot"]
+        )
 
     def lr_at(self) -> float:
         frac = max(self.step / self.cfg.max_steps, self.elapsed / (60 * self.cfg.max_minutes))
@@ -214,8 +235,13 @@ class Trainer:
         cfg = self.cfg
         self.model.train()
         budget = 60 * cfg.max_minutes
-        bar = tqdm(total=cfg.max_steps, initial=self.step, desc=f"train {cfg.model}/{cfg.scenario}",
-                   disable=not self.progress, unit="step")
+        bar = tqdm(
+            total=cfg.max_steps,
+            initial=self.step,
+            desc=f"train {cfg.model}/{cfg.scenario}",
+            disable=not self.progress,
+            unit="step",
+        )
         run_acc = {"loss": [], "field": [], "forward": [], "ot": []}
         stop_reason = "max_steps"
         t_last = time.perf_counter()
@@ -241,18 +267,26 @@ class Trainer:
             now = time.perf_counter()
             self.elapsed += now - t_last
             t_last = now
-            for k, v in zip(run_acc, (loss, fe.mean(), fw.mean(), ot.mean())):
+            for k, v in zip(run_acc, (loss, fe.mean(), fw.mean(), ot.mean()), strict=False):
                 run_acc[k].append(float(v.detach()))
             bar.update(1)
             if self.step % cfg.eval_every == 0:
                 m = self.evaluate()
-                row = {"step": self.step, "elapsed_s": round(self.elapsed, 1), "lr": self.lr_at(),
-                       **{f"train_{k}": float(np.mean(v)) for k, v in run_acc.items()}, **m}
+                row = {
+                    "step": self.step,
+                    "elapsed_s": round(self.elapsed, 1),
+                    "lr": self.lr_at(),
+                    **{f"train_{k}": float(np.mean(v)) for k, v in run_acc.items()},
+                    **m,
+                }
                 run_acc = {k: [] for k in run_acc}
                 self.history.append(row)
                 sc = self.score(m)
-                bar.set_postfix(field=f"{m['val_field']:.3f}", fwd=f"{m['val_forward']:.3f}",
-                                ot=f"{m['val_ot']:.4f}")
+                bar.set_postfix(
+                    field=f"{m['val_field']:.3f}",
+                    fwd=f"{m['val_forward']:.3f}",
+                    ot=f"{m['val_ot']:.4f}",
+                )
                 if sc < self.best:
                     self.best, self.bad_evals = sc, 0
                     self._save("best.pt")
@@ -272,8 +306,13 @@ class Trainer:
         if not (self.out / "best.pt").exists():
             self._save("best.pt")
         self._write_curves()
-        return {"steps": self.step, "elapsed_s": self.elapsed, "best_score": self.best,
-                "stop_reason": stop_reason, "last": self.history[-1] if self.history else {}}
+        return {
+            "steps": self.step,
+            "elapsed_s": self.elapsed,
+            "best_score": self.best,
+            "stop_reason": stop_reason,
+            "last": self.history[-1] if self.history else {},
+        }
 
     def _write_curves(self) -> None:
         if not self.history:
@@ -293,11 +332,17 @@ def export_default(checkpoint: str | os.PathLike, dest: str | os.PathLike) -> di
     """Strip a training checkpoint to the shipped form (weights + config + metrics)."""
     blob = read_checkpoint(checkpoint)
     keep = {k: blob[k] for k in ("model", "config", "scenario", "mesh_hash", "state")}
-    keep["state"] = {k: v.to(torch.float32) if v.is_floating_point() else v
-                     for k, v in blob["state"].items() if not k.startswith("mesh.")}
-    keep["training"] = {"step": blob.get("step"), "elapsed_s": blob.get("elapsed"),
-                        "train_config": json.dumps(blob.get("train_config", {})),
-                        "history": blob.get("history", "[]")}
+    keep["state"] = {
+        k: v.to(torch.float32) if v.is_floating_point() else v
+        for k, v in blob["state"].items()
+        if not k.startswith("mesh.")
+    }
+    keep["training"] = {
+        "step": blob.get("step"),
+        "elapsed_s": blob.get("elapsed"),
+        "train_config": json.dumps(blob.get("train_config", {})),
+        "history": blob.get("history", "[]"),
+    }
     from ..paths import atomic_write
 
     atomic_write(dest, lambda tmp: torch.save(keep, tmp))
