@@ -136,7 +136,7 @@ def main() -> None:
         model.train()
 
         def step():
-            fe, fw, ot, _ = loss_terms(model, pooled, *tens, 1.0)
+            fe, fw, ot, _, _ = loss_terms(model, pooled, *tens, 1.0)
             (fe + fw + 2 * ot).mean().backward()
 
         del idx

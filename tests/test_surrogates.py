@@ -189,3 +189,16 @@ def test_evaluate_reports_both_field_errors(trained, tmp_path):
     assert "forward error" in text and "| 5 | cnwf |" in text
     with pytest.raises(UserInputError):
         evaluate("circle", ("cnwf",), n_test=0, h=0.2, progress=False)
+
+
+def test_velocity_supervision_is_zero_for_the_true_stream_function(tiny_circle):
+    from infotaxis_bench.models.fine import FineMesh
+    from infotaxis_bench.training.train import velocity_error
+
+    dom = tiny_circle.domain
+    mesh = FineMesh(dom, torch.float64)
+    v = np.array([np.cos(1.1), np.sin(1.1)])
+    psi = torch.as_tensor(dom.points @ np.array([-v[1], v[0]]))[None]
+    v_true = torch.as_tensor(np.broadcast_to(v, (dom.n, 2)).copy())[None]
+    assert float(velocity_error(mesh, psi, v_true)[0]) < 1e-20
+    assert float(velocity_error(mesh, -psi, v_true)[0]) == pytest.approx(4.0)  # reversed flow

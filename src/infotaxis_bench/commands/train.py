@@ -31,6 +31,12 @@ def add_parser(sub):
     p.add_argument(
         "--teacher", type=float, default=1.0, help="weight of the G(f_true) field term (cnwf)"
     )
+    p.add_argument(
+        "--velocity-weight",
+        type=float,
+        default=None,
+        help="weight of the learned-velocity supervision (cnwf; default 1.0, 0 for transformer)",
+    )
     p.add_argument("--eval-every", type=int, default=250)
     p.add_argument(
         "--patience", type=int, default=12, help="evaluations without improvement before stopping"
@@ -76,6 +82,9 @@ def run(args) -> int:
         lr=args.lr,
         lambda_ot=args.lambda_ot,
         teacher=args.teacher,
+        velocity_weight=(1.0 if args.model == "cnwf" else 0.0)
+        if args.velocity_weight is None
+        else args.velocity_weight,
         eval_every=args.eval_every,
         checkpoint_every=args.eval_every,
         patience=args.patience,

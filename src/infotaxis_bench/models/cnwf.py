@@ -49,6 +49,7 @@ class CoarseOperator:
     K_hat: torch.Tensor  # (B, P+1, P+1)
     A_adv: torch.Tensor  # (B, P+1, P+1)
     a_diff: torch.Tensor  # (B, E)
+    stream: torch.Tensor | None = None  # (B, n) the stream function of the learned velocity
 
     def flux(self, u: torch.Tensor) -> torch.Tensor:
         """All edge fluxes `(B, E)` at interior coarse values `u (B, P)` (boundary value 0)."""
@@ -127,7 +128,7 @@ class CNWF(LearnedSurrogate):
             gamma = self.gamma_frac * lam / lipschitz_bound(P + 1)
         else:
             gamma = torch.zeros(B, dtype=W.dtype)
-        return CoarseOperator(W, L, alpha, beta, c, gamma, K_hat, A_adv, a_diff)
+        return CoarseOperator(W, L, alpha, beta, c, gamma, K_hat, A_adv, a_diff, psi)
 
     def load(self, op: CoarseOperator, f: torch.Tensor) -> torch.Tensor:
         """Coarse load W M f on the interior rows `(B, P)`."""

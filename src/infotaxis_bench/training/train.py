@@ -57,6 +57,7 @@ class TrainConfig:
     max_minutes: float = 30.0
     lambda_ot: float = 2.0
     teacher: float = 1.0
+    velocity_weight: float = 0.0  # CNWF: supervise the learned velocity with the data's flow
     eval_every: int = 250
     checkpoint_every: int = 250
     patience: int = 12
@@ -82,13 +83,26 @@ def rel_m_error(mesh, pred: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
     return mesh.m_norm2(pred - true) / mesh.m_norm2(true).clamp_min(1e-12)
 
 
-def loss_terms(model, ot_loss, x, d, mask, f_true, u_true, teacher: float):
-    """Loss parts `(B,)` each: field error, forward (teacher) error, OT; plus convergence flags."""
+def velocity_error(mesh, stream: torch.Tensor, v_true: torch.Tensor) -> torch.Tensor:
+    """Area-weighted relative error of the learned cell velocity rot grad(psi) against the
+    cell averages of the true nodal velocity `v_true (B, n, 2)` -> `(B,)`."""
+    v_cell = mesh.cell_velocity(stream)
+    v_ref = v_true[:, mesh.tri].mean(2)  # (B, c, 2)
+    num = (mesh.area * ((v_cell - v_ref) ** 2).sum(-1)).sum(-1)
+    return num / (mesh.area * (v_ref**2).sum(-1)).sum(-1).clamp_min(1e-12)
+
+
+def loss_terms(model, ot_loss, x, d, mask, f_true, u_true, teacher: float, v_true=None):
+    """Loss parts `(B,)` each: field error, forward (teacher) error, OT, convergence flags and
+    the velocity error (CNWF with `v_true (B, n, 2)` given; zeros otherwise)."""
     mesh = model.mesh
     ctx = model.context(x, d, mask)
     f_hat = model.source(ctx)
+    vel = torch.zeros_like(f_hat[:, 0])
     if model.has_forward_model:
         op = model.operator(ctx)
+        if v_true is not None and op.stream is not None:
+            vel = velocity_error(mesh, op.stream, v_true)
         u_hat, conv = model.field_with_operator(op, f_hat)
         if teacher > 0:
             u_tf, conv_tf = model.field_with_operator(op, f_true)
@@ -102,7 +116,7 @@ def loss_terms(model, ot_loss, x, d, mask, f_true, u_true, teacher: float):
     field_err = rel_m_error(mesh, u_hat, u_true)
     w = mesh.weights
     ot = ot_loss(f_hat * w, f_true * w)
-    return field_err, fwd, ot, conv
+    return field_err, fwd, ot, conv, vel
 
 
 def _load_data(cfg: TrainConfig, scenario, out: Path, progress: bool):
@@ -123,7 +137,9 @@ def _load_data(cfg: TrainConfig, scenario, out: Path, progress: bool):
             write_dataset(ds, path, overwrite=True)
     kw = {} if cfg.h is None else {"h": cfg.h}
     val = generate(cfg.scenario, cfg.n_val, cfg.val_seed, 1, False, **kw)
-    return ds["f"].values, ds["u"].values, val["f"].values, val["u"].values
+    f32 = np.float32
+    return (ds["f"].values, ds["u"].values, ds["velocity"].values.astype(f32),
+            val["f"].values, val["u"].values, val["velocity"].values.astype(f32))
 
 
 class Trainer:
@@ -136,7 +152,7 @@ class Trainer:
         kw = {} if cfg.h is None else {"h": cfg.h}
         self.scenario = get_scenario(cfg.scenario, **kw)
         dom = self.scenario.domain
-        self.f, self.u, self.vf, self.vu = _load_data(cfg, self.scenario, self.out, progress)
+        self.f, self.u, self.v, self.vf, self.vu, self.vv = _load_data(cfg, self.scenario, self.out, progress)
         mc = dict(cfg.model_config)
         mc.setdefault("d_scale", float(np.std(self.u)) or 1.0)
         if cfg.model == "cnwf":
@@ -198,25 +214,31 @@ class Trainer:
             torch.as_tensor(u[idx], dtype=dt),
         )
 
+    def _loss(self, x, d, mask, idx, f, u, v):
+        t = self._tensors(x, d, mask, idx, f, u)
+        v_true = torch.as_tensor(v[idx]) if self.cfg.velocity_weight > 0 else None
+        return loss_terms(self.model, self.ot, *t, self.cfg.teacher, v_true=v_true)
+
     # ---- loop -------------------------------------------------------------------------------
     @torch.no_grad()
     def evaluate(self) -> dict:
         self.model.eval()
         x, d, mask = self.val_obs
         idx = np.arange(len(self.vu))
-        parts = [[], [], [], []]
+        parts = [[], [], [], [], []]
         for s in range(0, len(idx), 32):
             sl = idx[s : s + 32]
-            t = self._tensors(x[sl], d[sl], mask[sl], sl, self.vf, self.vu)
-            for p, v in zip(parts, loss_terms(self.model, self.ot, *t, self.cfg.teacher), strict=False):
+            out = self._loss(x[sl], d[sl], mask[sl], sl, self.vf, self.vu, self.vv)
+            for p, v in zip(parts, out, strict=True):
                 p.append(v.float())
         self.model.train()
-        fe, fw, ot, conv = (torch.cat(p) for p in parts)
+        fe, fw, ot, conv, vel = (torch.cat(p) for p in parts)
         return {
             "val_field": float(fe.mean()),
             "val_forward": float(fw.mean()),
             "val_ot": float(ot.mean()),
             "val_converged": float(conv.float().mean()),
+            "val_velocity": float(vel.mean()),
         }
 
     def score(self, m: dict) -> float:
@@ -242,7 +264,7 @@ class Trainer:
             disable=not self.progress,
             unit="step",
         )
-        run_acc = {"loss": [], "field": [], "forward": [], "ot": []}
+        run_acc = {"loss": [], "field": [], "forward": [], "ot": [], "velocity": []}
         stop_reason = "max_steps"
         t_last = time.perf_counter()
         while self.step < cfg.max_steps:
@@ -252,11 +274,10 @@ class Trainer:
             rng = np.random.default_rng([cfg.seed, self.step])
             idx = rng.integers(0, len(self.u), size=cfg.batch)
             x, d, mask = self.sampler.sample(rng, self.u[idx])
-            t = self._tensors(x, d, mask, idx, self.f, self.u)
             for g in self.opt.param_groups:
                 g["lr"] = self.lr_at()
-            fe, fw, ot, conv = loss_terms(self.model, self.ot, *t, cfg.teacher)
-            loss = (fe + cfg.teacher * fw + cfg.lambda_ot * ot).mean()
+            fe, fw, ot, conv, vel = self._loss(x, d, mask, idx, self.f, self.u, self.v)
+            loss = (fe + cfg.teacher * fw + cfg.lambda_ot * ot + cfg.velocity_weight * vel).mean()
             if not torch.isfinite(loss):
                 raise FloatingPointError(f"non-finite training loss at step {self.step}")
             self.opt.zero_grad(set_to_none=True)
@@ -267,7 +288,7 @@ class Trainer:
             now = time.perf_counter()
             self.elapsed += now - t_last
             t_last = now
-            for k, v in zip(run_acc, (loss, fe.mean(), fw.mean(), ot.mean()), strict=False):
+            for k, v in zip(run_acc, (loss, fe.mean(), fw.mean(), ot.mean(), vel.mean()), strict=True):
                 run_acc[k].append(float(v.detach()))
             bar.update(1)
             if self.step % cfg.eval_every == 0:
