@@ -101,6 +101,12 @@ def test_checkpoint_round_trip_and_mesh_refusal(trained, tmp_path):
         load_checkpoint(path, other)
     with pytest.raises(UserInputError, match="does not exist"):
         load_checkpoint(tmp_path / "missing.pt", tr.scenario)
+    from infotaxis_bench.models import load_surrogate
+
+    with pytest.raises(UserInputError, match="holds a 'cnwf' model"):
+        load_surrogate("transformer", tr.scenario, checkpoint=path)
+    with pytest.raises(TypeError):
+        load_surrogate("cnwf", tr.scenario, checkpiont=path)  # a typo is not silently ignored
     (tmp_path / "junk.pt").write_text("not a checkpoint")
     with pytest.raises(UserInputError, match="not a readable"):
         load_checkpoint(tmp_path / "junk.pt", tr.scenario)
@@ -139,6 +145,15 @@ def test_pyro_model_has_named_sites(trained):
     trace = pyro.poutine.trace(SurrogateModel(tr.model, tr.scenario.domain)).get_trace(obs)
     assert {SOURCE_SITE, FIELD_SITE, OBS_SITE} <= set(trace.nodes)
     assert trace.nodes[OBS_SITE]["is_observed"]
+
+
+def test_mesh_hash_identifies_the_mesh_not_its_parameters(tiny_circle):
+    from infotaxis_bench.geometry import MeshData
+
+    m = tiny_circle.domain.mesh
+    moved = MeshData(m.points + 1e-6, m.triangles, m.edge_groups, m.params)
+    assert moved.params == m.params and moved.hash != m.hash
+    assert MeshData(m.points.copy(), m.triangles.copy(), {}, {}).hash == m.hash
 
 
 def test_transformer_has_no_forward_model(tmp_path, tiny_circle):
@@ -202,3 +217,21 @@ def test_velocity_supervision_is_zero_for_the_true_stream_function(tiny_circle):
     v_true = torch.as_tensor(np.broadcast_to(v, (dom.n, 2)).copy())[None]
     assert float(velocity_error(mesh, psi, v_true)[0]) < 1e-20
     assert float(velocity_error(mesh, -psi, v_true)[0]) == pytest.approx(4.0)  # reversed flow
+
+
+def test_unconverged_draws_are_replaced_or_refused():
+    from infotaxis_bench.errors import SolverError
+    from infotaxis_bench.posteriors.base import replace_unconverged
+
+    src = np.arange(3.0)[:, None] * np.ones((3, 4))
+    fld = np.arange(6.0).reshape(3, 2, 1) * np.ones((3, 2, 4))
+    conv = np.array([[True, False], [False, False], [True, True]])
+    s2, f2, k = replace_unconverged(src, fld, conv)
+    assert k == 3
+    np.testing.assert_array_equal(f2[0, 1], fld[0, 0])  # same source draw's converged field
+    usable = {tuple(src[0]), tuple(src[2])}
+    assert tuple(s2[1]) in usable  # a source with no converged field is replaced by a usable one
+    assert all(tuple(f) in {tuple(fld[0, 0]), tuple(fld[2, 0]), tuple(fld[2, 1])} for f in f2[1])
+    np.testing.assert_array_equal(s2[[0, 2]], src[[0, 2]])  # usable draws are kept
+    with pytest.raises(SolverError, match="none of the 6"):
+        replace_unconverged(src, fld, np.zeros((3, 2), dtype=bool))

@@ -175,14 +175,13 @@ def evaluate(
 def summary_table(ds: xr.Dataset) -> str:
     """Markdown table: mean and 95 % t-interval of W2^2, W2 and both field errors."""
     n = ds.sizes["test"]
-    tq = 1.96 if n > 30 else {1: 12.7, 2: 4.3, 3: 3.18, 4: 2.78, 5: 2.57}.get(n - 1, 2.3)
+    from .reports.tables import mean_interval
 
     def fmt(v: np.ndarray) -> str:
-        v = v[np.isfinite(v)]
-        if not len(v):
+        mean, lo, hi, k = mean_interval(v)
+        if not k:
             return "–"
-        half = tq * v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else float("nan")
-        return f"{v.mean():.3g} ± {half:.2g}"
+        return f"{float(mean):.3g} ± {float(hi - mean):.2g}"
 
     lines = [
         f"Scenario `{ds.attrs['scenario']}`, {n} test instances (seed {ds.attrs['test_seed']}); "

@@ -11,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 import ot
 
+MAX_ITER = 10_000_000  # network-simplex iterations; POT returns a suboptimal cost past it
+
 
 def node_measure(f: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """Probability vector over nodes from a nodal density (negative parts clipped)."""
@@ -47,7 +49,12 @@ def w2_squared(
         M = cost[np.ix_(ia, ib)]
     else:
         M = ot.dist(points[ia], points[ib], metric="sqeuclidean")
-    return float(ot.emd2(a, b, M, numItermax=1_000_000))
+    cost, log = ot.emd2(a, b, M, numItermax=MAX_ITER, log=True)
+    if log.get("warning"):
+        from .errors import SolverError
+
+        raise SolverError(f"exact W2 (network simplex) did not finish: {log['warning']}")
+    return float(cost)
 
 
 def w2(f_pred, f_true, points, weights, cost=None) -> float:

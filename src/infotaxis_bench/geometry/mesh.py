@@ -61,11 +61,25 @@ class MeshData:
 
     @property
     def hash(self) -> str:
-        return mesh_hash(self.params)
+        """Content hash of the mesh (node coordinates and triangles, rounded to 1e-12): two
+        meshes with the same hash are the same mesh, whatever gmsh version made them."""
+        if "_content_hash" not in self.__dict__:
+            h = hashlib.sha256()
+            h.update(np.ascontiguousarray(np.round(self.points, 12)).tobytes())
+            h.update(np.ascontiguousarray(self.triangles, dtype=np.int64).tobytes())
+            self.__dict__["_content_hash"] = h.hexdigest()[:16]
+        return self.__dict__["_content_hash"]
 
 
 def mesh_hash(params: dict) -> str:
-    blob = json.dumps({**params, "mesher": MESHER_VERSION}, sort_keys=True).encode()
+    """Hash of the meshing parameters and the gmsh version (names the cache file)."""
+    try:
+        import gmsh
+
+        gv = gmsh.__version__
+    except ImportError:  # pragma: no cover
+        gv = "none"
+    blob = json.dumps({**params, "mesher": MESHER_VERSION, "gmsh": gv}, sort_keys=True).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
 
 

@@ -60,12 +60,19 @@ def read_checkpoint(path: str | os.PathLike) -> dict:
         ) from None
 
 
-def load_checkpoint(path: str | os.PathLike, scenario) -> tuple[LearnedSurrogate, dict]:
-    """Model (eval mode) and the raw checkpoint dict; refuses a checkpoint for another mesh."""
+def load_checkpoint(
+    path: str | os.PathLike, scenario, expect: str | None = None
+) -> tuple[LearnedSurrogate, dict]:
+    """Model (eval mode) and the raw checkpoint dict; refuses a checkpoint for another mesh,
+    or of another model type than `expect`."""
     blob = read_checkpoint(path)
     for key in ("model", "config", "mesh_hash", "state"):
         if key not in blob:
             raise UserInputError(f"{path} is not an infotaxis-bench checkpoint (missing {key!r})")
+    if expect is not None and blob["model"] != expect:
+        raise UserInputError(
+            f"checkpoint {path} holds a {blob['model']!r} model, not {expect!r}; pass a {expect} checkpoint"
+        )
     if blob["mesh_hash"] != scenario.domain.hash:
         raise UserInputError(
             f"checkpoint {path} was trained on mesh {blob['mesh_hash']} "

@@ -80,7 +80,8 @@ def newton(L, alpha, beta, c, gamma, b, opts: NewtonOptions | None = None):
     """Solve R(u) = 0. Returns `(u (B,P), converged (B,), iterations (B,), residual_norm (B,))`."""
     opts = opts or NewtonOptions()
     with torch.no_grad():
-        u = torch.linalg.solve(L, b)  # exact when gamma = 0; a good start otherwise
+        u, info = torch.linalg.solve_ex(L, b)  # exact when gamma = 0; a good start otherwise
+        u = torch.where((info == 0)[:, None], u, torch.full_like(u, float("nan")))
         tol = opts.atol + opts.rtol * b.norm(dim=1)
         r = residual(u, L, alpha, beta, c, gamma, b)
         rn = r.norm(dim=1)
@@ -89,7 +90,8 @@ def newton(L, alpha, beta, c, gamma, b, opts: NewtonOptions | None = None):
             active = rn > tol
             if not active.any():
                 break
-            du = torch.linalg.solve(jacobian(u, L, alpha, beta, c, gamma), r)
+            du, info = torch.linalg.solve_ex(jacobian(u, L, alpha, beta, c, gamma), r)
+            du = torch.where((info == 0)[:, None], du, torch.zeros_like(du))  # singular: stall
             step = torch.ones_like(rn)
             new_u, new_rn = u, rn
             for _ in range(8):  # backtracking: accept sufficient decrease per sample

@@ -13,7 +13,7 @@ from .checkpoint import default_checkpoint, load_checkpoint
 
 
 def _loader(model_name: str):
-    def load(scenario, checkpoint: str | None = None, **_):
+    def load(scenario, checkpoint: str | None = None):
         path = checkpoint or default_checkpoint(model_name, scenario.name)
         if checkpoint is None and not path.exists():
             raise UserInputError(
@@ -21,7 +21,7 @@ def _loader(model_name: str):
                 f"train one with `infotaxis-bench train --model {model_name} --scenario {scenario.name}` "
                 "and pass checkpoint=PATH, or use surrogate 'exact'"
             )
-        model, _blob = load_checkpoint(path, scenario)
+        model, _blob = load_checkpoint(path, scenario, expect=model_name)
         model._domain = scenario.domain
         return model
 

@@ -12,14 +12,8 @@ from ..errors import UserInputError
 from .base import POSTERIORS, Posterior, PosteriorSamples
 from .exact import ExactPhysicsPosterior
 
-try:
-    from . import mc_dropout  # noqa: F401  (registers 'mc_dropout')
-except ImportError:  # pragma: no cover - module written separately
-    pass
-try:
-    from . import variational  # noqa: F401  (registers 'variational')
-except ImportError:  # pragma: no cover - module written separately
-    pass
+from . import mc_dropout  # noqa: F401  (registers 'mc_dropout')
+from . import variational  # noqa: F401  (registers 'variational')
 
 
 def get_posterior(name: str, **cfg) -> Posterior:

@@ -67,3 +67,34 @@ class Posterior(ABC):
 
 
 POSTERIORS: Registry[type[Posterior]] = Registry("posterior")
+
+
+def replace_unconverged(
+    source: np.ndarray, field: np.ndarray, converged: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Never hand a non-converged forward solve to an acquisition as if it were a number.
+
+    `source (S, n)`, `field (S, T, n)`, `converged (S, T)`. A field draw whose solve did not
+    converge is replaced by a converged draw of the same source draw; a source draw none of
+    whose field draws converged is replaced, with its fields, by a fully usable source draw.
+    Returns the cleaned arrays and the number of replaced field draws; raises `SolverError`
+    when no solve converged at all.
+    """
+    from ..errors import SolverError
+
+    converged = np.asarray(converged, dtype=bool)
+    if converged.all():
+        return source, field, 0
+    if not converged.any():
+        raise SolverError(f"none of the {converged.size} forward solves of the posterior converged")
+    source, field = source.copy(), field.copy()
+    usable = np.flatnonzero(converged.any(1))
+    for s in range(len(source)):
+        if not converged[s].any():
+            donor = usable[s % len(usable)]
+            source[s], field[s] = source[donor], field[donor]
+            continue
+        ok = np.flatnonzero(converged[s])
+        for j, t in enumerate(np.flatnonzero(~converged[s])):
+            field[s, t] = field[s, ok[j % len(ok)]]
+    return source, field, int((~converged).sum())

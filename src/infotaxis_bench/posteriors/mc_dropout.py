@@ -13,7 +13,7 @@ import torch
 
 from ..errors import UserInputError
 from ..sensing import Observations
-from .base import POSTERIORS, Posterior, PosteriorSamples
+from .base import POSTERIORS, Posterior, PosteriorSamples, replace_unconverged
 
 
 def _check(surrogate, n_source: int, n_field: int) -> None:
@@ -50,9 +50,10 @@ class MCDropoutPosterior(Posterior):
         finally:
             surrogate.train(was)
         n = f.shape[1]
+        flags = conv.numpy().reshape(n_source, n_field)
+        src, fld, replaced = replace_unconverged(
+            f.double().numpy(), u.double().numpy().reshape(n_source, n_field, n), flags
+        )
         return PosteriorSamples(
-            f.double().numpy(),
-            u.double().numpy().reshape(n_source, n_field, n),
-            obs.sigma,
-            info={"converged": conv.numpy().reshape(n_source, n_field)},
+            src, fld, obs.sigma, info={"converged": flags, "replaced_draws": replaced}
         )

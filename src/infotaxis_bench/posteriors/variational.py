@@ -17,7 +17,7 @@ from pyro.infer import SVI, Trace_ELBO
 from pyro.infer.autoguide import AutoNormal, init_to_mean
 
 from ..sensing import Observations
-from .base import POSTERIORS, Posterior, PosteriorSamples
+from .base import POSTERIORS, Posterior, PosteriorSamples, replace_unconverged
 from .mc_dropout import _check
 
 
@@ -79,9 +79,10 @@ class VariationalPosterior(Posterior):
                     fld.append(torch.stack(row))
                     conv.append(crow)
         pyro.clear_param_store()
+        flags = np.array(conv)
+        source, field, replaced = replace_unconverged(
+            torch.stack(src).double().numpy(), torch.stack(fld).double().numpy(), flags
+        )
         return PosteriorSamples(
-            torch.stack(src).double().numpy(),
-            torch.stack(fld).double().numpy(),
-            obs.sigma,
-            info={"converged": np.array(conv)},
+            source, field, obs.sigma, info={"converged": flags, "replaced_draws": replaced}
         )

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from ..data import generate, load_dataset, write_dataset
-from ..errors import UserInputError
+from ..errors import SolverError, UserInputError
 from ..models.checkpoint import build_model, read_checkpoint, save_checkpoint
 from ..models.learned import SurrogateConfig
 from ..models.ot import SinkhornLoss
@@ -119,18 +119,33 @@ def loss_terms(model, ot_loss, x, d, mask, f_true, u_true, teacher: float, v_tru
     return field_err, fwd, ot, conv, vel
 
 
+def _check_dataset_mesh(ds, scenario, name) -> None:
+    """Refuse a dataset whose mesh (node coordinates and triangles) is not the scenario's."""
+    dom = scenario.domain
+    same = (
+        ds.sizes.get("node") == dom.n
+        and ds.sizes.get("cell") == len(dom.triangles)
+        and np.array_equal(ds["triangles"].values, dom.triangles)
+        and np.allclose(ds["x"].values, dom.points[:, 0])
+        and np.allclose(ds["y"].values, dom.points[:, 1])
+    )
+    if not same:
+        raise UserInputError(
+            f"dataset {name} was made on another mesh ({ds.sizes.get('node')} nodes) than scenario "
+            f"{scenario.name!r} uses ({dom.n} nodes, h={dom.mesh.params.get('h')}); pass the "
+            "matching --h or regenerate the dataset"
+        )
+
+
 def _load_data(cfg: TrainConfig, scenario, out: Path, progress: bool):
     if cfg.dataset:
         ds = load_dataset(cfg.dataset)
-        if ds.attrs.get("mesh_hash") != scenario.domain.hash:
-            raise UserInputError(
-                f"dataset {cfg.dataset} was made on mesh {ds.attrs.get('mesh_hash')}, the scenario "
-                f"uses {scenario.domain.hash}; pass the matching --h or regenerate the dataset"
-            )
+        _check_dataset_mesh(ds, scenario, cfg.dataset)
     else:
-        path = out / f"train-{cfg.scenario}-n{cfg.n_train}-seed{cfg.data_seed}.nc"
+        path = out / f"train-{cfg.scenario}-{scenario.domain.hash}-n{cfg.n_train}-seed{cfg.data_seed}.nc"
         if path.exists():
             ds = load_dataset(path)
+            _check_dataset_mesh(ds, scenario, path)
         else:
             kw = {} if cfg.h is None else {"h": cfg.h}
             ds = generate(cfg.scenario, cfg.n_train, cfg.data_seed, cfg.workers, progress, **kw)
@@ -279,7 +294,9 @@ class Trainer:
             fe, fw, ot, conv, vel = self._loss(x, d, mask, idx, self.f, self.u, self.v)
             loss = (fe + cfg.teacher * fw + cfg.lambda_ot * ot + cfg.velocity_weight * vel).mean()
             if not torch.isfinite(loss):
-                raise FloatingPointError(f"non-finite training loss at step {self.step}")
+                raise SolverError(
+                    f"non-finite training loss at step {self.step}; lower --lr or check the data"
+                )
             self.opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
