@@ -36,7 +36,8 @@ from .training.sampler import ObservationSampler
 
 DEFAULT_M = (5, 10, 20, 50, 100)
 TEST_SEED = 2026
-W2_SUPPORT_TOL = 1e-9  # drops nodes with < 1e-9 of the largest node mass (error < 1e-8 in W2^2)
+W2_SUPPORT_TOL = 1e-6  # drops nodes below 1e-6 of the largest node mass: < n * 1e-6 * max mass
+# moved (< 2e-5 of the total on the default meshes), so the W2^2 error is < 1e-4 x diameter^2
 
 
 def _rel(M, a: np.ndarray, b: np.ndarray) -> np.ndarray:
