@@ -19,8 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 # Default size: 3 min 38 s measured on 2 shared cores with the exact reference (see README).
-DEFAULT_TRIALS = 24
-DEFAULT_ITERATIONS = 8
+DEFAULT_TRIALS = 12
+DEFAULT_ITERATIONS = 6
 DEFAULT_ROBOTS = 5
 DEFAULT_OUT = "reports/demo"
 LEARNED_DRAWS = (8, 4)  # (S, T) posterior draws per robot update with a learned surrogate
