@@ -40,13 +40,21 @@ def main() -> None:
         e = a - b
         return float(np.sqrt(e @ M @ e / (b @ M @ b)))
 
-    rows = {"learned G(f_true)": [], "Galerkin, learned basis, true v": [], "projection onto basis": [],
-            "|mean learned v - v|": []}
+    rows = {
+        "learned G(f_true)": [],
+        "Galerkin, learned basis, true v": [],
+        "projection onto basis": [],
+        "|mean learned v - v|": [],
+    }
     for _ in range(args.n):
         inst = sc.sample(rng)
         x, d, mask = sampler.sample(rng, inst.u[None], m=20)
         with torch.no_grad():
-            t = (model.mesh.normalise(torch.tensor(x).float()), torch.tensor(d).float(), torch.tensor(mask))
+            t = (
+                model.mesh.normalise(torch.tensor(x).float()),
+                torch.tensor(d).float(),
+                torch.tensor(mask),
+            )
             ctx = model.context(*t)
             op = model.operator(ctx)
             u_l, _ = model.field_with_operator(op, torch.tensor(inst.f[None]).float())
@@ -58,7 +66,9 @@ def main() -> None:
         rows["learned G(f_true)"].append(rel(u_l[0].double().numpy(), inst.u))
         rows["Galerkin, learned basis, true v"].append(rel(u_g, inst.u))
         rows["projection onto basis"].append(rel(u_p, inst.u))
-        rows["|mean learned v - v|"].append(float(np.linalg.norm(v_cell.mean(0) - np.array(inst.flow.direction))))
+        rows["|mean learned v - v|"].append(
+            float(np.linalg.norm(v_cell.mean(0) - np.array(inst.flow.direction)))
+        )
     print("| quantity | mean | median |\n|---|---|---|")
     for k, v in rows.items():
         print(f"| {k} | {np.mean(v):.3f} | {np.median(v):.3f} |")

@@ -15,6 +15,7 @@ TINY = {"d_model": 16, "heads": 2, "enc_depth": 1, "extra": {"n_coarse": 6}}
 
 
 def _train(tmp, model="cnwf", steps=200, **kw):
+    kw.setdefault("velocity_weight", 0.0)  # the paper's loss; velocity supervision tested apart
     from infotaxis_bench.training import TrainConfig, Trainer
 
     cfg = TrainConfig(
@@ -75,6 +76,8 @@ def test_training_writes_checkpoints_curves_and_resumes(trained, tmp_path):
         eval_every=50,
         workers=1,
         model_config=dict(TINY),
+        lr=3e-3,
+        velocity_weight=0.0,
     )
     tr2 = Trainer(cfg, progress=False)
     assert tr2.step == 200
@@ -235,3 +238,25 @@ def test_unconverged_draws_are_replaced_or_refused():
     np.testing.assert_array_equal(s2[[0, 2]], src[[0, 2]])  # usable draws are kept
     with pytest.raises(SolverError, match="none of the 6"):
         replace_unconverged(src, fld, np.zeros((3, 2), dtype=bool))
+
+
+def test_resume_with_other_settings_is_refused(trained):
+    from infotaxis_bench.training import TrainConfig, Trainer
+
+    _, _, out = trained
+    cfg = TrainConfig(
+        model="cnwf",
+        out=str(out),
+        h=0.2,
+        n_train=48,
+        n_val=16,
+        batch=8,
+        lr=1e-2,
+        max_steps=300,
+        eval_every=50,
+        workers=1,
+        model_config=dict(TINY),
+        velocity_weight=0.0,
+    )
+    with pytest.raises(UserInputError, match="other settings.*lr"):
+        Trainer(cfg, progress=False)

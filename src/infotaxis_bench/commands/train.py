@@ -82,9 +82,7 @@ def run(args) -> int:
         lr=args.lr,
         lambda_ot=args.lambda_ot,
         teacher=args.teacher,
-        velocity_weight=(1.0 if args.model == "cnwf" else 0.0)
-        if args.velocity_weight is None
-        else args.velocity_weight,
+        velocity_weight=args.velocity_weight,
         eval_every=args.eval_every,
         checkpoint_every=args.eval_every,
         patience=args.patience,

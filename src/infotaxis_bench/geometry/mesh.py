@@ -28,17 +28,51 @@ MESHER_VERSION = 1  # bump when the meshing code changes what it produces
 # Hallway outer boundary, counter-clockwise; each segment i runs from vertex i to i+1 and
 # carries the tag in HALLWAY_TAGS (unlisted segments are walls).
 HALLWAY_POLYGON: tuple[tuple[float, float], ...] = (
-    (0.0, 1.5), (1.5, 1.5), (1.5, 0.0), (2.5, 0.0), (2.5, 1.5), (3.5, 1.5), (3.5, 0.0),
-    (4.5, 0.0), (4.5, 1.5), (5.1, 1.5), (5.1, 1.3), (4.7, 1.3), (4.7, 0.0), (6.0, 0.0),
-    (6.0, 0.3), (6.0, 0.8), (6.0, 1.3), (5.5, 1.3), (5.5, 1.5), (6.0, 1.5), (6.0, 2.5),
-    (4.5, 2.5), (4.5, 4.0), (3.5, 4.0), (3.5, 2.5), (2.5, 2.5), (2.5, 4.0), (1.5, 4.0),
-    (1.5, 2.5), (0.9, 2.5), (0.9, 2.7), (1.3, 2.7), (1.3, 4.0), (0.0, 4.0), (0.0, 3.7),
-    (0.0, 3.2), (0.0, 2.7), (0.5, 2.7), (0.5, 2.5), (0.0, 2.5),
+    (0.0, 1.5),
+    (1.5, 1.5),
+    (1.5, 0.0),
+    (2.5, 0.0),
+    (2.5, 1.5),
+    (3.5, 1.5),
+    (3.5, 0.0),
+    (4.5, 0.0),
+    (4.5, 1.5),
+    (5.1, 1.5),
+    (5.1, 1.3),
+    (4.7, 1.3),
+    (4.7, 0.0),
+    (6.0, 0.0),
+    (6.0, 0.3),
+    (6.0, 0.8),
+    (6.0, 1.3),
+    (5.5, 1.3),
+    (5.5, 1.5),
+    (6.0, 1.5),
+    (6.0, 2.5),
+    (4.5, 2.5),
+    (4.5, 4.0),
+    (3.5, 4.0),
+    (3.5, 2.5),
+    (2.5, 2.5),
+    (2.5, 4.0),
+    (1.5, 4.0),
+    (1.5, 2.5),
+    (0.9, 2.5),
+    (0.9, 2.7),
+    (1.3, 2.7),
+    (1.3, 4.0),
+    (0.0, 4.0),
+    (0.0, 3.7),
+    (0.0, 3.2),
+    (0.0, 2.7),
+    (0.5, 2.7),
+    (0.5, 2.5),
+    (0.0, 2.5),
 )
 HALLWAY_TAGS: dict[int, str] = {
-    2: "inlet_0",    # bottom of the west vertical corridor, (1.5,0)-(2.5,0)
-    39: "inlet_1",   # west end of the main corridor, (0,2.5)-(0,1.5)
-    6: "outlet_0",   # bottom of the east vertical corridor
+    2: "inlet_0",  # bottom of the west vertical corridor, (1.5,0)-(2.5,0)
+    39: "inlet_1",  # west end of the main corridor, (0,2.5)-(0,1.5)
+    6: "outlet_0",  # bottom of the east vertical corridor
     14: "outlet_1",  # window of the south-east room, (6,0.3)-(6,0.8)
     19: "outlet_2",  # east end of the main corridor
     22: "outlet_3",  # top of the east vertical corridor
@@ -186,9 +220,17 @@ _BUILDERS = {"circle": _build_circle, "hallway": _build_hallway}
 def _valid(mesh: MeshData) -> bool:
     p, t = mesh.points, mesh.triangles
     return (
-        p.ndim == 2 and p.shape[1] == 2 and t.ndim == 2 and t.shape[1] == 3 and len(t) > 0
-        and t.min() >= 0 and t.max() < len(p) and np.all(np.isfinite(p))
-        and all(e.ndim == 2 and e.shape[1] == 2 and e.max() < len(p) for e in mesh.edge_groups.values())
+        p.ndim == 2
+        and p.shape[1] == 2
+        and t.ndim == 2
+        and t.shape[1] == 3
+        and len(t) > 0
+        and t.min() >= 0
+        and t.max() < len(p)
+        and np.all(np.isfinite(p))
+        and all(
+            e.ndim == 2 and e.shape[1] == 2 and e.max() < len(p) for e in mesh.edge_groups.values()
+        )
     )
 
 

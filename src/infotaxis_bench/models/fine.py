@@ -1,8 +1,8 @@
 """Torch copies of the fine P1 operators of a mesh (assembled once per mesh with numpy).
 
-`FineMesh` holds the per-cell local stiffness `(c, 3, 3)`, cell areas, cell gradients of the
-P1 basis `(c, 3, 2)`, the sparse consistent mass matrix, lumped weights, node coordinates and
-the Dirichlet mask. Coarse operators `W A W^T` are formed cell by cell from these, never as
+`FineMesh` holds the sparse stiffness and consistent mass matrices, cell areas, cell gradients
+of the P1 basis `(c, 3, 2)`, lumped weights, node coordinates and the Dirichlet mask (none of
+them saved in checkpoints: they are rebuilt from the mesh). Coarse operators `W A W^T` are formed cell by cell from these, never as
 dense `n x n`.
 """
 
@@ -28,8 +28,6 @@ class FineMesh(torch.nn.Module):
         sp = domain.space
         grad = sp.grad[:, 0]  # (c, 3, 2)
         area = sp.geometry.detJ / 2
-        k_local = area[:, None, None] * np.einsum("cad,cbd->cab", grad, grad)
-        m_local = area[:, None, None] * (np.ones((3, 3)) + np.eye(3)) / 12.0
         t = lambda a: torch.as_tensor(np.asarray(a), dtype=dtype)  # noqa: E731
         self.register_buffer(
             "tri", torch.as_tensor(domain.triangles, dtype=torch.long), persistent=False
@@ -38,8 +36,6 @@ class FineMesh(torch.nn.Module):
         self.register_buffer("weights", t(domain.weights), persistent=False)
         self.register_buffer("area", t(area), persistent=False)
         self.register_buffer("grad", t(grad), persistent=False)
-        self.register_buffer("k_local", t(k_local), persistent=False)
-        self.register_buffer("m_local", t(m_local), persistent=False)
         self.register_buffer("boundary", torch.as_tensor(domain.boundary), persistent=False)
         self.register_buffer("K_sparse", _sparse(sp.K, dtype), persistent=False)
         self.register_buffer("M_sparse", _sparse(sp.M, dtype), persistent=False)
@@ -88,27 +84,6 @@ class FineMesh(torch.nn.Module):
     def m_norm2(self, e: torch.Tensor) -> torch.Tensor:
         """||e||_M^2 for nodal fields `(B, n)` -> `(B,)`."""
         return (e * self.mass_apply(e)).sum(-1)
-
-    def coarse(self, W: torch.Tensor, local: torch.Tensor) -> torch.Tensor:
-        """W A W^T from local matrices `local (c,3,3)` or `(B,c,3,3)`; `W (B, P, n)` -> `(B,P,P)`."""
-        Wc = W[:, :, self.tri]  # (B, P, c, 3)
-        if local.dim() == 3:
-            AW = torch.einsum("cab,Bqcb->Bqca", local, Wc)
-        else:
-            AW = torch.einsum("Bcab,Bqcb->Bqca", local, Wc)
-        return torch.einsum("Bpca,Bqca->Bpq", Wc, AW)
-
-    def advection_local(self, stream: torch.Tensor) -> torch.Tensor:
-        """Local advection matrices `(B, c, 3, 3)` of the cellwise velocity v = rot grad(psi)
-        of a nodal P1 stream function `psi (B, n)`: C_ab = int_c phi_a v . grad phi_b.
-
-        v = (d psi/dy, -d psi/dx) is piecewise constant with continuous normal component, so it
-        is exactly divergence-free and C restricted to interior nodes is skew-symmetric.
-        """
-        g = torch.einsum("Bca,cad->Bcd", stream[:, self.tri], self.grad)  # grad psi per cell
-        v = torch.stack([g[..., 1], -g[..., 0]], dim=-1)  # (B, c, 2)
-        vg = torch.einsum("Bcd,cbd->Bcb", v, self.grad)  # v . grad phi_b
-        return (self.area / 3.0)[None, :, None, None] * vg[:, :, None, :].expand(-1, -1, 3, -1)
 
     def cell_velocity(self, stream: torch.Tensor) -> torch.Tensor:
         g = torch.einsum("Bca,cad->Bcd", stream[:, self.tri], self.grad)

@@ -57,7 +57,8 @@ class TrainConfig:
     max_minutes: float = 30.0
     lambda_ot: float = 2.0
     teacher: float = 1.0
-    velocity_weight: float = 0.0  # CNWF: supervise the learned velocity with the data's flow
+    # CNWF: supervise the learned velocity with the data's flow; None = 1.0 for the CNWF, 0 otherwise
+    velocity_weight: float | None = None
     eval_every: int = 250
     checkpoint_every: int = 250
     patience: int = 12
@@ -67,6 +68,8 @@ class TrainConfig:
     model_config: dict = field(default_factory=dict)
 
     def validate(self) -> None:
+        if self.velocity_weight is None:
+            self.velocity_weight = 1.0 if self.model == "cnwf" else 0.0
         if self.model not in ("cnwf", "transformer"):
             raise UserInputError(f"unknown model {self.model!r}; known: cnwf, transformer")
         for name in ("n_train", "n_val", "batch", "max_steps", "eval_every", "checkpoint_every"):
@@ -142,7 +145,10 @@ def _load_data(cfg: TrainConfig, scenario, out: Path, progress: bool):
         ds = load_dataset(cfg.dataset)
         _check_dataset_mesh(ds, scenario, cfg.dataset)
     else:
-        path = out / f"train-{cfg.scenario}-{scenario.domain.hash}-n{cfg.n_train}-seed{cfg.data_seed}.nc"
+        path = (
+            out
+            / f"train-{cfg.scenario}-{scenario.domain.hash}-n{cfg.n_train}-seed{cfg.data_seed}.nc"
+        )
         if path.exists():
             ds = load_dataset(path)
             _check_dataset_mesh(ds, scenario, path)
@@ -153,8 +159,32 @@ def _load_data(cfg: TrainConfig, scenario, out: Path, progress: bool):
     kw = {} if cfg.h is None else {"h": cfg.h}
     val = generate(cfg.scenario, cfg.n_val, cfg.val_seed, 1, False, **kw)
     f32 = np.float32
-    return (ds["f"].values, ds["u"].values, ds["velocity"].values.astype(f32),
-            val["f"].values, val["u"].values, val["velocity"].values.astype(f32))
+    return (
+        ds["f"].values,
+        ds["u"].values,
+        ds["velocity"].values.astype(f32),
+        val["f"].values,
+        val["u"].values,
+        val["velocity"].values.astype(f32),
+    )
+
+
+# settings a resumed run must share with the stored one (budgets and step caps may change)
+RESUME_KEYS = (
+    "model",
+    "scenario",
+    "batch",
+    "lr",
+    "weight_decay",
+    "lambda_ot",
+    "teacher",
+    "velocity_weight",
+    "m_range",
+    "model_config",
+    "seed",
+    "data_seed",
+    "dataset",
+)
 
 
 class Trainer:
@@ -167,7 +197,9 @@ class Trainer:
         kw = {} if cfg.h is None else {"h": cfg.h}
         self.scenario = get_scenario(cfg.scenario, **kw)
         dom = self.scenario.domain
-        self.f, self.u, self.v, self.vf, self.vu, self.vv = _load_data(cfg, self.scenario, self.out, progress)
+        self.f, self.u, self.v, self.vf, self.vu, self.vv = _load_data(
+            cfg, self.scenario, self.out, progress
+        )
         mc = dict(cfg.model_config)
         mc.setdefault("d_scale", float(np.std(self.u)) or 1.0)
         if cfg.model == "cnwf":
@@ -195,6 +227,15 @@ class Trainer:
             raise UserInputError(f"{path} holds a {blob.get('model')} run; use another --out")
         if blob["mesh_hash"] != self.scenario.domain.hash:
             raise UserInputError(f"{path} was trained on another mesh ({blob['mesh_hash']})")
+        stored = blob.get("train_config", {})
+        mine = json.loads(json.dumps(asdict(self.cfg)))
+        changed = [k for k in RESUME_KEYS if k in stored and stored[k] != mine.get(k)]
+        if changed:
+            diffs = ", ".join(f"{k}: {stored[k]!r} -> {mine.get(k)!r}" for k in changed)
+            raise UserInputError(
+                f"{path} was trained with other settings ({diffs}); resuming would mix two runs. "
+                "Use another --out, or the same settings"
+            )
         self.model.load_state_dict(
             {k: v for k, v in blob["state"].items() if not k.startswith("mesh.")}
         )
@@ -257,6 +298,8 @@ class Trainer:
         }
 
     def score(self, m: dict) -> float:
+        """Model selection on what users rely on (fields and source); the velocity
+        supervision is an auxiliary training signal and is left out on purpose."""
         return (
             m["val_field"] + self.cfg.teacher * m["val_forward"] + self.cfg.lambda_ot * m["val_ot"]
         )
@@ -305,7 +348,9 @@ class Trainer:
             now = time.perf_counter()
             self.elapsed += now - t_last
             t_last = now
-            for k, v in zip(run_acc, (loss, fe.mean(), fw.mean(), ot.mean(), vel.mean()), strict=True):
+            for k, v in zip(
+                run_acc, (loss, fe.mean(), fw.mean(), ot.mean(), vel.mean()), strict=True
+            ):
                 run_acc[k].append(float(v.detach()))
             bar.update(1)
             if self.step % cfg.eval_every == 0:
