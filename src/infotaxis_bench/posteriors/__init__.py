@@ -9,11 +9,12 @@ from __future__ import annotations
 import inspect
 
 from ..errors import UserInputError
+from . import (
+    mc_dropout,  # noqa: F401  (registers 'mc_dropout')
+    variational,  # noqa: F401  (registers 'variational')
+)
 from .base import POSTERIORS, Posterior, PosteriorSamples
 from .exact import ExactPhysicsPosterior
-
-from . import mc_dropout  # noqa: F401  (registers 'mc_dropout')
-from . import variational  # noqa: F401  (registers 'variational')
 
 
 def get_posterior(name: str, **cfg) -> Posterior:
