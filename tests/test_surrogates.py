@@ -14,28 +14,32 @@ from infotaxis_bench.sensing import Observations
 TINY = {"d_model": 16, "heads": 2, "enc_depth": 1, "extra": {"n_coarse": 6}}
 
 
-def _train(tmp, model="cnwf", steps=200, **kw):
-    kw.setdefault("velocity_weight", 0.0)  # the paper's loss; velocity supervision tested apart
-    from infotaxis_bench.training import TrainConfig, Trainer
+def _config(out, model="cnwf", **overrides):
+    """The tiny training configuration the tests share (the paper's loss: no velocity term)."""
+    from infotaxis_bench.training import TrainConfig
 
-    cfg = TrainConfig(
+    base = dict(
         model=model,
-        out=str(tmp),
+        out=str(out),
         h=0.2,
         n_train=48,
         n_val=16,
         batch=8,
         lr=3e-3,
-        max_steps=steps,
-        max_minutes=5,
         eval_every=50,
-        checkpoint_every=50,
         workers=1,
+        velocity_weight=0.0,
         model_config=dict(TINY)
         if model == "cnwf"
         else {k: v for k, v in TINY.items() if k != "extra"},
-        **kw,
     )
+    return TrainConfig(**{**base, **overrides})
+
+
+def _train(tmp, model="cnwf", steps=200, **kw):
+    from infotaxis_bench.training import Trainer
+
+    cfg = _config(tmp, model, max_steps=steps, max_minutes=5, checkpoint_every=50, **kw)
     tr = Trainer(cfg, progress=False)
     return tr, tr.run()
 
@@ -58,27 +62,14 @@ def test_training_lowers_both_loss_terms(trained):
 
 
 def test_training_writes_checkpoints_curves_and_resumes(trained, tmp_path):
-    from infotaxis_bench.training import TrainConfig, Trainer
+    from infotaxis_bench.training import Trainer
 
     _, _, out = trained
     assert (out / "best.pt").exists() and (out / "last.pt").exists()
     lines = (out / "curves.csv").read_text().splitlines()
     assert lines[0].startswith("step,") and len(lines) == 1 + 4
     # resume: a new trainer on the same folder continues at the saved step
-    cfg = TrainConfig(
-        model="cnwf",
-        out=str(out),
-        h=0.2,
-        n_train=48,
-        n_val=16,
-        batch=8,
-        max_steps=210,
-        eval_every=50,
-        workers=1,
-        model_config=dict(TINY),
-        lr=3e-3,
-        velocity_weight=0.0,
-    )
+    cfg = _config(out, max_steps=210)
     tr2 = Trainer(cfg, progress=False)
     assert tr2.step == 200
     assert tr2.run()["steps"] == 210
@@ -241,22 +232,9 @@ def test_unconverged_draws_are_replaced_or_refused():
 
 
 def test_resume_with_other_settings_is_refused(trained):
-    from infotaxis_bench.training import TrainConfig, Trainer
+    from infotaxis_bench.training import Trainer
 
     _, _, out = trained
-    cfg = TrainConfig(
-        model="cnwf",
-        out=str(out),
-        h=0.2,
-        n_train=48,
-        n_val=16,
-        batch=8,
-        lr=1e-2,
-        max_steps=300,
-        eval_every=50,
-        workers=1,
-        model_config=dict(TINY),
-        velocity_weight=0.0,
-    )
+    cfg = _config(out, lr=1e-2, max_steps=300)
     with pytest.raises(UserInputError, match="other settings.*lr"):
         Trainer(cfg, progress=False)
