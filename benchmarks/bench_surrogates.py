@@ -3,8 +3,9 @@
 1. OT training loss for a batch of 16: shared-kernel Sinkhorn on the full mesh, the same with
    the true source's support truncated (per-sample kernels), and the pooled-support loss the
    trainer uses; each against exact `emd2` W2^2 (relative error).
-2. Posterior draws (encode + source + solve + fine field), one torch thread: one draw, and a
-   64-draw MC-dropout posterior (S=8, T=8) batched, for the CNWF and the transformer.
+2. Posterior draws (encode + source + solve + fine field), one torch thread: one draw, a
+   64-draw MC-dropout posterior (S=8, T=8) batched with shared (default) and independent
+   masks, and 64 draws unbatched, for the CNWF and the transformer.
 3. One training step (forward + backward, batch 16) of each model.
 
 Usage: python benchmarks/bench_surrogates.py [--threads 1] [--checkpoint-dir DIR]
@@ -110,6 +111,7 @@ def main() -> None:
     x, cells, bary = sampler.points(rng, 20)
     obs = Observations(x, np.einsum("kv,kv->k", bary, insts[0].u[dom.triangles[cells]]))
     post = get_posterior("mc_dropout")
+    post_indep = get_posterior("mc_dropout", masks="independent")
     for name in ("cnwf", "transformer"):
         if args.checkpoint_dir:
             model, _ = load_checkpoint(f"{args.checkpoint_dir}/{name}-circle.pt", sc)
@@ -118,11 +120,21 @@ def main() -> None:
         model._domain = dom
         t1 = timeit(lambda: post.sample(model, obs, 1, 1, np.random.default_rng(0)))
         t64 = timeit(lambda: post.sample(model, obs, 8, 8, np.random.default_rng(0)))
+        t64i = timeit(lambda: post_indep.sample(model, obs, 8, 8, np.random.default_rng(0)))
+        t64u = timeit(
+            lambda: [post.sample(model, obs, 1, 1, np.random.default_rng(k)) for k in range(64)], 1
+        )
         rows.append(
             f"| {name}: one posterior draw (S=1, T=1) | {1e3 * t1:.0f} ms | encode + source + solve + fine field |"
         )
         rows.append(
-            f"| {name}: 64-draw posterior (S=8, T=8), batched | {1e3 * t64:.0f} ms | {1e3 * t64 / 64:.1f} ms per draw |"
+            f"| {name}: 64-draw posterior (S=8, T=8), batched, shared masks (default) | {1e3 * t64:.0f} ms | {1e3 * t64 / 64:.1f} ms per draw |"
+        )
+        rows.append(
+            f"| {name}: 64-draw posterior (S=8, T=8), batched, independent masks | {1e3 * t64i:.0f} ms | {1e3 * t64i / 64:.1f} ms per draw |"
+        )
+        rows.append(
+            f"| {name}: 64 draws unbatched (64 calls S=1, T=1) | {1e3 * t64u:.0f} ms | {1e3 * t64u / 64:.1f} ms per draw |"
         )
         idx = np.arange(16)
         xs, ds, ms = sampler.sample(rng, np.stack([i.u for i in insts[:16]]))

@@ -106,6 +106,59 @@ def test_checkpoint_round_trip_and_mesh_refusal(trained, tmp_path):
         load_checkpoint(tmp_path / "junk.pt", tr.scenario)
 
 
+def test_shared_dropout_masks_are_one_per_draw():
+    from infotaxis_bench.models.nn import Dropout, shared_dropout
+
+    drop = Dropout(0.5).train()
+    x = torch.ones(6, 40, 8)
+    torch.manual_seed(0)
+    indep = drop(x)
+    with shared_dropout(drop):
+        shared = drop(x)
+    assert not drop.shared  # restored on exit
+    # shared: every node of a draw sees the same mask; draws differ; kept units scaled 1/(1-p)
+    assert torch.all(shared == shared[:, :1, :])
+    assert not torch.all(shared == shared[:1])
+    assert set(shared.unique().tolist()) <= {0.0, 2.0}
+    assert not torch.all(indep == indep[:, :1, :])  # the training-time masks vary per node
+    with pytest.raises(ValueError, match="dropout probability"):
+        Dropout(1.0)
+
+
+def test_lazy_context_repeat_equals_eager(trained):
+    from infotaxis_bench.models.learned import Context
+
+    tr, _, _ = trained
+    model = tr.model.eval()
+    obs = Observations(tr.scenario.domain.points[:5], np.linspace(0.1, 0.5, 5))
+    with torch.no_grad():
+        ctx = model.context(*model.tensors([obs, obs]))
+        lazy = ctx.repeat(3)
+        eager = Context(ctx.h.repeat_interleave(3, 0), ctx.zbar.repeat_interleave(3, 0))
+        f = model.source(eager)
+        u_lazy, _ = model.field_from_context(lazy, f)
+        u_eager, _ = model.field_from_context(eager, f)
+    assert lazy.batch == 6 and u_lazy.shape == (6, tr.scenario.domain.n)
+    torch.testing.assert_close(u_lazy, u_eager, rtol=1e-5, atol=1e-6)
+
+
+def test_mc_dropout_mask_modes(trained):
+    from infotaxis_bench.posteriors import get_posterior
+
+    tr, _, _ = trained
+    model = tr.model
+    model._domain = tr.scenario.domain
+    obs = Observations(tr.scenario.domain.points[:8], np.linspace(0.1, 0.5, 8))
+    a = get_posterior("mc_dropout", masks="independent").sample(
+        model, obs, 3, 2, np.random.default_rng(0)
+    )
+    b = get_posterior("mc_dropout").sample(model, obs, 3, 2, np.random.default_rng(0))
+    assert a.field.shape == b.field.shape == (3, 2, tr.scenario.domain.n)
+    assert not np.allclose(a.field, b.field)
+    with pytest.raises(UserInputError, match="masks must be one of"):
+        get_posterior("mc_dropout", masks="per-node")
+
+
 @pytest.mark.parametrize("name", ["mc_dropout", "variational"])
 def test_posteriors_shapes_and_spread(trained, name):
     from infotaxis_bench.posteriors import get_posterior

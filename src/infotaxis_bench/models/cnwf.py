@@ -88,7 +88,7 @@ class CNWF(LearnedSurrogate):
 
     def basis(self, ctx: Context) -> torch.Tensor:
         """Partition of unity `W (B, P+1, n)`."""
-        logits = self.basis_head(self._cat(ctx))  # (B, n, P)
+        logits = self._head(self.basis_head, ctx)  # (B, n, P)
         w = torch.softmax(logits, dim=-1).transpose(1, 2)
         bnd = self.mesh.boundary.to(w.dtype)
         w = w * (1.0 - bnd)
@@ -99,7 +99,7 @@ class CNWF(LearnedSurrogate):
         W = self.basis(ctx)
         B = W.shape[0]
         K_hat = mesh.stiffness_coarse(W)
-        psi = self.stream_head(self._cat(ctx))[..., 0]
+        psi = self._head(self.stream_head, ctx)[..., 0]
         A_adv = mesh.advection_coarse(W, psi)
         # coarse cell features: mass and centroid of each coarse function
         mu = torch.einsum("bpn,n->bp", W, mesh.weights).clamp_min(1e-12)
@@ -111,7 +111,7 @@ class CNWF(LearnedSurrogate):
                 cen[:, j],
                 torch.log(mu[:, i])[..., None],
                 torch.log(mu[:, j])[..., None],
-                ctx.zbar[:, None, :].expand(-1, len(i), -1),
+                ctx.zbar_full[:, None, :].expand(-1, len(i), -1),
             ],
             dim=-1,
         )

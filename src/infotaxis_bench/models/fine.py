@@ -8,18 +8,29 @@ dense `n x n`.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
+import scipy.sparse
 import torch
 
 from ..geometry import Domain
 
 
 def _sparse(A, dtype) -> torch.Tensor:
-    A = A.tocoo()
-    idx = torch.as_tensor(np.vstack([A.row, A.col]), dtype=torch.long)
-    return torch.sparse_coo_tensor(
-        idx, torch.as_tensor(A.data, dtype=dtype), A.shape, check_invariants=False
-    ).coalesce()
+    """scipy sparse -> torch CSR (an order of magnitude faster than COO in `sparse.mm` on CPU;
+    autograd flows to the dense operand)."""
+    A = A.tocsr()
+    A.sort_indices()
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*Sparse CSR tensor support is in beta.*")
+        return torch.sparse_csr_tensor(
+            torch.as_tensor(A.indptr, dtype=torch.long),
+            torch.as_tensor(A.indices, dtype=torch.long),
+            torch.as_tensor(A.data, dtype=dtype),
+            A.shape,
+            check_invariants=False,
+        )
 
 
 class FineMesh(torch.nn.Module):
@@ -39,6 +50,21 @@ class FineMesh(torch.nn.Module):
         self.register_buffer("boundary", torch.as_tensor(domain.boundary), persistent=False)
         self.register_buffer("K_sparse", _sparse(sp.K, dtype), persistent=False)
         self.register_buffer("M_sparse", _sparse(sp.M, dtype), persistent=False)
+        # (c, n): |c|/3 at (cell, vertex) -- a nodal field's sum over each cell's vertices * |c|/3
+        tri = np.asarray(domain.triangles)
+        nc = len(tri)
+        S_t = scipy.sparse.coo_matrix(
+            (np.repeat(np.asarray(area) / 3.0, 3), (np.repeat(np.arange(nc), 3), tri.ravel())),
+            shape=(nc, domain.n),
+        )
+        self.register_buffer("cell_sum_t", _sparse(S_t, dtype), persistent=False)
+        # (c, n) each: d/dx and d/dy of a nodal field on each cell (P1 gradients)
+        rows, cols = np.repeat(np.arange(nc), 3), tri.ravel()
+        for k, name in enumerate(("grad_x_t", "grad_y_t")):
+            G = scipy.sparse.coo_matrix(
+                (np.asarray(grad)[:, :, k].ravel(), (rows, cols)), shape=(nc, domain.n)
+            )
+            self.register_buffer(name, _sparse(G, dtype), persistent=False)
         self.n = domain.n
         self.mesh_hash = domain.hash
         scale = np.max(domain.points.max(0) - domain.points.min(0))
@@ -53,11 +79,26 @@ class FineMesh(torch.nn.Module):
     def normalise(self, x: torch.Tensor) -> torch.Tensor:
         return (x - self.centre) / self.length_scale
 
-    def _spmm(self, A: torch.Tensor, X: torch.Tensor) -> torch.Tensor:
-        """Sparse (n, n) times the last axis of `X (..., n)` -> `(..., n)`."""
+    def __deepcopy__(self, memo):
+        """Copies share the (constant) mesh tensors; torch cannot deep-copy sparse CSR
+        tensors. The buffer dict itself is copied, so `.to()` on a copy leaves the original."""
+        new = self.__class__.__new__(self.__class__)
+        memo[id(self)] = new
+        new.__dict__ = dict(self.__dict__)
+        for key in ("_buffers", "_parameters", "_modules", "_non_persistent_buffers_set"):
+            if key in new.__dict__:
+                new.__dict__[key] = type(self.__dict__[key])(self.__dict__[key])
+        return new
+
+    @staticmethod
+    def _spmm(A: torch.Tensor, X: torch.Tensor) -> torch.Tensor:
+        """`A X^T` along the last axis: sparse `A (m, n)`, `X (..., n)` -> `(..., m)`
+        (for symmetric K, M this is `X A`)."""
         shape = X.shape
-        flat = X.reshape(-1, shape[-1]).T
-        return torch.sparse.mm(A.to(X.dtype), flat).T.reshape(shape)
+        flat = X.reshape(-1, shape[-1])
+        A = A if A.dtype == X.dtype else A.to(X.dtype)
+        out = torch.sparse.mm(A, flat.t()).t()
+        return out.reshape(*shape[:-1], A.shape[0])
 
     def mass_apply(self, f: torch.Tensor) -> torch.Tensor:
         """Consistent mass times nodal fields `f (..., n)` -> `(..., n)`."""
@@ -75,10 +116,10 @@ class FineMesh(torch.nn.Module):
         does not depend on a, so W C W^T = (W-sums times |c|/3) @ (W weighted by v.grad phi)^T.
         """
         v = self.cell_velocity(stream)  # (B, c, 2)
-        vg = torch.einsum("Bcd,cbd->Bcb", v, self.grad)  # (B, c, 3)
-        Wc = W[:, :, self.tri]  # (B, P, c, 3)
-        left = Wc.sum(-1) * (self.area / 3.0)
-        right = torch.einsum("Bpcb,Bcb->Bpc", Wc, vg)
+        left = self._spmm(self.cell_sum_t, W)  # (B, P, c): sum over a cell's nodes * |c|/3
+        # v . grad(W) per cell, from the fixed sparse cell-gradient matrices
+        right = self._spmm(self.grad_x_t, W) * v[:, None, :, 0]
+        right = right + self._spmm(self.grad_y_t, W) * v[:, None, :, 1]
         return left @ right.transpose(1, 2)
 
     def m_norm2(self, e: torch.Tensor) -> torch.Tensor:

@@ -17,7 +17,7 @@ from torch import nn
 
 from ..sensing import Observations, pad
 from .fine import FineMesh
-from .nn import Encoder, NodeDecoder, mlp
+from .nn import Dropout, Encoder, NodeDecoder, mlp
 
 
 @dataclass
@@ -38,12 +38,31 @@ class SurrogateConfig:
 
 @dataclass
 class Context:
-    h: torch.Tensor  # (B, n, d)
-    zbar: torch.Tensor  # (B, d)
+    """Encoded sensor sets: node features `h (B0, n, d)` and pooled `zbar (B0, d)`.
+
+    `rep`: each stored row stands for `rep` consecutive batch rows (batch size `B0 * rep`), so
+    that T field draws per source context share one copy of `h`; the heads run their
+    deterministic first layers once per stored row and expand at the first dropout."""
+
+    h: torch.Tensor
+    zbar: torch.Tensor
+    rep: int = 1
 
     def repeat(self, t: int) -> Context:
-        """Each context repeated t times consecutively: (B,) -> (B*t,)."""
-        return Context(self.h.repeat_interleave(t, 0), self.zbar.repeat_interleave(t, 0))
+        """Each context repeated t times consecutively: (B,) -> (B*t,) (lazily)."""
+        return Context(self.h, self.zbar, self.rep * t)
+
+    @property
+    def batch(self) -> int:
+        return self.h.shape[0] * self.rep
+
+    def expand(self, x: torch.Tensor) -> torch.Tensor:
+        """Per-stored-row tensor `(B0, ...)` -> per-batch-row `(B0 * rep, ...)`."""
+        return x if self.rep == 1 else x.repeat_interleave(self.rep, 0)
+
+    @property
+    def zbar_full(self) -> torch.Tensor:
+        return self.expand(self.zbar)
 
 
 class LearnedSurrogate(nn.Module):
@@ -90,12 +109,26 @@ class LearnedSurrogate(nn.Module):
         h = self.decoder(self.mesh.nodes_normalised, tok, zbar, padm)
         return Context(h, zbar)
 
-    def _cat(self, ctx: Context) -> torch.Tensor:
-        return torch.cat([ctx.h, ctx.zbar[:, None, :].expand_as(ctx.h)], dim=-1)
+    @staticmethod
+    def _head(head: nn.Sequential, ctx: Context) -> torch.Tensor:
+        """`head(cat[h, zbar])` without building the (B, n, 2d) concatenation: the first
+        linear layer is split into its node part and its per-batch (zbar) part. The layers
+        before the head's first dropout run once per stored context row (see `Context.rep`)."""
+        first = head[0]
+        d = ctx.h.shape[-1]
+        y = nn.functional.linear(ctx.h, first.weight[:, :d])
+        y = y + nn.functional.linear(ctx.zbar, first.weight[:, d:], first.bias)[:, None, :]
+        cut = next((i for i, m in enumerate(head) if isinstance(m, Dropout)), len(head))
+        for m in list(head)[1:cut]:
+            y = m(y)
+        y = ctx.expand(y)
+        for m in list(head)[cut:]:
+            y = m(y)
+        return y
 
     def source(self, ctx: Context) -> torch.Tensor:
         """Source density `(B, n)`, non-negative with sum_i m_i f_i = 1."""
-        raw = nn.functional.softplus(self.source_head(self._cat(ctx))[..., 0]) + 1e-8
+        raw = nn.functional.softplus(self._head(self.source_head, ctx)[..., 0]) + 1e-8
         return raw / (raw * self.mesh.weights).sum(-1, keepdim=True)
 
     def field_from_context(

@@ -7,14 +7,58 @@
   permutes `Z` and leaves `zbar` unchanged; padded tokens never influence real ones.
 * `NodeDecoder`: every mesh node queries `Z` by cross-attention from an embedding of its
   coordinates -> node features `h (B, n, d)`.
+* `Dropout`: inverted dropout with an optional *shared* mode for MC-dropout prediction: one
+  mask per batch element over the feature axis, the same at every node/token, so that each
+  batch element is one thinned network evaluated everywhere (a function draw, as in Gal &
+  Ghahramani 2016) rather than independent noise per node. Training uses per-element masks.
 """
 
 from __future__ import annotations
+
+from contextlib import contextmanager
 
 import math
 
 import torch
 from torch import nn
+
+
+class Dropout(nn.Module):
+    """`nn.Dropout` with a `shared` switch (see the module docstring); no parameters, so
+    checkpoints of models built with `nn.Dropout` load unchanged."""
+
+    def __init__(self, p: float = 0.0) -> None:
+        super().__init__()
+        if not 0.0 <= p < 1.0:
+            raise ValueError(f"dropout probability must be in [0, 1), got {p}")
+        self.p = float(p)
+        self.shared = False
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or self.p == 0.0:
+            return x
+        if not self.shared:
+            return nn.functional.dropout(x, self.p, True)
+        shape = (x.shape[0],) + (1,) * (x.dim() - 2) + (x.shape[-1],)
+        keep = torch.empty(shape, dtype=x.dtype, device=x.device).bernoulli_(1.0 - self.p)
+        return x * (keep / (1.0 - self.p))
+
+    def extra_repr(self) -> str:
+        return f"p={self.p}, shared={self.shared}"
+
+
+@contextmanager
+def shared_dropout(module: nn.Module, shared: bool = True):
+    """Within the block, every `Dropout` under `module` draws one mask per batch element."""
+    drops = [m for m in module.modules() if isinstance(m, Dropout)]
+    before = [m.shared for m in drops]
+    for m in drops:
+        m.shared = shared
+    try:
+        yield
+    finally:
+        for m, b in zip(drops, before):
+            m.shared = b
 
 
 class FourierFeatures(nn.Module):
@@ -37,7 +81,7 @@ def mlp(
     layers: list[nn.Module] = []
     d = d_in
     for _ in range(depth - 1):
-        layers += [nn.Linear(d, d_hidden), nn.GELU(), nn.Dropout(dropout)]
+        layers += [nn.Linear(d, d_hidden), nn.GELU(), Dropout(dropout)]
         d = d_hidden
     layers.append(nn.Linear(d, d_out))
     return nn.Sequential(*layers)
@@ -55,11 +99,11 @@ class Block(nn.Module):
         self.ff = nn.Sequential(
             nn.Linear(d, 2 * d),
             nn.GELU(),
-            nn.Dropout(dropout),
+            Dropout(dropout),
             nn.Linear(2 * d, d),
-            nn.Dropout(dropout),
+            Dropout(dropout),
         )
-        self.drop = nn.Dropout(dropout)
+        self.drop = Dropout(dropout)
 
     def forward(self, q: torch.Tensor, kv: torch.Tensor, pad: torch.Tensor | None) -> torch.Tensor:
         kvn = self.norm_kv(kv)
@@ -129,7 +173,7 @@ class NodeDecoder(nn.Module):
         self.blocks = nn.ModuleList(Block(d, heads, 0.0) for _ in range(depth))
         self.mix = mlp(2 * d, d, d, depth=2)
         self.norm = nn.LayerNorm(d)
-        self.drop = nn.Dropout(dropout)
+        self.drop = Dropout(dropout)
 
     def forward(
         self, nodes: torch.Tensor, tok: torch.Tensor, zbar: torch.Tensor, pad: torch.Tensor

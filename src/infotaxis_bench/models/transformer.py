@@ -29,6 +29,6 @@ class TransformerBaseline(LearnedSurrogate):
         return [self.field_head]
 
     def field_from_context(self, ctx: Context, f: torch.Tensor | None = None):
-        u = self.field_head(self._cat(ctx))[..., 0] * self.config.d_scale
+        u = self._head(self.field_head, ctx)[..., 0] * self.config.d_scale
         u = u * (~self.mesh.boundary).to(u.dtype)  # the Dirichlet data is known: u = 0 there
         return u, torch.ones(u.shape[0], dtype=torch.bool)

@@ -4,6 +4,13 @@ Masks of the encoder, node decoder and source head give the source draws f_s (S 
 masks of the basis and flux heads (CNWF) or of the field head (transformer) give the field
 draws u_st (T per source). Batched: the S contexts are drawn in one batch of S, and the field
 heads run once on S*T copies, each with its own masks (Gal & Ghahramani 2016).
+
+`masks="shared"` (default): each draw uses one dropout mask over the feature axis for all
+mesh nodes and sensor tokens -- one thinned network evaluated everywhere, i.e. a *function*
+draw, which is what the Bayesian reading of MC dropout means. `masks="independent"`: a fresh
+mask per node and feature (what `model.train()` does, the training-time noise); its draws are
+rough from node to node, and cost about 1.5x more to draw (random masks of size S*T x n x d).
+Attention-weight dropout inside `nn.MultiheadAttention` stays per element in both modes.
 """
 
 from __future__ import annotations
@@ -13,6 +20,7 @@ import torch
 
 from ..errors import UserInputError
 from ..sensing import Observations
+from ..models.nn import shared_dropout
 from .base import POSTERIORS, Posterior, PosteriorSamples, replace_unconverged
 
 
@@ -28,6 +36,12 @@ def _check(surrogate, n_source: int, n_field: int) -> None:
 @POSTERIORS.register("mc_dropout")
 class MCDropoutPosterior(Posterior):
     name = "mc_dropout"
+    MASKS = ("shared", "independent")
+
+    def __init__(self, masks: str = "shared") -> None:
+        if masks not in self.MASKS:
+            raise UserInputError(f"mc_dropout masks must be one of {self.MASKS}, got {masks!r}")
+        self.masks = masks
 
     def sample(
         self, surrogate, obs: Observations, n_source: int, n_field: int, rng: np.random.Generator
@@ -37,7 +51,8 @@ class MCDropoutPosterior(Posterior):
         was = surrogate.training
         surrogate.train()  # dropout on (there is no batch norm in these models)
         try:
-            with torch.no_grad(), torch.random.fork_rng(devices=[]):
+            shared = shared_dropout(surrogate, self.masks == "shared")
+            with torch.no_grad(), torch.random.fork_rng(devices=[]), shared:
                 torch.manual_seed(gen_seed)
                 x, d, m = surrogate.tensors([obs])
                 ctx = surrogate.context(
