@@ -76,32 +76,44 @@ def main() -> None:
         ds, t = timed(lambda w=workers: study.run(executor="dask", workers=w, progress=False))
         xr.testing.assert_identical(ds.drop_vars("wall_time"), reference.drop_vars("wall_time"))
         rows.append((f"dask, {workers} worker{'s' * (workers > 1)}", "incl. start", t, ds))
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.ERROR)
+        cluster = LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=logging.ERROR,
+        )
         try:
             warm = small_study(workers, args.h, args.iterations, args.robots)
             warm.run(executor="dask", address=cluster.scheduler_address, progress=False)
             ds, t = timed(
-                lambda c=cluster: study.run(executor="dask", address=c.scheduler_address,
-                                            progress=False)
+                lambda c=cluster: study.run(
+                    executor="dask", address=c.scheduler_address, progress=False
+                )
             )
         finally:
             cluster.close()
         xr.testing.assert_identical(ds.drop_vars("wall_time"), reference.drop_vars("wall_time"))
         rows.append((f"dask, {workers} worker{'s' * (workers > 1)}", "running cluster", t, ds))
 
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"load average {os.getloadavg()[0]:.2f}")
-    print(f"study: circle h={args.h} ({n_nodes} nodes), {args.robots} robots, "
-          f"{args.iterations} iterations, 3 arms (bald/variance/random, global waypoint, "
-          f"exact posterior, S=16, T=8), {args.trials} trials")
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"load average {os.getloadavg()[0]:.2f}"
+    )
+    print(
+        f"study: circle h={args.h} ({n_nodes} nodes), {args.robots} robots, "
+        f"{args.iterations} iterations, 3 arms (bald/variance/random, global waypoint, "
+        f"exact posterior, S=16, T=8), {args.trials} trials"
+    )
     serial = rows[0][2]
     print("\n| executor | timing | wall (s) | trials/min | vs serial | in-trial s/trial |")
     print("|---|---|---|---|---|---|")
     for name, what, t, ds in rows:
         per_trial = float(ds["wall_time"].sum(("arm", "iteration")).mean())
-        print(f"| {name} | {what} | {t:.1f} | {60 * args.trials / t:.1f} | {serial / t:.2f}x "
-              f"| {per_trial:.2f} |")
+        print(
+            f"| {name} | {what} | {t:.1f} | {60 * args.trials / t:.1f} | {serial / t:.2f}x "
+            f"| {per_trial:.2f} |"
+        )
 
 
 if __name__ == "__main__":

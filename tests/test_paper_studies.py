@@ -20,7 +20,10 @@ TINY_H = {"circle": 0.2, "hallway": 0.35}
 
 def shrink(study, trials: int = 1, iterations: int = 1):
     return study.replace(
-        n_trials=trials, n_iterations=iterations, n_source=4, n_field=2,
+        n_trials=trials,
+        n_iterations=iterations,
+        n_source=4,
+        n_field=2,
         scenario_kwargs={"h": TINY_H[study.scenario]},
     )
 

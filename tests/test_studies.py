@@ -70,7 +70,10 @@ def test_arm_product_labels_and_default_posterior():
     assert all(a.posterior == "exact" for a in arms)  # the exact surrogate's default
     two = Arm.product(acquisition=["bald", "random"], controller=["global_waypoint", "gossip"])
     assert [a.label for a in two] == [
-        "bald/global_waypoint", "bald/gossip", "random/global_waypoint", "random/gossip"
+        "bald/global_waypoint",
+        "bald/gossip",
+        "random/global_waypoint",
+        "random/gossip",
     ]
     assert Arm("x", surrogate="cnwf").posterior == "mc_dropout"
     with pytest.raises(UserInputError, match="unknown arm field"):
@@ -154,8 +157,16 @@ def test_result_schema(reference):
     ds = reference
     A, N, K1, R = 2, 2, 3, 2
     assert dict(ds.sizes) == {
-        "arm": A, "trial": N, "iteration": K1, "robot": R, "xy": 2, "lag": K1, "source": 5,
-        "node": ds.sizes["node"], "cell": ds.sizes["cell"], "vertex": 3,
+        "arm": A,
+        "trial": N,
+        "iteration": K1,
+        "robot": R,
+        "xy": 2,
+        "lag": K1,
+        "source": 5,
+        "node": ds.sizes["node"],
+        "cell": ds.sizes["cell"],
+        "vertex": 3,
     }
     for name, dims in ARM_VARIABLES.items():
         assert ds[name].dims == ("arm", "trial", *dims), name
@@ -201,7 +212,9 @@ def test_fixed_number_of_sources():
 
 def test_distributed_arm_records_per_robot_errors_and_knowledge():
     st = tiny(
-        n_robots=3, n_iterations=2, n_trials=1,
+        n_robots=3,
+        n_iterations=2,
+        n_trials=1,
         arms=[Arm("central", controller="gradient_ascent"), Arm("gossip", controller="gossip")],
     )
     ds = st.run(progress=False)
@@ -319,8 +332,11 @@ def test_load_study_file(tmp_path):
     p.write_text(STUDY_FILE)
     st = load_study(p, trials=1, seed=9)
     assert (st.n_trials, st.seed, st.name) == (1, 9, "cli")
-    p.write_text("def make_study(trials=None):\n" + "\n".join(
-        "    " + line for line in STUDY_FILE.strip().splitlines()) + "\n    return study\n")
+    p.write_text(
+        "def make_study(trials=None):\n"
+        + "\n".join("    " + line for line in STUDY_FILE.strip().splitlines())
+        + "\n    return study\n"
+    )
     assert load_study(p).name == "cli"
 
 

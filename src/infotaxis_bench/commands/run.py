@@ -15,17 +15,28 @@ def add_parser(sub):
     )
     p.add_argument("study", metavar="STUDY.py", help="the study file (see studies/ for examples)")
     p.add_argument("--out", required=True, help="output path, .nc")
-    p.add_argument("--trials", type=int, default=None,
-                   help="number of trials (default: the file's)")
+    p.add_argument(
+        "--trials", type=int, default=None, help="number of trials (default: the file's)"
+    )
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the file's)")
-    p.add_argument("--executor", choices=("serial", "processes", "dask"), default="serial",
-                   help="where trials run (default serial)")
-    p.add_argument("--workers", type=int, default=None,
-                   help="worker processes for processes/dask (default: all cores)")
-    p.add_argument("--address", default=None,
-                   help="address of a running dask scheduler (with --executor dask)")
-    p.add_argument("--overwrite", action="store_true",
-                   help="replace an existing output of a different study")
+    p.add_argument(
+        "--executor",
+        choices=("serial", "processes", "dask"),
+        default="serial",
+        help="where trials run (default serial)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="worker processes for processes/dask (default: all cores)",
+    )
+    p.add_argument(
+        "--address", default=None, help="address of a running dask scheduler (with --executor dask)"
+    )
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace an existing output of a different study"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -50,12 +61,21 @@ def run(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise UserInputError(f"--workers must be a positive integer, got {args.workers}")
     study = load_study(args.study, trials=args.trials, seed=args.seed)
-    ds = study.run(executor=args.executor, workers=args.workers, address=args.address,
-                   out=args.out, progress=not args.quiet, overwrite=args.overwrite)
+    ds = study.run(
+        executor=args.executor,
+        workers=args.workers,
+        address=args.address,
+        out=args.out,
+        progress=not args.quiet,
+        overwrite=args.overwrite,
+    )
     if not args.quiet:
         final = ds["w2"].isel(iteration=-1).mean("trial")
-        summary = ", ".join(f"{lab} {v:.3g}" for lab, v in zip(ds["label"].values, final.values,
-                                                               strict=True))
-        print(f"wrote {args.out}: {ds.sizes['trial']} trials x {ds.sizes['arm']} arms; "
-              f"mean final W2: {summary}")
+        summary = ", ".join(
+            f"{lab} {v:.3g}" for lab, v in zip(ds["label"].values, final.values, strict=True)
+        )
+        print(
+            f"wrote {args.out}: {ds.sizes['trial']} trials x {ds.sizes['arm']} arms; "
+            f"mean final W2: {summary}"
+        )
     return 0

@@ -124,8 +124,11 @@ def to_dataset(sc, rows: list[dict], seed: int) -> xr.Dataset:
     attrs.update({"seed": int(seed), "package_version": __version__, "schema_version": 1})
     ds = xr.Dataset(
         data,
-        coords={"x": (("node",), domain.points[:, 0]), "y": (("node",), domain.points[:, 1]),
-                "component": ["x", "y"]},
+        coords={
+            "x": (("node",), domain.points[:, 0]),
+            "y": (("node",), domain.points[:, 1]),
+            "component": ["x", "y"],
+        },
         attrs=attrs,
     )
     ds["f"].attrs["description"] = "nodal source density (sum of weights * f = 1)"

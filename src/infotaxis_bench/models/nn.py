@@ -15,9 +15,8 @@
 
 from __future__ import annotations
 
-from contextlib import contextmanager
-
 import math
+from contextlib import contextmanager
 
 import torch
 from torch import nn
@@ -57,7 +56,7 @@ def shared_dropout(module: nn.Module, shared: bool = True):
     try:
         yield
     finally:
-        for m, b in zip(drops, before):
+        for m, b in zip(drops, before, strict=True):
             m.shared = b
 
 

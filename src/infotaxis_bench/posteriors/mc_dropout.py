@@ -19,8 +19,8 @@ import numpy as np
 import torch
 
 from ..errors import UserInputError
-from ..sensing import Observations
 from ..models.nn import shared_dropout
+from ..sensing import Observations
 from .base import POSTERIORS, Posterior, PosteriorSamples, replace_unconverged
 
 

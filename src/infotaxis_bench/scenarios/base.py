@@ -48,7 +48,9 @@ class Instance:
     def velocity(self) -> np.ndarray:
         return self.flow.velocity
 
-    def sense(self, x: np.ndarray, rng: np.random.Generator, sigma: float | None = None) -> np.ndarray:
+    def sense(
+        self, x: np.ndarray, rng: np.random.Generator, sigma: float | None = None
+    ) -> np.ndarray:
         """Noisy readings `u(x) + N(0, sigma^2)` at points `x (k, 2)` inside Omega."""
         s = self.sigma if sigma is None else float(sigma)
         if s < 0:

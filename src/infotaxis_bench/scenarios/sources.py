@@ -45,7 +45,9 @@ def sample_source_params(
     return centres[:k], amps
 
 
-def gaussian_sources(domain: Domain, centres: np.ndarray, amplitudes: np.ndarray, width: float) -> np.ndarray:
+def gaussian_sources(
+    domain: Domain, centres: np.ndarray, amplitudes: np.ndarray, width: float
+) -> np.ndarray:
     """Nodal source density `(n,)` with unit integral."""
     x = domain.points
     d2 = np.sum((x[:, None, :] - np.asarray(centres)[None]) ** 2, axis=-1)

@@ -52,9 +52,11 @@ def _single_thread() -> None:
 
 
 # OpenBLAS builds loaded by numpy and scipy wheels (plain, scipy-openblas, its ILP64 variant)
-_OPENBLAS_SYMBOLS = [("openblas_get_num_threads", "openblas_set_num_threads"),
-                     ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
-                     ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_")]
+_OPENBLAS_SYMBOLS = [
+    ("openblas_get_num_threads", "openblas_set_num_threads"),
+    ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
+    ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+]
 
 
 def _openblas_controls() -> list[tuple[object, object]]:
@@ -202,8 +204,13 @@ def run_study(
 
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=study.n_trials, initial=len(results), desc=study.name, unit="trial",
-               disable=not progress)
+    bar = tqdm(
+        total=study.n_trials,
+        initial=len(results),
+        desc=study.name,
+        unit="trial",
+        disable=not progress,
+    )
 
     def done(trial: int, result: dict) -> None:
         if store is not None:
@@ -262,8 +269,9 @@ def _run_processes(config_json: str, todo: list[int], workers: int | None, done)
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _run_dask(config_json: str, todo: list[int], workers: int | None, address: str | None,
-              done) -> None:
+def _run_dask(
+    config_json: str, todo: list[int], workers: int | None, address: str | None, done
+) -> None:
     try:
         from dask.distributed import Client, LocalCluster, as_completed
     except ImportError as exc:  # pragma: no cover - dask[distributed] is a dependency
@@ -271,8 +279,13 @@ def _run_dask(config_json: str, todo: list[int], workers: int | None, address: s
     cluster = None
     if address is None:
         n = min(len(todo), workers or os.cpu_count() or 1)
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.ERROR)
+        cluster = LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=logging.ERROR,
+        )
         client = Client(cluster)
     else:
         try:

@@ -57,8 +57,12 @@ class Arm:
     def __post_init__(self) -> None:
         if self.posterior is None:
             object.__setattr__(self, "posterior", default_posterior(self.surrogate))
-        for name in ("acquisition_config", "controller_config", "posterior_config",
-                     "surrogate_config"):
+        for name in (
+            "acquisition_config",
+            "controller_config",
+            "posterior_config",
+            "surrogate_config",
+        ):
             value = getattr(self, name)
             if not isinstance(value, dict):
                 raise UserInputError(f"arm {self.label!r}: {name} must be a dict, got {value!r}")
@@ -240,8 +244,12 @@ class Study:
                 f"initial_positions given with init={self.init!r}; "
                 "use init='explicit' (or omit init)"
             )
-        allowed = {"uniform": set(), "cluster": {"centre", "radius"}, "line": {"start", "end"},
-                   "explicit": set()}[self.init]
+        allowed = {
+            "uniform": set(),
+            "cluster": {"centre", "radius"},
+            "line": {"start", "end"},
+            "explicit": set(),
+        }[self.init]
         bad = set(self.init_config) - allowed
         if bad:
             raise UserInputError(
@@ -280,8 +288,14 @@ class Study:
         from .runner import run_study
 
         return run_study(
-            self, executor=executor, workers=workers, address=address, out=out,
-            progress=progress, overwrite=overwrite, on_trial=on_trial,
+            self,
+            executor=executor,
+            workers=workers,
+            address=address,
+            out=out,
+            progress=progress,
+            overwrite=overwrite,
+            on_trial=on_trial,
         )
 
 

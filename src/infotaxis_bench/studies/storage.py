@@ -98,15 +98,22 @@ class TrialStore:
 
     def start(self) -> None:
         self.parts.mkdir(parents=True, exist_ok=True)
-        blob = json.dumps({"config_hash": self.config_hash, "config": json.loads(self.config_json)},
-                          indent=1, sort_keys=True)
+        blob = json.dumps(
+            {"config_hash": self.config_hash, "config": json.loads(self.config_json)},
+            indent=1,
+            sort_keys=True,
+        )
         atomic_write(self.parts / "study.json", lambda tmp: Path(tmp).write_text(blob))
 
     def write(self, trial: int, result: dict[str, np.ndarray]) -> None:
         def save(tmp):
             with open(tmp, "wb") as fh:  # a file object: np.savez would append ".npz" to a name
-                np.savez(fh, config_hash=np.array(self.config_hash), trial=np.array(trial),
-                         **{k: result[k] for k in TRIAL_KEYS})
+                np.savez(
+                    fh,
+                    config_hash=np.array(self.config_hash),
+                    trial=np.array(trial),
+                    **{k: result[k] for k in TRIAL_KEYS},
+                )
 
         atomic_write(self.part_path(trial), save)
 

@@ -258,8 +258,14 @@ def _w2(ctx: Context, estimate: np.ndarray, f_true: np.ndarray) -> float:
     """W2 (not squared) between clip(estimate, 0) and the true source; NaN if no mass."""
     d = ctx.domain
     try:
-        w = w2_squared(np.clip(estimate, 0.0, None), f_true, d.points, d.weights, ctx.cost,
-                       support_tol=W2_SUPPORT_TOL)
+        w = w2_squared(
+            np.clip(estimate, 0.0, None),
+            f_true,
+            d.points,
+            d.weights,
+            ctx.cost,
+            support_tol=W2_SUPPORT_TOL,
+        )
     except ValueError:  # an estimate with no positive mass has no W2
         return float("nan")
     return float(np.sqrt(max(w, 0.0)))
@@ -285,8 +291,14 @@ def _groups(histories: list) -> list[tuple[object, list[int]]]:
     return list(seen.values())
 
 
-def run_arm(ctx: Context, parts: ArmParts, instance, x0: np.ndarray, d0: np.ndarray,
-            rng: np.random.Generator) -> dict[str, np.ndarray]:
+def run_arm(
+    ctx: Context,
+    parts: ArmParts,
+    instance,
+    x0: np.ndarray,
+    d0: np.ndarray,
+    rng: np.random.Generator,
+) -> dict[str, np.ndarray]:
     """One arm of one trial. Returns arrays shaped as in `studies.results` without arm/trial."""
     study, domain = ctx.study, ctx.domain
     K1, R, n = study.n_iterations + 1, study.n_robots, domain.n
@@ -311,8 +323,10 @@ def run_arm(ctx: Context, parts: ArmParts, instance, x0: np.ndarray, d0: np.ndar
             x = np.asarray(state.positions, dtype=float)
             d = d0 if np.array_equal(x, x0) else instance.sense(x, rng)
         else:
-            utils = [(robots, np.asarray(parts.acquisition(s, rng), dtype=float))
-                     for robots, s in samples]
+            utils = [
+                (robots, np.asarray(parts.acquisition(s, rng), dtype=float))
+                for robots, s in samples
+            ]
             if distributed or len(utils) > 1:
                 U = np.empty((R, n))
                 for robots, u in utils:
