@@ -225,6 +225,20 @@ def test_distributed_arm_records_per_robot_errors_and_knowledge():
     assert ds["w2_robot"].isel(arm=0).isnull().all()
 
 
+def test_a_failed_robot_records_no_measurement_and_does_not_move():
+    st = tiny(
+        n_robots=3,
+        n_iterations=2,
+        n_trials=1,
+        arms=[Arm("gossip", controller="gossip", controller_config={"failed": (1,)})],
+    )
+    g = st.run(progress=False).isel(arm=0, trial=0)
+    assert g["measurement"].sel(robot=1).isnull().all()
+    assert np.all(np.isfinite(g["measurement"].sel(robot=[0, 2])))
+    pos = g["position"].sel(robot=1).values
+    np.testing.assert_array_equal(pos, np.broadcast_to(pos[0], pos.shape))
+
+
 # ---- executors ---------------------------------------------------------------------------------
 def test_processes_and_dask_give_the_serial_result(reference):
     procs = tiny().run(executor="processes", workers=2, progress=False)
@@ -312,6 +326,31 @@ def test_a_finished_output_is_reused_and_another_study_refused(tmp_path):
         st.replace(seed=5).run(out=out, progress=False)
     with pytest.raises(UserInputError, match=r"must end in \.nc"):
         st.run(out=tmp_path / "res.zarr", progress=False)
+
+
+def test_a_finished_study_rerun_with_more_trials_runs_only_the_new_ones(tmp_path, reference):
+    out = tmp_path / "res.nc"
+    tiny(n_trials=1).run(out=out, progress=False)
+    assert out.exists()
+    ran = []
+    ds = tiny(n_trials=2).run(out=out, progress=False, on_trial=lambda t, r: ran.append(t))
+    assert ran == [1]  # trial 0 came from the finished dataset
+    xr.testing.assert_identical(without_wall_time(ds), without_wall_time(reference))
+    with xr.open_dataset(out) as stored:  # and the output now holds both
+        assert stored.sizes["trial"] == 2
+
+
+def test_an_output_of_another_package_version_is_refused(tmp_path, monkeypatch):
+    import infotaxis_bench
+
+    out = tmp_path / "res.nc"
+    st = tiny(n_trials=1, n_iterations=1)
+    st.run(out=out, progress=False)
+    monkeypatch.setattr(infotaxis_bench, "__version__", "99.0")
+    with pytest.raises(UserInputError, match="written by infotaxis_bench"):
+        st.run(out=out, progress=False)
+    with xr.open_dataset(out) as stored:  # untouched
+        assert stored.attrs["package_version"] != "99.0"
 
 
 # ---- study files and the CLI -------------------------------------------------------------------

@@ -159,6 +159,28 @@ def test_mc_dropout_mask_modes(trained):
         get_posterior("mc_dropout", masks="per-node")
 
 
+def test_posterior_draws_from_threads_equal_serial_draws(trained):
+    """A dask worker may run trials in threads: draws must not depend on that."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from infotaxis_bench.posteriors import get_posterior
+
+    tr, _, _ = trained
+    model = tr.model
+    model._domain = tr.scenario.domain
+    obs = Observations(tr.scenario.domain.points[:8], np.linspace(0.1, 0.5, 8))
+    post = get_posterior("mc_dropout")
+
+    def draw(seed):
+        return post.sample(model, obs, 3, 2, np.random.default_rng(seed)).field
+
+    serial = [draw(k) for k in range(6)]
+    with ThreadPoolExecutor(3) as pool:
+        threaded = list(pool.map(draw, range(6)))
+    for a, b in zip(serial, threaded, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 @pytest.mark.parametrize("name", ["mc_dropout", "variational"])
 def test_posteriors_shapes_and_spread(trained, name):
     from infotaxis_bench.posteriors import get_posterior

@@ -7,6 +7,7 @@ the t-th forward-model draw for that source (BALD's second term needs the groupi
 
 from __future__ import annotations
 
+import threading
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
@@ -67,6 +68,12 @@ class Posterior(ABC):
 
 
 POSTERIORS: Registry[type[Posterior]] = Registry("posterior")
+
+# Learned posteriors touch process-global state: torch's default RNG (seeded per call inside
+# `fork_rng`), the surrogate's train/eval mode, dropout switches and Pyro's global param store.
+# Calls within one process are serialised by this lock, so a dask worker with several threads
+# gives the same draws as a single-threaded one; parallelism comes from processes.
+GLOBAL_STATE_LOCK = threading.RLock()
 
 
 def replace_unconverged(

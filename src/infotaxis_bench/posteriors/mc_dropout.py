@@ -21,7 +21,13 @@ import torch
 from ..errors import UserInputError
 from ..models.nn import shared_dropout
 from ..sensing import Observations
-from .base import POSTERIORS, Posterior, PosteriorSamples, replace_unconverged
+from .base import (
+    GLOBAL_STATE_LOCK,
+    POSTERIORS,
+    Posterior,
+    PosteriorSamples,
+    replace_unconverged,
+)
 
 
 def _check(surrogate, n_source: int, n_field: int) -> None:
@@ -48,12 +54,24 @@ class MCDropoutPosterior(Posterior):
     ) -> PosteriorSamples:
         _check(surrogate, n_source, n_field)
         gen_seed = int(rng.integers(0, 2**62))
+        with GLOBAL_STATE_LOCK:
+            f, u, conv = self._draw(surrogate, obs, n_source, n_field, gen_seed)
+        n = f.shape[1]
+        flags = conv.numpy().reshape(n_source, n_field)
+        src, fld, replaced = replace_unconverged(
+            f.double().numpy(), u.double().numpy().reshape(n_source, n_field, n), flags
+        )
+        return PosteriorSamples(
+            src, fld, obs.sigma, info={"converged": flags, "replaced_draws": replaced}
+        )
+
+    def _draw(self, surrogate, obs: Observations, n_source: int, n_field: int, seed: int):
         was = surrogate.training
         surrogate.train()  # dropout on (there is no batch norm in these models)
         try:
             shared = shared_dropout(surrogate, self.masks == "shared")
             with torch.no_grad(), torch.random.fork_rng(devices=[]), shared:
-                torch.manual_seed(gen_seed)
+                torch.manual_seed(seed)
                 x, d, m = surrogate.tensors([obs])
                 ctx = surrogate.context(
                     x.expand(n_source, -1, -1), d.expand(n_source, -1), m.expand(n_source, -1)
@@ -64,11 +82,4 @@ class MCDropoutPosterior(Posterior):
                 )
         finally:
             surrogate.train(was)
-        n = f.shape[1]
-        flags = conv.numpy().reshape(n_source, n_field)
-        src, fld, replaced = replace_unconverged(
-            f.double().numpy(), u.double().numpy().reshape(n_source, n_field, n), flags
-        )
-        return PosteriorSamples(
-            src, fld, obs.sigma, info={"converged": flags, "replaced_draws": replaced}
-        )
+        return f, u, conv

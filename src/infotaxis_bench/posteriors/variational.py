@@ -17,7 +17,13 @@ from pyro.infer import SVI, Trace_ELBO
 from pyro.infer.autoguide import AutoNormal, init_to_mean
 
 from ..sensing import Observations
-from .base import POSTERIORS, Posterior, PosteriorSamples, replace_unconverged
+from .base import (
+    GLOBAL_STATE_LOCK,
+    POSTERIORS,
+    Posterior,
+    PosteriorSamples,
+    replace_unconverged,
+)
 from .mc_dropout import _check
 
 
@@ -37,16 +43,20 @@ class VariationalPosterior(Posterior):
     def sample(
         self, surrogate, obs: Observations, n_source: int, n_field: int, rng: np.random.Generator
     ) -> PosteriorSamples:
+        _check(surrogate, n_source, n_field)
+        seed = int(rng.integers(0, 2**62))
+        with GLOBAL_STATE_LOCK:  # Pyro's param store and torch's RNG are process-global
+            return self._fit_and_draw(surrogate, obs, n_source, n_field, seed)
+
+    def _fit_and_draw(self, surrogate, obs, n_source: int, n_field: int, seed: int):
         from ..models.pyro_model import FIELD_SITE, SOURCE_SITE, SurrogateModel, bayesian_heads
 
-        _check(surrogate, n_source, n_field)
         bayes, src_names, fld_names = bayesian_heads(surrogate, self.prior_scale)
         bayes.eval()
         domain = getattr(surrogate, "_domain", None)
         if domain is None:
             raise ValueError("surrogate has no domain attached; load it with load_surrogate")
         model = SurrogateModel(bayes, domain, obs.sigma)
-        seed = int(rng.integers(0, 2**62))
         pyro.clear_param_store()  # the guide's parameters live in Pyro's store for this call only
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)

@@ -21,7 +21,7 @@ Variables
                                           that have reached each robot at the final iteration
                                           (distributed arms; NaN otherwise)
     position (arm, trial, iteration, robot, xy)  where each robot measured
-    measurement (arm, trial, iteration, robot)   the noisy readings
+    measurement (arm, trial, iteration, robot)   the noisy readings (NaN for a failed robot)
     wall_time (arm, trial, iteration)     seconds spent on that iteration (utility, move, sense,
                                           share, posterior)
     converged (arm, trial, iteration)     all Newton solves of the posterior converged (True for
@@ -138,6 +138,13 @@ def build_dataset(study: Study, domain, trials: list[dict[str, np.ndarray]]) -> 
     if commit:
         attrs["git_commit"] = commit
     return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def trial_arrays(ds: xr.Dataset, trial: int) -> dict[str, np.ndarray]:
+    """Trial `trial`'s arrays as `run_trial` returned them (the inverse of `build_dataset`)."""
+    out = {key: np.asarray(ds[key].values[:, trial]) for key in ARM_VARIABLES}
+    out.update({key: np.asarray(ds[key].values[trial]) for key in TRIAL_VARIABLES})
+    return out
 
 
 def final_error(ds: xr.Dataset) -> xr.DataArray:

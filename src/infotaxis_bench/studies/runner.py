@@ -28,7 +28,7 @@ import numpy as np
 import xarray as xr
 
 from ..errors import UserInputError
-from .results import build_dataset
+from .results import build_dataset, trial_arrays
 from .spec import Study
 from .storage import TrialStore
 from .trial import Context, build_context, run_trial
@@ -146,24 +146,46 @@ def _postfix(study: Study, results: dict[int, dict]) -> dict[str, str]:
     return {a.label: f"{m:.3g}" for a, m in zip(study.arms, mean, strict=True)}
 
 
-def _existing_output(out: Path, config_json: str, overwrite: bool) -> xr.Dataset | None:
-    """A finished output of the same study is returned; another one is refused."""
+def _existing_output(
+    out: Path, study: Study, config_json: str, overwrite: bool
+) -> tuple[xr.Dataset | None, dict[int, dict[str, np.ndarray]]]:
+    """What a finished output at `out` gives this run.
+
+    The same study (config and trial hash, which includes the package version) -> the stored
+    dataset, returned as is. The same trials under another trial count or name -> its trials,
+    reused (a study re-run with more trials computes only the new ones). Anything else -> a
+    clear refusal (nothing is overwritten without `overwrite=True`).
+    """
     if not out.exists() or overwrite:
-        return None
+        return None, {}
     try:
         with xr.open_dataset(out, engine="netcdf4") as ds:
-            same = ds.attrs.get("config") == config_json
-            loaded = ds.load() if same else None
+            stored_hash = ds.attrs.get("config_hash")
+            stored_version = ds.attrs.get("package_version", "?")
+            same_trials = stored_hash == study.trial_hash()
+            loaded = ds.load() if same_trials else None
+            same = same_trials and ds.attrs.get("config") == config_json
     except (OSError, ValueError) as exc:
         raise UserInputError(
             f"{out} exists and is not a readable dataset ({exc}); remove it"
         ) from None
     if loaded is None:
+        from .. import __version__
+
+        why = "holds a different study"
+        if stored_version != __version__:
+            why = (
+                f"was written by infotaxis_bench {stored_version} (this is {__version__}), "
+                "or holds a different study"
+            )
         raise UserInputError(
-            f"{out} exists and holds a different study; pass overwrite=True (--overwrite) or "
-            "choose another output path"
+            f"{out} exists and {why}; pass overwrite=True (--overwrite) or choose another "
+            "output path"
         )
-    return loaded
+    if same:
+        return loaded, {}
+    n = min(loaded.sizes["trial"], study.n_trials)
+    return None, {i: trial_arrays(loaded, i) for i in range(n)}
 
 
 def run_study(
@@ -186,9 +208,10 @@ def run_study(
         out = Path(out)
         if out.suffix != ".nc":
             raise UserInputError(f"output path must end in .nc, got {out}")
-        existing = _existing_output(out, config_json, overwrite)
+        existing, reused = _existing_output(out, study, config_json, overwrite)
         if existing is not None:
             return existing
+        results.update(reused)
         store = TrialStore(out, study.trial_hash(), config_json)
         try:
             store.check()
@@ -198,7 +221,9 @@ def run_study(
             import shutil
 
             shutil.rmtree(store.parts)
-        results.update(store.finished(study.n_trials))
+        results.update(
+            {k: v for k, v in store.finished(study.n_trials).items() if k not in results}
+        )
         store.start()
     todo = [i for i in range(study.n_trials) if i not in results]
 

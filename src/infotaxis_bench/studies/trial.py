@@ -351,7 +351,11 @@ def run_arm(
             errors[robots] = _w2(ctx, est, instance.f)
             converged &= bool(np.all(s.info.get("converged", True)))
         out["position"][k] = x
-        out["measurement"][k] = d
+        alive = getattr(state, "alive", None)
+        # a failed robot senses nothing (its noise draw is still made: same random stream)
+        out["measurement"][k] = (
+            d if alive is None or alive.size == 0 else np.where(alive, d, np.nan)
+        )
         out["converged"][k] = converged
         if distributed:
             out["w2_robot"][k] = errors
