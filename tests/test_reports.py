@@ -181,6 +181,19 @@ def test_multi_file_comparison(tmp_path):
     assert_self_contained(files)
 
 
+def test_rewriting_a_report_removes_its_stale_figures_only(tmp_path):
+    out = tmp_path / "r"
+    first = write_report([ACTIVE, GOSSIP], out)
+    stale = out / "gossip_small-gossip_errors.png"
+    assert stale in first.figures
+    (out / "notes.txt").write_text("mine")  # a user's file in the report folder
+    second = write_report([ACTIVE], out)
+    assert not stale.exists()  # that figure belonged to the earlier report only
+    assert (out / "notes.txt").read_text() == "mine"
+    on_disk = {p.name for p in out.glob("*.png")}
+    assert on_disk == {f.name for f in second.figures}
+
+
 def test_same_file_twice_gets_distinct_names():
     entries = load_entries([ACTIVE, ACTIVE])
     assert [e.name for e in entries] == ["active_small", "active_small-2"]
@@ -252,3 +265,27 @@ def test_demo_end_to_end(tmp_path):
     )
     assert again.reused
     assert again.dataset["w2"].values.tolist() == ds["w2"].values.tolist()
+
+
+@pytest.mark.slow
+def test_demo_runs_on_the_shipped_cnwf(tmp_path):
+    """On the default mesh the demo takes the shipped CNWF with MC dropout (the main job)."""
+    from infotaxis_bench.commands import demo
+
+    res = demo.run_demo(
+        trials=1,
+        iterations=1,
+        n_robots=2,
+        n_source=2,
+        n_field=2,
+        executor="serial",
+        out=tmp_path,
+        quiet=True,
+    )
+    assert res.surrogate == "cnwf"
+    ds = res.dataset
+    assert set(ds["surrogate"].values.tolist()) == {"cnwf"}
+    assert set(ds["posterior"].values.tolist()) == {"mc_dropout"}
+    assert np.all(np.isfinite(ds["w2"].values)) and bool(ds["converged"].all())
+    assert "cnwf" in res.summary
+    assert_self_contained(res.report)

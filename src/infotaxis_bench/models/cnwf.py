@@ -82,6 +82,7 @@ class CNWF(LearnedSurrogate):
         self.stream_head = mlp(2 * d, d, 1, depth=3, dropout=c.dropout)
         self.edge_head = mlp(2 * 3 + d, d, 4, depth=3, dropout=c.dropout)
         self.newton_options = NewtonOptions()
+        self._set_dropout_masks()
 
     def field_modules(self) -> list[nn.Module]:
         return [self.basis_head, self.stream_head, self.edge_head]

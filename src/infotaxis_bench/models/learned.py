@@ -15,6 +15,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..errors import UserInputError
 from ..sensing import Observations, pad
 from .fine import FineMesh
 from .nn import Dropout, Encoder, NodeDecoder, mlp
@@ -31,6 +32,16 @@ class SurrogateConfig:
     fourier_scale: float = 1.0
     d_scale: float = 1.0  # readings are divided by this (set from the training data)
     extra: dict = field(default_factory=dict)
+    # training-time dropout masks: "independent" (per node and feature, torch's default) or
+    # "shared" (one mask per sample over the feature axis, the same at every node: channel
+    # dropout, so the training noise is a smooth function perturbation, as MC-dropout draws are)
+    dropout_masks: str = "independent"
+
+    def __post_init__(self) -> None:
+        if self.dropout_masks not in ("independent", "shared"):
+            raise UserInputError(
+                f"dropout_masks must be 'independent' or 'shared', got {self.dropout_masks!r}"
+            )
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -81,6 +92,13 @@ class LearnedSurrogate(nn.Module):
             c.d_model, c.heads, c.dec_depth, c.dropout, c.n_fourier, c.fourier_scale
         )
         self.source_head = mlp(2 * c.d_model, c.d_model, 1, depth=3, dropout=c.dropout)
+
+    def _set_dropout_masks(self) -> None:
+        """Apply `config.dropout_masks` to every dropout (call at the end of `__init__`)."""
+        shared = self.config.dropout_masks == "shared"
+        for m in self.modules():
+            if isinstance(m, Dropout):
+                m.shared = shared
 
     @property
     def mesh_hash(self) -> str:

@@ -24,6 +24,7 @@ class TransformerBaseline(LearnedSurrogate):
         super().__init__(mesh, config)
         d = config.d_model
         self.field_head = mlp(2 * d, d, 1, depth=3, dropout=config.dropout)
+        self._set_dropout_masks()
 
     def field_modules(self) -> list[nn.Module]:
         return [self.field_head]

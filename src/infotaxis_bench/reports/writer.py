@@ -410,6 +410,24 @@ def _write_bytes(path: Path, data: bytes) -> None:
     atomic_write(path, lambda tmp: Path(tmp).write_bytes(data))
 
 
+MANIFEST = ".report-files"
+
+
+def _prune_stale(out: Path, written: list[str]) -> None:
+    """Remove files an earlier report wrote into `out` that this one did not (e.g. the map of
+    an arm that is gone), then record what this report wrote. Only files listed in the
+    folder's manifest are ever removed: a user's own files in the folder are left alone."""
+    manifest = out / MANIFEST
+    try:
+        before = set(manifest.read_text().split())
+    except OSError:
+        before = set()
+    for name in sorted(before - set(written)):
+        if "/" not in name and name != MANIFEST:
+            (out / name).unlink(missing_ok=True)
+    _write_bytes(manifest, ("\n".join(sorted(written)) + "\n").encode())
+
+
 def write_report(
     paths: list[str | Path] | list[Entry],
     out: str | Path,
@@ -432,4 +450,5 @@ def write_report(
     _write_bytes(out / "config.json", cfg.encode())
     _write_bytes(out / "report.md", to_markdown(rep).encode())
     _write_bytes(out / "report.html", to_html(rep).encode())
+    _prune_stale(out, [p.name for p in figs] + ["config.json", "report.md", "report.html"])
     return ReportFiles(out, out / "report.md", out / "report.html", out / "config.json", figs, rep)
