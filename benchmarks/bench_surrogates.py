@@ -54,6 +54,43 @@ class TruncatedSinkhorn:
         return m
 
 
+def gather_advection(mesh, W, stream):
+    """Reference: the coarse advective operator by gathering W at the triangles (the first
+    implementation), to time against the sparse cell-gradient form in `FineMesh`."""
+    v = mesh.cell_velocity(stream)
+    vg = torch.einsum("Bcd,cbd->Bcb", v, mesh.grad)
+    Wc = W[:, :, mesh.tri]
+    left = Wc.sum(-1) * (mesh.area / 3.0)
+    right = torch.einsum("Bpcb,Bcb->Bpc", Wc, vg)
+    return left @ right.transpose(1, 2)
+
+
+def operator_rows(model) -> list[str]:
+    """Coarse-operator products for 64 draws (P + 1 = 33): CSR (used) vs COO sparse, and the
+    sparse cell-gradient advection vs the gather reference, side by side."""
+    import copy
+
+    mesh = model.mesh
+    g = torch.Generator().manual_seed(0)
+    W = torch.softmax(torch.randn(64, mesh.n, 33, generator=g), -1).transpose(1, 2).contiguous()
+    psi = torch.randn(64, mesh.n, generator=g)
+    coo = copy.deepcopy(mesh)
+    for name in ("K_sparse", "M_sparse", "cell_sum_t", "grad_x_t", "grad_y_t"):
+        setattr(coo, name, getattr(mesh, name).to_sparse_coo().coalesce())
+    err = float((gather_advection(mesh, W, psi) - mesh.advection_coarse(W, psi)).abs().max())
+    rows = []
+    for label, fn in (
+        ("W K W^T, CSR (used)", lambda: mesh.stiffness_coarse(W)),
+        ("W K W^T, COO", lambda: coo.stiffness_coarse(W)),
+        ("W C(v) W^T, sparse cell gradients, CSR (used)", lambda: mesh.advection_coarse(W, psi)),
+        ("W C(v) W^T, sparse cell gradients, COO", lambda: coo.advection_coarse(W, psi)),
+        ("W C(v) W^T, gather at triangles (first version)", lambda: gather_advection(mesh, W, psi)),
+    ):
+        rows.append(f"| coarse operator, 64 draws: {label} | {1e3 * timeit(fn, 3):.0f} ms | |")
+    rows[-1] = rows[-1][:-3] + f"| max abs difference to the used form {err:.1e} |"
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--threads", type=int, default=1)
@@ -118,6 +155,8 @@ def main() -> None:
         else:
             model = build_model(name, sc)
         model._domain = dom
+        if name == "cnwf":
+            rows += operator_rows(model)
         t1 = timeit(lambda: post.sample(model, obs, 1, 1, np.random.default_rng(0)))
         t64 = timeit(lambda: post.sample(model, obs, 8, 8, np.random.default_rng(0)))
         t64i = timeit(lambda: post_indep.sample(model, obs, 8, 8, np.random.default_rng(0)))
