@@ -6,6 +6,7 @@ to `runs/accuracy-SCENARIO.nc` (not committed) and the markdown table to
 `reports/accuracy/SCENARIO.md`.
 
 Usage: python benchmarks/bench_accuracy.py --scenario circle [--n-test 100] [--m 5,10,20,50,100]
+       [--models cnwf,cnwf_prev=cnwf,transformer,exact --checkpoint cnwf_prev=PATH]
 """
 
 from __future__ import annotations
@@ -23,6 +24,13 @@ def main() -> None:
     ap.add_argument("--m", default="5,10,20,50,100")
     ap.add_argument("--models", default="cnwf,transformer,exact")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument(
+        "--checkpoint",
+        action="append",
+        default=[],
+        metavar="LABEL=PATH",
+        help="checkpoint of a model entry (e.g. --models cnwf,cnwf_prev=cnwf --checkpoint cnwf_prev=old.pt)",
+    )
     args = ap.parse_args()
     import torch
 
@@ -36,6 +44,7 @@ def main() -> None:
         tuple(args.models.split(",")),
         args.n_test,
         tuple(int(v) for v in args.m.split(",")),
+        checkpoints=dict(item.split("=", 1) for item in args.checkpoint),
         progress=True,
     )
     wall = time.perf_counter() - t
@@ -46,7 +55,9 @@ def main() -> None:
             f"# Surrogate accuracy: {args.scenario}",
             "",
             f"Command: `python benchmarks/bench_accuracy.py --scenario {args.scenario} --n-test {args.n_test} "
-            f"--m {args.m} --models {args.models}`; {platform.node()} ({platform.processor() or platform.machine()}), "
+            f"--m {args.m} --models {args.models}"
+            + "".join(f" --checkpoint {c}" for c in args.checkpoint)
+            + f"`; {platform.node()} ({platform.processor() or platform.machine()}), "
             f"torch threads {args.threads}, {time.strftime('%Y-%m-%d')}, {wall / 60:.1f} min.",
             "",
             summary_table(ds),

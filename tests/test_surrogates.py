@@ -275,6 +275,37 @@ def test_evaluate_reports_both_field_errors(trained, tmp_path):
         evaluate("circle", ("cnwf",), n_test=0, h=0.2, progress=False)
 
 
+def test_evaluate_compares_labelled_checkpoints_in_one_run(trained, tmp_path):
+    from infotaxis_bench.evaluation import evaluate, summary_table
+
+    tr, _, out = trained
+    _train(tmp_path / "tf", model="transformer", steps=20)
+    ds = evaluate(
+        "circle",
+        ("cnwf", "again=cnwf", "transformer"),
+        n_test=4,
+        m_values=(5,),
+        checkpoints={
+            "cnwf": out / "best.pt",
+            "again": out / "best.pt",
+            "transformer": tmp_path / "tf" / "best.pt",
+        },
+        h=0.2,
+        progress=False,
+    )
+    assert [str(v) for v in ds["model"].values] == ["cnwf", "again", "transformer"]
+    # the same checkpoint under two labels scores identically on the same sensor sets
+    np.testing.assert_array_equal(ds.w2_sq.sel(model="cnwf"), ds.w2_sq.sel(model="again"))
+    text = summary_table(ds)
+    ratio = float(ds.w2_sq.sel(model="cnwf").mean() / ds.w2_sq.sel(model="transformer").mean())
+    assert "cnwf / transformer | again / transformer" in text
+    assert f"| 5 | {ratio:.3f} [" in text
+    with pytest.raises(UserInputError, match="distinct"):
+        evaluate("circle", ("cnwf", "cnwf"), n_test=1, h=0.2, progress=False)
+    with pytest.raises(UserInputError, match="not among the models"):
+        evaluate("circle", ("cnwf",), n_test=1, checkpoints={"cnfw": "x.pt"}, h=0.2, progress=False)
+
+
 def test_velocity_supervision_is_zero_for_the_true_stream_function(tiny_circle):
     from infotaxis_bench.models.fine import FineMesh
     from infotaxis_bench.training.train import velocity_error

@@ -75,6 +75,22 @@ def _exact(model, scenario, obs_list, f_true):
     return np.array(fs), np.array(us), np.array(fw), np.ones(len(fs), dtype=bool)
 
 
+def _model_labels(models) -> tuple[list[str], list[str]]:
+    """Entries `NAME` or `LABEL=NAME` (e.g. `cnwf_v1=cnwf`, to evaluate a second checkpoint of
+    one model in the same run) -> labels and surrogate names; labels must be distinct."""
+    labels, kinds = [], []
+    for entry in models:
+        label, _, name = entry.partition("=") if "=" in entry else (entry, "", entry)
+        label, name = label.strip(), name.strip()
+        if not label or not name:
+            raise UserInputError(f"model entries are NAME or LABEL=NAME, got {entry!r}")
+        labels.append(label)
+        kinds.append(name)
+    if len(set(labels)) != len(labels):
+        raise UserInputError(f"model labels must be distinct, got {labels}")
+    return labels, kinds
+
+
 def evaluate(
     scenario: str = "circle",
     models: tuple[str, ...] = ("cnwf", "transformer"),
@@ -99,10 +115,17 @@ def evaluate(
     sc = get_scenario(scenario, **kw)
     dom = sc.domain
     checkpoints = checkpoints or {}
+    labels, kinds = _model_labels(models)
+    unknown = set(checkpoints) - set(labels)
+    if unknown:
+        raise UserInputError(
+            f"checkpoints given for {sorted(unknown)}, which are not among the models {labels}"
+        )
     loaded = {}
-    for name in models:
-        opts = {"checkpoint": checkpoints[name]} if name in checkpoints else {}
-        loaded[name] = load_surrogate(name, sc, **opts)
+    for label, name in zip(labels, kinds, strict=True):
+        opts = {"checkpoint": checkpoints[label]} if label in checkpoints else {}
+        loaded[label] = load_surrogate(name, sc, **opts)
+    models = tuple(labels)
     test = generate(scenario, n_test, test_seed, 1, progress, **kw)
     F, U = test["f"].values, test["u"].values
     sampler = ObservationSampler(dom, sigma=sc.sigma)
@@ -129,7 +152,7 @@ def evaluate(
         for j, m in enumerate(m_values):
             for s in range(0, n_test, 25):
                 sl = slice(s, min(n_test, s + 25))
-                if name == "exact" or not hasattr(model, "context"):
+                if not hasattr(model, "context"):
                     f, u, fwd, cv = _exact(model, sc, obs[m][sl], F[sl])
                 else:
                     f, u, fwd, cv = _learned(model, obs[m][sl], F[sl])
@@ -199,13 +222,25 @@ def summary_table(ds: xr.Dataset) -> str:
                 f"{fmt(sel.field_error.values)} | {fmt(sel.forward_error.values)} | "
                 f"{float(sel.converged.mean()):.0%} |"
             )
-    models = list(ds["model"].values)
-    if "cnwf" in models and "transformer" in models:
-        lines += ["", "| m | W2² ratio CNWF / transformer (means) |", "|---|---|"]
-        for m in ds["m"].values:
-            r = float(
-                ds.w2_sq.sel(m=m, model="cnwf").mean()
-                / ds.w2_sq.sel(m=m, model="transformer").mean()
-            )
-            lines.append(f"| {m} | {r:.3f} |")
+    models = [str(v) for v in ds["model"].values]
+    if "transformer" in models:
+        others = [k for k in models if k not in ("transformer", "exact")]
+        if others:
+            from .reports.tables import ratio_interval
+
+            head = " | ".join(f"{k} / transformer" for k in others)
+            lines += [
+                "",
+                "W2² ratio of means to the transformer (95 % paired bootstrap interval over the test instances):",
+                "",
+                f"| m | {head} |",
+                "|---|" + "---|" * len(others),
+            ]
+            for m in ds["m"].values:
+                den = ds.w2_sq.sel(m=m, model="transformer").values
+                cells = []
+                for k in others:
+                    r, lo, hi = ratio_interval(ds.w2_sq.sel(m=m, model=k).values, den)
+                    cells.append(f"{r:.3f} [{lo:.3f}, {hi:.3f}]")
+                lines.append(f"| {m} | " + " | ".join(cells) + " |")
     return "\n".join(lines)

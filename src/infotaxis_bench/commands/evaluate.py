@@ -9,7 +9,10 @@ def add_parser(sub):
     )
     p.add_argument("--scenario", default="circle")
     p.add_argument(
-        "--models", default="cnwf,transformer", help="comma list: cnwf, transformer, exact"
+        "--models",
+        default="cnwf,transformer",
+        help="comma list of cnwf, transformer, exact; LABEL=NAME entries (with --checkpoint "
+        "LABEL=PATH) compare several checkpoints of one model in one run",
     )
     p.add_argument("--n-test", type=int, default=100)
     p.add_argument("--m", default="5,10,20,50,100", help="comma list of sensor counts")
@@ -19,8 +22,8 @@ def add_parser(sub):
         "--checkpoint",
         action="append",
         default=[],
-        metavar="MODEL=PATH",
-        help="use this checkpoint instead of the shipped one (repeatable)",
+        metavar="LABEL=PATH",
+        help="use this checkpoint for that model entry instead of the shipped one (repeatable)",
     )
     p.add_argument("--out", default=None, help="write the numbers to this .nc file")
     p.add_argument("--overwrite", action="store_true")
