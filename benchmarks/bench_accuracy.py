@@ -12,6 +12,7 @@ Usage: python benchmarks/bench_accuracy.py --scenario circle [--n-test 100] [--m
 from __future__ import annotations
 
 import argparse
+import json
 import platform
 import time
 from pathlib import Path
@@ -24,6 +25,17 @@ def main() -> None:
     ap.add_argument("--m", default="5,10,20,50,100")
     ap.add_argument("--models", default="cnwf,transformer,exact")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument(
+        "--append",
+        default=None,
+        help="a netCDF of an earlier run of this script on the same test set (scenario, seed, "
+        "n-test, m): its models are added to the table (evaluation is deterministic per "
+        "instance and sensor set, so both runs score identical inputs)",
+    )
+    ap.add_argument("--out", default=None, help="netCDF path (default runs/accuracy-SCENARIO.nc)")
+    ap.add_argument(
+        "--md", default=None, help="markdown path (default reports/accuracy/SCENARIO.md)"
+    )
     ap.add_argument(
         "--checkpoint",
         action="append",
@@ -48,8 +60,30 @@ def main() -> None:
         progress=True,
     )
     wall = time.perf_counter() - t
+    note = ""
+    if args.append:
+        import xarray as xr
+
+        prev = xr.load_dataset(args.append)
+        for key in ("scenario", "test_seed", "mesh_hash"):
+            if prev.attrs[key] != ds.attrs[key]:
+                raise SystemExit(f"--append: {key} differs ({prev.attrs[key]} vs {ds.attrs[key]})")
+        if prev.sizes["test"] != ds.sizes["test"] or list(prev["m"].values) != list(ds["m"].values):
+            raise SystemExit("--append: the earlier run has other test instances or sensor counts")
+        clash = set(map(str, prev["model"].values)) & set(map(str, ds["model"].values))
+        if clash:
+            raise SystemExit(f"--append: models {sorted(clash)} are in both runs")
+        attrs = dict(ds.attrs)
+        attrs["checkpoints"] = json.dumps(
+            {**json.loads(prev.attrs["checkpoints"]), **json.loads(ds.attrs["checkpoints"])}
+        )
+        ds = xr.concat([prev.drop_vars("n_sources"), ds.drop_vars("n_sources")], dim="model")
+        ds["n_sources"] = prev["n_sources"]
+        ds.attrs = attrs
+        note = f" Models {', '.join(map(str, prev['model'].values))} from the earlier run `{args.append}` on the same instances and sensor sets."
     Path("runs").mkdir(exist_ok=True)
-    atomic_write(f"runs/accuracy-{args.scenario}.nc", lambda tmp: ds.to_netcdf(tmp))
+    out_nc = args.out or f"runs/accuracy-{args.scenario}.nc"
+    atomic_write(out_nc, lambda tmp: ds.to_netcdf(tmp))
     text = "\n".join(
         [
             f"# Surrogate accuracy: {args.scenario}",
@@ -58,15 +92,15 @@ def main() -> None:
             f"--m {args.m} --models {args.models}"
             + "".join(f" --checkpoint {c}" for c in args.checkpoint)
             + f"`; {platform.node()} ({platform.processor() or platform.machine()}), "
-            f"torch threads {args.threads}, {time.strftime('%Y-%m-%d')}, {wall / 60:.1f} min.",
+            f"torch threads {args.threads}, {time.strftime('%Y-%m-%d')}, {wall / 60:.1f} min.{note}",
             "",
             summary_table(ds),
             "",
         ]
     )
-    out = Path("reports/accuracy")
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write(out / f"{args.scenario}.md", lambda tmp: Path(tmp).write_text(text))
+    md = Path(args.md or f"reports/accuracy/{args.scenario}.md")
+    md.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(md, lambda tmp: Path(tmp).write_text(text))
     print(text)
 
 
