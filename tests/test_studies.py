@@ -412,3 +412,17 @@ def test_cli_run_bad_input_is_one_line_exit_2(tmp_path, capsys, content, args, m
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err
     assert not out.exists()
+
+
+def test_readme_study_example_is_valid():
+    """The README's Python example defines a valid study (names resolve, shipped models load)."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).parents[1] / "README.md").read_text()
+    block = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    ns: dict = {"__name__": "readme_example"}  # not __main__: define, do not run
+    exec(compile(block, "README.md", "exec"), ns)
+    study = ns["study"]
+    assert [a.label for a in study.arms] == ["bald", "variance", "cnwf-dropout", "cnwf-vi"]
+    study.validate()
