@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from infotaxis_bench.controllers import get_controller, greedy_sites
+from infotaxis_bench.errors import UserInputError
 from infotaxis_bench.geometry import Domain
 from infotaxis_bench.sensing import Observations
 
@@ -183,6 +184,56 @@ def test_waypoint_falls_back_when_the_discs_cover_the_domain(domain):
     state = ctrl.init(_start(domain, 3), domain, rng)
     new = ctrl.move(state, rng.random(domain.n), domain, rng).positions
     assert len({tuple(p) for p in new}) == 3
+
+
+def test_fantasised_batch_picks_sites_from_recomputed_utilities(domain):
+    ctrl = get_controller("global_waypoint", batch="fantasize", exclusion_radius=0.0)
+    assert ctrl.wants_fantasies and not get_controller("global_waypoint").wants_fantasies
+    rng = np.random.default_rng(3)
+    state = ctrl.init(_start(domain, 3), domain, rng)
+    U = np.exp(-np.sum(domain.points**2, axis=1) / 0.1)  # one peak at the centre
+    calls = []
+
+    def utility(picked):  # a fantasy at a node flattens the utility within 0.4 of it
+        calls.append(picked)
+        u = U.copy()
+        for j in picked:
+            u[np.linalg.norm(domain.points - domain.points[j], axis=1) < 0.4] = 0.0
+        return u
+
+    new = ctrl.move(state, utility, domain, rng).positions
+    assert calls == [(), calls[1], calls[2]] and len(calls[2]) == 2  # one call per robot
+    assert calls[1] == (int(np.argmax(U)),)
+    d = np.linalg.norm(new[:, None] - new[None], axis=-1)
+    assert d[np.triu_indices(3, 1)].min() >= 0.4  # spread by the fantasies, radius 0
+    with pytest.raises(UserInputError, match="needs batch='fantasize'"):
+        get_controller("global_waypoint").move(state, utility, domain, rng)
+    with pytest.raises(UserInputError, match="unknown batch rule"):
+        get_controller("global_waypoint", batch="kriging")
+
+
+def test_conditioning_on_a_fantasised_reading_is_gaussian_conditioning():
+    """Linear-Gaussian check: conditioning draws u ~ N(0, v) on the reading y = E[u] at a node
+    leaves the mean and gives the variance v sigma^2 / (v + sigma^2) there."""
+    from infotaxis_bench.posteriors.base import PosteriorSamples, condition_on_readings
+
+    rng = np.random.default_rng(0)
+    S, T, n, sigma, v = 4000, 1, 3, 0.5, 1.0
+    field = rng.normal(0.0, np.sqrt(v), (S, T, n))
+    exact = object()
+    ps = PosteriorSamples(rng.random((S, n)), field, sigma, exact=exact)
+    assert condition_on_readings(ps, [], rng) is ps
+    cond = condition_on_readings(ps, [1], rng)
+    assert cond.field.shape == (S, T, n) and cond.source.shape == (S, n) and cond.exact is None
+    y = field[:, :, 1].mean()
+    assert abs(cond.field[:, :, 1].mean() - y) < 0.05
+    want = v * sigma**2 / (v + sigma**2)  # 0.2
+    assert cond.field[:, :, 1].var() == pytest.approx(want, rel=0.1)
+    # an independent node keeps its spread (resampling noise: ~1000 distinct draws kept)
+    assert cond.field[:, :, 0].var() == pytest.approx(field[:, :, 0].var(), rel=0.2)
+    # rows are whole draws: each conditioned source row is one of the original rows
+    src = {tuple(r) for r in ps.source}
+    assert all(tuple(r) in src for r in cond.source[:50])
 
 
 # ---- gradient ascent -----------------------------------------------------------------------

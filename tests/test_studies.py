@@ -225,6 +225,24 @@ def test_distributed_arm_records_per_robot_errors_and_knowledge():
     assert ds["w2_robot"].isel(arm=0).isnull().all()
 
 
+def test_fantasised_batch_rule_runs_in_a_study():
+    st = tiny(
+        n_robots=3,
+        n_iterations=1,
+        n_trials=1,
+        arms=[
+            Arm("bald"),
+            Arm("bald-fantasy", controller_config={"batch": "fantasize", "exclusion_radius": 0.0}),
+        ],
+    )
+    a = st.run(progress=False)
+    b = st.run(progress=False)
+    xr.testing.assert_identical(without_wall_time(a), without_wall_time(b))  # deterministic
+    pos = a["position"].isel(arm=1, trial=0, iteration=1).values
+    assert len({tuple(p) for p in pos}) == 3  # distinct sites without an exclusion radius
+    assert np.all(np.isfinite(a["w2"].values))
+
+
 def test_a_failed_robot_records_no_measurement_and_does_not_move():
     st = tiny(
         n_robots=3,

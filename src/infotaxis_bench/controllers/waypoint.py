@@ -11,9 +11,14 @@ information"; U is BALD, Houlsby et al. 2011, or a baseline), made a team rule:
   assigned to the robots by minimum total travel (Hungarian assignment), so trajectories are
   short and the set of sites is unchanged. If the discs cover every node before each robot has
   a site, the remaining robots take the best not-yet-chosen nodes.
-* Greedy batch selection with fantasised observations (conditioning on the earlier picks'
-  predicted readings) is not implemented: it needs the posterior inside the controller, which
-  this contract keeps out (controllers see utilities only).
+* **Greedy with fantasised observations** (`batch="fantasize"`): site i is the maximiser of
+  the utility recomputed after conditioning the posterior on *fantasised* readings at sites
+  0..i-1 (each the posterior predictive mean there, the "kriging believer" rule), so the batch
+  spreads where the information is, not by a fixed radius (the exclusion radius still applies
+  as a floor; pass 0 to rely on the fantasies alone). The controller stays free of posteriors:
+  the study loop hands it `utilities` as a callable `utility(picked_nodes) -> (n,)` that does
+  the conditioning (`posteriors.base.condition_on_readings`: importance resampling of the
+  draws). Sites are then assigned to robots by least travel, as for a team field.
 
 Robots jump to their sites (waypoints are reached within one iteration).
 """
@@ -25,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from ..errors import UserInputError
 from .base import (
     Controller,
     ControllerState,
@@ -35,6 +41,7 @@ from .base import (
 )
 
 DEFAULT_EXCLUSION = 0.1  # x domain diameter
+BATCH_RULES = ("exclusion", "fantasize")
 
 
 @dataclass(frozen=True)
@@ -42,26 +49,39 @@ class WaypointConfig:
     """`exclusion_radius` in domain length units (None: 0.1 x diameter; 0: distinct nodes)."""
 
     exclusion_radius: float | None = None
+    batch: str = "exclusion"
 
     def __post_init__(self) -> None:
         if self.exclusion_radius is not None:
             check_length("exclusion_radius", self.exclusion_radius)
+        if self.batch not in BATCH_RULES:
+            raise UserInputError(
+                f"unknown batch rule {self.batch!r}; known: {', '.join(BATCH_RULES)}"
+            )
 
     def radius(self, domain) -> float:
         r = self.exclusion_radius
         return DEFAULT_EXCLUSION * domain.diameter if r is None else float(r)
 
 
-def greedy_sites(U: np.ndarray, points: np.ndarray, radius: float) -> np.ndarray:
+def greedy_sites(U, points: np.ndarray, radius: float, n_sites: int | None = None) -> np.ndarray:
     """Node indices `(R,)`: row i's best node outside the discs of radius `radius` around the
-    sites of rows < i (`U (R, n)`, `points (n, 2)`); falls back to distinct nodes, then to any."""
-    R, n = U.shape
+    sites of rows < i (`U (R, n)`, `points (n, 2)`); falls back to distinct nodes, then to any.
+
+    `U` may instead be a callable `U(picked) -> (n,)` giving row i from the sites picked so far
+    (the fantasised batch rule); then `n_sites` rows are drawn."""
+    lazy = callable(U)
+    R = int(n_sites) if lazy else U.shape[0]
+    n = len(points)
     free = np.ones(n, dtype=bool)
     unused = np.ones(n, dtype=bool)
     sites = np.empty(R, dtype=np.int64)
     for i in range(R):
+        row = np.asarray(U(tuple(int(j) for j in sites[:i])), dtype=float) if lazy else U[i]
+        if lazy and (row.shape != (n,) or not np.all(np.isfinite(row))):
+            raise UserInputError(f"fantasised utility must be finite with shape ({n},)")
         pool = free if free.any() else unused if unused.any() else np.ones(n, dtype=bool)
-        sites[i] = int(np.argmax(np.where(pool, U[i], -np.inf)))
+        sites[i] = int(np.argmax(np.where(pool, row, -np.inf)))
         unused[sites[i]] = False
         free &= np.sum((points - points[sites[i]]) ** 2, axis=1) > radius**2
         free[sites[i]] = False
@@ -75,12 +95,23 @@ class GlobalWaypoint(Controller):
     distributed = False
     Config = WaypointConfig
 
+    @property
+    def wants_fantasies(self) -> bool:
+        """True when the study loop should pass a conditioning utility callable to `move`."""
+        return self.config.batch == "fantasize"
+
     def targets(self, state: ControllerState, utilities: np.ndarray, domain) -> np.ndarray:
         """Next positions `(R, 2)` (mesh nodes) for the team."""
-        team = np.ndim(utilities) == 1
-        U = check_utilities(utilities, state.n_robots, domain.n)
         radius = self.config.radius(domain)
-        sites = greedy_sites(U, domain.points, radius)
+        if callable(utilities):
+            if self.config.batch != "fantasize":
+                raise UserInputError("a utility callable needs batch='fantasize'")
+            team = True
+            sites = greedy_sites(utilities, domain.points, radius, state.n_robots)
+        else:
+            team = np.ndim(utilities) == 1
+            U = check_utilities(utilities, state.n_robots, domain.n)
+            sites = greedy_sites(U, domain.points, radius)
         if team and state.n_robots > 1:  # same field for all: assign sites by least travel
             cost = np.linalg.norm(state.positions[:, None] - domain.points[sites][None], axis=-1)
             rows, cols = linear_sum_assignment(cost)

@@ -105,3 +105,41 @@ def replace_unconverged(
         for j, t in enumerate(np.flatnonzero(~converged[s])):
             field[s, t] = field[s, ok[j % len(ok)]]
     return source, field, int((~converged).sum())
+
+
+def _systematic(weights: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
+    """`k` indices drawn by systematic resampling with probabilities `weights` (sum 1)."""
+    edges = np.cumsum(weights)
+    edges[-1] = 1.0
+    return np.searchsorted(edges, (rng.random() + np.arange(k)) / k, side="right")
+
+
+def condition_on_readings(
+    samples: PosteriorSamples, nodes, rng: np.random.Generator
+) -> PosteriorSamples:
+    """Draws of `p(f, u | D, fantasised readings)`: readings at mesh `nodes` set to the
+    predictive mean there ("kriging believer"), likelihood `N(y; u_st(node), sigma^2)`.
+
+    Importance resampling, level by level, keeps the two-level shape `(S, T, n)`: source draws
+    are resampled with weights `mean_t L_st`, then each kept source's field draws with weights
+    `L_st`. The closed-form predictive (`exact`) is dropped, so acquisitions fall back to the
+    sample estimators. With no nodes the samples are returned unchanged.
+    """
+    nodes = [int(j) for j in nodes]
+    if not nodes:
+        return samples
+    F = samples.field  # (S, T, n)
+    S, T, _ = F.shape
+    at = F[:, :, nodes]  # (S, T, k)
+    y = at.mean(axis=(0, 1))  # (k,)
+    loglik = -0.5 * (((at - y) / samples.sigma) ** 2).sum(-1)  # (S, T)
+    lik = np.exp(loglik - loglik.max())
+    ws = lik.mean(1)
+    s_idx = _systematic(ws / ws.sum(), S, rng)
+    field = np.empty_like(F)
+    for row, s in enumerate(s_idx):
+        wt = lik[s] / lik[s].sum()
+        field[row] = F[s, _systematic(wt, T, rng)]
+    info = dict(samples.info)
+    info["fantasised_nodes"] = tuple(nodes)
+    return PosteriorSamples(samples.source[s_idx], field, samples.sigma, exact=None, info=info)

@@ -25,6 +25,7 @@ import numpy as np
 
 from ..errors import UserInputError
 from ..metrics import cost_matrix, w2_squared
+from ..posteriors.base import condition_on_readings
 from .spec import MAX_TRUE_SOURCES, Arm, Study
 
 # Dropping nodes below 1e-9 of the largest mass changes W2 by far less than any reported digit
@@ -291,6 +292,19 @@ def _groups(histories: list) -> list[tuple[object, list[int]]]:
     return list(seen.values())
 
 
+def _fantasy_utility(parts: ArmParts, samples, U0: np.ndarray, rng: np.random.Generator):
+    """`utility(picked_nodes) -> (n,)` for the fantasised batch rule: the acquisition of the
+    posterior conditioned on fantasised readings at the picked nodes (U0 when none)."""
+
+    def utility(picked):
+        if not picked:
+            return U0
+        cond = condition_on_readings(samples, picked, rng)
+        return np.asarray(parts.acquisition(cond, rng), dtype=float)
+
+    return utility
+
+
 def run_arm(
     ctx: Context,
     parts: ArmParts,
@@ -335,6 +349,8 @@ def run_arm(
             else:
                 U = utils[0][1]
                 out["utility"] = U
+            if getattr(ctl, "wants_fantasies", False) and len(samples) == 1:
+                U = _fantasy_utility(parts, samples[0][1], U, rng)
             state = ctl.move(state, U, domain, rng)
             x = np.asarray(state.positions, dtype=float)
             d = instance.sense(x, rng)
