@@ -395,6 +395,11 @@ def test_load_study_file(tmp_path):
         + "\n    return study\n"
     )
     assert load_study(p).name == "cli"
+    on = load_study(p, surrogate="transformer")
+    assert on.name == "cli-transformer"
+    assert [(a.surrogate, a.posterior) for a in on.arms] == [("transformer", "mc_dropout")]
+    with pytest.raises(UserInputError, match="trained on mesh"):  # shipped: default mesh only
+        on.validate()
 
 
 def test_cli_run(tmp_path, capsys):

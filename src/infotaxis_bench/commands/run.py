@@ -20,6 +20,11 @@ def add_parser(sub):
     )
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the file's)")
     p.add_argument(
+        "--surrogate",
+        default=None,
+        help="run every arm on this surrogate (with its default posterior), e.g. cnwf",
+    )
+    p.add_argument(
         "--executor",
         choices=("serial", "processes", "dask"),
         default="serial",
@@ -60,7 +65,7 @@ def run(args) -> int:
         raise UserInputError(f"--seed must be a non-negative integer, got {args.seed}")
     if args.workers is not None and args.workers < 1:
         raise UserInputError(f"--workers must be a positive integer, got {args.workers}")
-    study = load_study(args.study, trials=args.trials, seed=args.seed)
+    study = load_study(args.study, trials=args.trials, seed=args.seed, surrogate=args.surrogate)
     ds = study.run(
         executor=args.executor,
         workers=args.workers,

@@ -327,9 +327,13 @@ def _int_at_least(what: str, v, lo: int) -> None:
         raise UserInputError(f"{what} must be an integer >= {lo}, got {v!r}")
 
 
-def load_study(path, trials: int | None = None, seed: int | None = None) -> Study:
+def load_study(
+    path, trials: int | None = None, seed: int | None = None, surrogate: str | None = None
+) -> Study:
     """The study defined by a Python file: a module-level `study = Study(...)` or a function
-    `make_study(trials=None)`. `trials` / `seed` override the file's values."""
+    `make_study(trials=None)`. `trials` / `seed` override the file's values; `surrogate` puts
+    every arm on that surrogate with its default posterior (and its name into the study's,
+    `NAME-SURROGATE`), e.g. the paper studies on the shipped CNWF instead of the reference."""
     import runpy
     from pathlib import Path
 
@@ -364,4 +368,10 @@ def load_study(path, trials: int | None = None, seed: int | None = None) -> Stud
         changes["n_trials"] = trials
     if seed is not None:
         changes["seed"] = seed
+    if surrogate is not None:
+        changes["arms"] = [
+            replace(a, surrogate=surrogate, posterior=default_posterior(surrogate))
+            for a in study.arms
+        ]
+        changes["name"] = f"{study.name}-{surrogate}"
     return replace(study, **changes) if changes else study
