@@ -358,6 +358,17 @@ def test_a_finished_study_rerun_with_more_trials_runs_only_the_new_ones(tmp_path
         assert stored.sizes["trial"] == 2
 
 
+def test_the_trial_hash_follows_the_checkpoint_content(tmp_path):
+    ckpt = tmp_path / "model.pt"
+    ckpt.write_bytes(b"weights one")
+    st = tiny(arms=[Arm("bald", surrogate="cnwf", surrogate_config={"checkpoint": str(ckpt)})])
+    first = st.trial_hash()
+    assert st.trial_hash() == first
+    ckpt.write_bytes(b"weights two, re-trained")
+    assert st.trial_hash() != first  # resumed parts of the old model are refused, not mixed
+    assert tiny().trial_hash() == tiny().trial_hash()  # the exact reference has no file
+
+
 def test_an_output_of_another_package_version_is_refused(tmp_path, monkeypatch):
     import infotaxis_bench
 

@@ -12,9 +12,11 @@ written. `to_config()` / `from_config()` round-trip through plain JSON.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import itertools
 import json
+import os
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
@@ -169,8 +171,9 @@ class Study:
         return json.dumps(self.to_config(), sort_keys=True)
 
     def trial_hash(self) -> str:
-        """Hash of the config a trial's result depends on (not `name`, not `n_trials`), and of
-        the package version (the code itself is not hashed).
+        """Hash of the config a trial's result depends on (not `name`, not `n_trials`), of the
+        package version (the code itself is not hashed) and of the content of each learned
+        arm's checkpoint file (so trials of a re-trained model are never mixed with the old).
 
         Trial i's seed is `SeedSequence(seed).spawn(n)[i]` for any n > i, so stored trials stay
         valid when a study is re-run with more trials.
@@ -182,6 +185,10 @@ class Study:
         cfg.pop("name")
         cfg["schema_version"] = SCHEMA_VERSION
         cfg["package_version"] = __version__  # trials of another release are not mixed in
+        # ... nor trials of another trained model under the same name (a re-shipped default)
+        cfg["surrogate_files"] = {
+            a.label: _surrogate_file_hash(a, self.scenario) for a in self.arms
+        }
         blob = json.dumps(cfg, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
@@ -325,6 +332,32 @@ def _positive_int(what: str, v) -> None:
 def _int_at_least(what: str, v, lo: int) -> None:
     if not _is_int(v) or v < lo:
         raise UserInputError(f"{what} must be an integer >= {lo}, got {v!r}")
+
+
+@functools.lru_cache(maxsize=64)
+def _file_digest(path: str, size: int, mtime_ns: int) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()[:16]
+
+
+def _surrogate_file_hash(arm: Arm, scenario: str) -> str | None:
+    """Content hash of the checkpoint a learned arm loads (`surrogate_config["checkpoint"]` or
+    the shipped default); None for surrogates without one (the exact reference)."""
+    path = arm.surrogate_config.get("checkpoint")
+    if path is None:
+        if arm.surrogate not in ("cnwf", "transformer"):
+            return None
+        from ..models.checkpoint import default_checkpoint
+
+        path = default_checkpoint(arm.surrogate, scenario)
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None  # missing: validation reports it
+    return _file_digest(str(path), st.st_size, st.st_mtime_ns)
 
 
 def load_study(
