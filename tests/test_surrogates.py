@@ -25,7 +25,7 @@ def _config(out, model="cnwf", **overrides):
         n_train=48,
         n_val=16,
         batch=8,
-        lr=3e-3,
+        lr=6e-3,  # 200 steps of a 16-wide model with channel dropout: a brisk rate
         eval_every=50,
         workers=1,
         velocity_weight=0.0,
@@ -73,6 +73,26 @@ def test_training_writes_checkpoints_curves_and_resumes(trained, tmp_path):
     tr2 = Trainer(cfg, progress=False)
     assert tr2.step == 200
     assert tr2.run()["steps"] == 210
+
+
+def test_a_run_started_with_per_node_masks_resumes_with_them(trained, tmp_path):
+    """Runs begun before channel dropout became the training default keep their masks."""
+    import shutil
+
+    from infotaxis_bench.models.checkpoint import read_checkpoint
+    from infotaxis_bench.models.nn import Dropout
+    from infotaxis_bench.training import Trainer
+
+    tr, _, out = trained
+    assert tr.model.config.dropout_masks == "shared"  # the default for new runs
+    old = tmp_path / "old"
+    shutil.copytree(out, old)
+    blob = read_checkpoint(old / "last.pt")
+    del blob["config"]["dropout_masks"]  # as written by the first release
+    torch.save(blob, old / "last.pt")
+    tr2 = Trainer(_config(old, max_steps=210), progress=False)
+    assert tr2.step == 200 and tr2.model.config.dropout_masks == "independent"
+    assert not any(m.shared for m in tr2.model.modules() if isinstance(m, Dropout))
 
 
 def test_checkpoint_round_trip_and_mesh_refusal(trained, tmp_path):

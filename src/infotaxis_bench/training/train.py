@@ -202,6 +202,10 @@ class Trainer:
         )
         mc = dict(cfg.model_config)
         mc.setdefault("d_scale", float(np.std(self.u)) or 1.0)
+        # new models train with channel dropout (one mask per sample over the features, the
+        # same at every node): measured better fields and it lets the velocity supervision
+        # learn (docs/architecture.md); the checkpoint records the choice explicitly
+        mc.setdefault("dropout_masks", "shared")
         if cfg.model == "cnwf":
             extra = dict(mc.pop("extra", {}))
             extra.setdefault("eta", 1.0 / self.scenario.pe)
@@ -236,6 +240,11 @@ class Trainer:
                 f"{path} was trained with other settings ({diffs}); resuming would mix two runs. "
                 "Use another --out, or the same settings"
             )
+        stored_masks = blob.get("config", {}).get("dropout_masks", "independent")
+        if stored_masks != self.model.config.dropout_masks:
+            # a run started before the default changed keeps the masks it was trained with
+            self.model.config.dropout_masks = stored_masks
+            self.model._set_dropout_masks()
         self.model.load_state_dict(
             {k: v for k, v in blob["state"].items() if not k.startswith("mesh.")}
         )
