@@ -90,8 +90,8 @@ def test_a_run_started_with_per_node_masks_resumes_with_them(trained, tmp_path):
     blob = read_checkpoint(old / "last.pt")
     del blob["config"]["dropout_masks"]  # as written by the first release
     torch.save(blob, old / "last.pt")
-    tr2 = Trainer(_config(old, max_steps=210), progress=False)
-    assert tr2.step == 200 and tr2.model.config.dropout_masks == "independent"
+    tr2 = Trainer(_config(old, max_steps=blob["step"] + 10), progress=False)
+    assert tr2.step == blob["step"] and tr2.model.config.dropout_masks == "independent"
     assert not any(m.shared for m in tr2.model.modules() if isinstance(m, Dropout))
 
 

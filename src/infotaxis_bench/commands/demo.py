@@ -104,14 +104,16 @@ def demo_study(
     )
 
 
-def _stored_config(path: Path) -> str | None:
+def _stored_config(path: Path) -> tuple[str | None, str | None]:
+    """`(config, config_hash)` of a stored demo result (the hash covers the package version
+    and the checkpoint content, so results of an older model are recomputed, not reused)."""
     import xarray as xr
 
     try:
         with xr.open_dataset(path, engine="netcdf4") as ds:
-            return ds.attrs.get("config")
+            return ds.attrs.get("config"), ds.attrs.get("config_hash")
     except Exception:  # unreadable: it is replaced
-        return None
+        return None, None
 
 
 def run_demo(
@@ -159,8 +161,8 @@ def run_demo(
         trials, iterations, scenario, seed, h, n_robots, n_source, n_field, surrogate, posterior
     )
     results = out / RESULTS_NAME
-    stored = _stored_config(results) if results.exists() else None
-    reused = stored == study.to_json() and not rerun
+    stored = _stored_config(results) if results.exists() else (None, None)
+    reused = stored == (study.to_json(), study.trial_hash()) and not rerun
     overwrite = results.exists() and not reused
     if not quiet:
         what = (
