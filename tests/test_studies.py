@@ -406,6 +406,7 @@ def test_load_study_file(tmp_path):
         + "\n    return study\n"
     )
     assert load_study(p).name == "cli"
+    assert (load_study(p, draws=(3, 2)).n_source, load_study(p, draws=(3, 2)).n_field) == (3, 2)
     on = load_study(p, surrogate="transformer")
     assert on.name == "cli-transformer"
     assert [(a.surrogate, a.posterior) for a in on.arms] == [("transformer", "mc_dropout")]
@@ -432,6 +433,7 @@ def test_cli_run(tmp_path, capsys):
         ("study = 3\n", [], "expected a Study"),
         ("raise RuntimeError('boom')\n", [], "failed to load: RuntimeError: boom"),
         (STUDY_FILE, ["--trials", "0"], "--trials"),
+        (STUDY_FILE, ["--draws", "8"], "--draws expects S,T"),
         (STUDY_FILE.replace("n_robots=2", "n_robots=0"), [], "n_robots"),
     ],
 )

@@ -25,6 +25,12 @@ def add_parser(sub):
         help="run every arm on this surrogate (with its default posterior), e.g. cnwf",
     )
     p.add_argument(
+        "--draws",
+        default=None,
+        metavar="S,T",
+        help="posterior draws per update: S source x T field draws (default: the file's)",
+    )
+    p.add_argument(
         "--executor",
         choices=("serial", "processes", "dask"),
         default="serial",
@@ -65,7 +71,17 @@ def run(args) -> int:
         raise UserInputError(f"--seed must be a non-negative integer, got {args.seed}")
     if args.workers is not None and args.workers < 1:
         raise UserInputError(f"--workers must be a positive integer, got {args.workers}")
-    study = load_study(args.study, trials=args.trials, seed=args.seed, surrogate=args.surrogate)
+    draws = None
+    if args.draws is not None:
+        try:
+            draws = tuple(int(v) for v in args.draws.split(","))
+        except ValueError:
+            draws = ()
+        if len(draws) != 2 or min(draws) < 1:
+            raise UserInputError(f"--draws expects S,T with positive integers, got {args.draws!r}")
+    study = load_study(
+        args.study, trials=args.trials, seed=args.seed, surrogate=args.surrogate, draws=draws
+    )
     ds = study.run(
         executor=args.executor,
         workers=args.workers,

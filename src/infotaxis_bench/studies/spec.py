@@ -361,12 +361,17 @@ def _surrogate_file_hash(arm: Arm, scenario: str) -> str | None:
 
 
 def load_study(
-    path, trials: int | None = None, seed: int | None = None, surrogate: str | None = None
+    path,
+    trials: int | None = None,
+    seed: int | None = None,
+    surrogate: str | None = None,
+    draws: tuple[int, int] | None = None,
 ) -> Study:
     """The study defined by a Python file: a module-level `study = Study(...)` or a function
     `make_study(trials=None)`. `trials` / `seed` override the file's values; `surrogate` puts
     every arm on that surrogate with its default posterior (and its name into the study's,
-    `NAME-SURROGATE`), e.g. the paper studies on the shipped CNWF instead of the reference."""
+    `NAME-SURROGATE`), e.g. the paper studies on the shipped CNWF instead of the reference;
+    `draws = (S, T)` sets the posterior draws per update (`n_source`, `n_field`)."""
     import runpy
     from pathlib import Path
 
@@ -407,4 +412,6 @@ def load_study(
             for a in study.arms
         ]
         changes["name"] = f"{study.name}-{surrogate}"
+    if draws is not None:
+        changes["n_source"], changes["n_field"] = (int(v) for v in draws)
     return replace(study, **changes) if changes else study
