@@ -77,9 +77,7 @@ def greedy_sites(U, points: np.ndarray, radius: float, n_sites: int | None = Non
     unused = np.ones(n, dtype=bool)
     sites = np.empty(R, dtype=np.int64)
     for i in range(R):
-        row = np.asarray(U(tuple(int(j) for j in sites[:i])), dtype=float) if lazy else U[i]
-        if lazy and (row.shape != (n,) or not np.all(np.isfinite(row))):
-            raise UserInputError(f"fantasised utility must be finite with shape ({n},)")
+        row = check_utilities(U(tuple(int(j) for j in sites[:i])), 1, n)[0] if lazy else U[i]
         pool = free if free.any() else unused if unused.any() else np.ones(n, dtype=bool)
         sites[i] = int(np.argmax(np.where(pool, row, -np.inf)))
         unused[sites[i]] = False

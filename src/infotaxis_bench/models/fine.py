@@ -53,13 +53,12 @@ class FineMesh(torch.nn.Module):
         # (c, n): |c|/3 at (cell, vertex) -- a nodal field's sum over each cell's vertices * |c|/3
         tri = np.asarray(domain.triangles)
         nc = len(tri)
+        rows, cols = np.repeat(np.arange(nc), 3), tri.ravel()
         S_t = scipy.sparse.coo_matrix(
-            (np.repeat(np.asarray(area) / 3.0, 3), (np.repeat(np.arange(nc), 3), tri.ravel())),
-            shape=(nc, domain.n),
+            (np.repeat(np.asarray(area) / 3.0, 3), (rows, cols)), shape=(nc, domain.n)
         )
         self.register_buffer("cell_sum_t", _sparse(S_t, dtype), persistent=False)
         # (c, n) each: d/dx and d/dy of a nodal field on each cell (P1 gradients)
-        rows, cols = np.repeat(np.arange(nc), 3), tri.ravel()
         for k, name in enumerate(("grad_x_t", "grad_y_t")):
             G = scipy.sparse.coo_matrix(
                 (np.asarray(grad)[:, :, k].ravel(), (rows, cols)), shape=(nc, domain.n)

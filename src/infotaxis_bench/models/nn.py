@@ -10,7 +10,8 @@
 * `Dropout`: inverted dropout with an optional *shared* mode for MC-dropout prediction: one
   mask per batch element over the feature axis, the same at every node/token, so that each
   batch element is one thinned network evaluated everywhere (a function draw, as in Gal &
-  Ghahramani 2016) rather than independent noise per node. Training uses per-element masks.
+  Ghahramani 2016) rather than independent noise per node. Models set it for training with
+  `SurrogateConfig.dropout_masks` (channel dropout, the trainer's default for new models).
 """
 
 from __future__ import annotations

@@ -345,11 +345,9 @@ def _file_digest(path: str, size: int, mtime_ns: int) -> str:
 
 def _surrogate_file_hash(arm: Arm, scenario: str) -> str | None:
     """Content hash of the checkpoint a learned arm loads (`surrogate_config["checkpoint"]` or
-    the shipped default); None for surrogates without one (the exact reference)."""
+    the shipped default); None where there is no such file (the exact reference has none)."""
     path = arm.surrogate_config.get("checkpoint")
     if path is None:
-        if arm.surrogate not in ("cnwf", "transformer"):
-            return None
         from ..models.checkpoint import default_checkpoint
 
         path = default_checkpoint(arm.surrogate, scenario)
