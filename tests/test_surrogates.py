@@ -364,3 +364,33 @@ def test_resume_with_other_settings_is_refused(trained):
     cfg = _config(out, lr=1e-2, max_steps=300)
     with pytest.raises(UserInputError, match="other settings.*lr"):
         Trainer(cfg, progress=False)
+
+
+def test_source_coupling_scales_only_the_field_gradient_into_the_source_head(trained):
+    from infotaxis_bench.training import TrainConfig
+    from infotaxis_bench.training.train import loss_terms
+
+    tr, _, _ = trained
+    model = tr.model
+    idx = np.arange(4)
+    x, d, mask = (a[idx] for a in tr.val_obs)
+    t = tr._tensors(x, d, mask, idx, tr.vf, tr.vu)
+    grads, values = {}, {}
+    for c in (0.0, 0.5, 1.0):
+        model.zero_grad()
+        torch.manual_seed(3)
+        fe = loss_terms(model, tr.ot, *t, teacher=0.0, coupling=c)[0].sum()
+        fe.backward()
+        values[c] = float(fe)
+        grads[c] = torch.cat(
+            [
+                torch.zeros(p.numel()) if p.grad is None else p.grad.flatten()
+                for p in model.source_head.parameters()
+            ]
+        )
+    assert values[0.0] == pytest.approx(values[1.0], rel=1e-6)  # same forward value
+    assert torch.count_nonzero(grads[0.0]) == 0
+    assert grads[1.0].abs().max() > 0
+    torch.testing.assert_close(grads[0.5], 0.5 * grads[1.0], rtol=1e-4, atol=1e-9)
+    with pytest.raises(UserInputError, match="source_coupling"):
+        TrainConfig(source_coupling=2.0).validate()

@@ -37,6 +37,13 @@ def add_parser(sub):
         default=None,
         help="weight of the learned-velocity supervision (cnwf; default 1.0, 0 for transformer)",
     )
+    p.add_argument(
+        "--source-coupling",
+        type=float,
+        default=1.0,
+        help="cnwf: scale of the field loss's gradient into the source head through G "
+        "(1 = joint training as in the paper, 0 = source head trained by the OT term only)",
+    )
     p.add_argument("--eval-every", type=int, default=250)
     p.add_argument(
         "--patience", type=int, default=12, help="evaluations without improvement before stopping"
@@ -83,6 +90,7 @@ def run(args) -> int:
         lambda_ot=args.lambda_ot,
         teacher=args.teacher,
         velocity_weight=args.velocity_weight,
+        source_coupling=args.source_coupling,
         eval_every=args.eval_every,
         checkpoint_every=args.eval_every,
         patience=args.patience,

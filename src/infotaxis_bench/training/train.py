@@ -59,6 +59,10 @@ class TrainConfig:
     teacher: float = 1.0
     # CNWF: supervise the learned velocity with the data's flow; None = 1.0 for the CNWF, 0 otherwise
     velocity_weight: float | None = None
+    # CNWF: scale of the field loss's gradient into the source head through G (1 = the paper's
+    # joint training; 0 = the source head learns from the OT term only; the forward value is the
+    # same either way). An ablation knob: does the physics coupling help the source estimate?
+    source_coupling: float = 1.0
     eval_every: int = 250
     checkpoint_every: int = 250
     patience: int = 12
@@ -75,6 +79,10 @@ class TrainConfig:
         for name in ("n_train", "n_val", "batch", "max_steps", "eval_every", "checkpoint_every"):
             if getattr(self, name) <= 0:
                 raise UserInputError(f"{name} must be positive, got {getattr(self, name)}")
+        if not (0.0 <= self.source_coupling <= 1.0):
+            raise UserInputError(
+                f"source_coupling must be in [0, 1], got {self.source_coupling}"
+            )
         if self.max_minutes <= 0:
             raise UserInputError(f"max_minutes must be positive, got {self.max_minutes}")
         if not (1 <= self.m_range[0] <= self.m_range[1]):
@@ -95,9 +103,21 @@ def velocity_error(mesh, stream: torch.Tensor, v_true: torch.Tensor) -> torch.Te
     return num / (mesh.area * (v_ref**2).sum(-1)).sum(-1).clamp_min(1e-12)
 
 
-def loss_terms(model, ot_loss, x, d, mask, f_true, u_true, teacher: float, v_true=None):
+def scale_grad(x: torch.Tensor, c: float) -> torch.Tensor:
+    """`x` in value, with its gradient scaled by `c` (0 = detached)."""
+    if c == 1.0:
+        return x
+    if c == 0.0:
+        return x.detach()
+    return c * x + (1.0 - c) * x.detach()
+
+
+def loss_terms(
+    model, ot_loss, x, d, mask, f_true, u_true, teacher: float, v_true=None, coupling=1.0
+):
     """Loss parts `(B,)` each: field error, forward (teacher) error, OT, convergence flags and
-    the velocity error (CNWF with `v_true (B, n, 2)` given; zeros otherwise)."""
+    the velocity error (CNWF with `v_true (B, n, 2)` given; zeros otherwise). `coupling` scales
+    the field error's gradient into the source head (`TrainConfig.source_coupling`)."""
     mesh = model.mesh
     ctx = model.context(x, d, mask)
     f_hat = model.source(ctx)
@@ -106,7 +126,7 @@ def loss_terms(model, ot_loss, x, d, mask, f_true, u_true, teacher: float, v_tru
         op = model.operator(ctx)
         if v_true is not None and op.stream is not None:
             vel = velocity_error(mesh, op.stream, v_true)
-        u_hat, conv = model.field_with_operator(op, f_hat)
+        u_hat, conv = model.field_with_operator(op, scale_grad(f_hat, coupling))
         if teacher > 0:
             u_tf, conv_tf = model.field_with_operator(op, f_true)
             fwd = rel_m_error(mesh, u_tf, u_true)
@@ -179,6 +199,7 @@ RESUME_KEYS = (
     "lambda_ot",
     "teacher",
     "velocity_weight",
+    "source_coupling",
     "m_range",
     "model_config",
     "seed",
@@ -233,6 +254,8 @@ class Trainer:
             raise UserInputError(f"{path} was trained on another mesh ({blob['mesh_hash']})")
         stored = blob.get("train_config", {})
         mine = json.loads(json.dumps(asdict(self.cfg)))
+        # a key added after the run started counts as its default then
+        stored = {"source_coupling": 1.0, **stored}
         changed = [k for k in RESUME_KEYS if k in stored and stored[k] != mine.get(k)]
         if changed:
             diffs = ", ".join(f"{k}: {stored[k]!r} -> {mine.get(k)!r}" for k in changed)
@@ -282,7 +305,14 @@ class Trainer:
     def _loss(self, x, d, mask, idx, f, u, v):
         t = self._tensors(x, d, mask, idx, f, u)
         v_true = torch.as_tensor(v[idx]) if self.cfg.velocity_weight > 0 else None
-        return loss_terms(self.model, self.ot, *t, self.cfg.teacher, v_true=v_true)
+        return loss_terms(
+            self.model,
+            self.ot,
+            *t,
+            self.cfg.teacher,
+            v_true=v_true,
+            coupling=self.cfg.source_coupling,
+        )
 
     # ---- loop -------------------------------------------------------------------------------
     @torch.no_grad()
