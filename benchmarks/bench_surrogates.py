@@ -65,9 +65,37 @@ def gather_advection(mesh, W, stream):
     return left @ right.transpose(1, 2)
 
 
+class CellGradientAdvection:
+    """Reference: the session-2 form, W C W^T = (W summed over each cell's vertices * |c|/3)
+    @ (W's cell gradients . v)^T, from three fixed sparse (c, n) matrices."""
+
+    def __init__(self, mesh) -> None:
+        import scipy.sparse
+
+        from infotaxis_bench.models.fine import _sparse
+
+        tri, nc = mesh.tri.numpy(), mesh.tri.shape[0]
+        rows, cols = np.repeat(np.arange(nc), 3), tri.ravel()
+        area, grad = mesh.area.numpy(), mesh.grad.numpy()
+        mat = lambda vals: _sparse(  # noqa: E731
+            scipy.sparse.coo_matrix((vals, (rows, cols)), shape=(nc, mesh.n)), mesh.area.dtype
+        )
+        self.mesh = mesh
+        self.sum_t = mat(np.repeat(area / 3.0, 3))
+        self.gx_t, self.gy_t = mat(grad[:, :, 0].ravel()), mat(grad[:, :, 1].ravel())
+
+    def __call__(self, W, stream):
+        m = self.mesh
+        v = m.cell_velocity(stream)
+        left = m._spmm(self.sum_t, W)
+        right = m._spmm(self.gx_t, W) * v[:, None, :, 0] + m._spmm(self.gy_t, W) * v[:, None, :, 1]
+        return left @ right.transpose(1, 2)
+
+
 def operator_rows(model) -> list[str]:
-    """Coarse-operator products for 64 draws (P + 1 = 33): CSR (used) vs COO sparse, and the
-    sparse cell-gradient advection vs the gather reference, side by side."""
+    """Coarse-operator products for 64 draws (P + 1 = 33): CSR (used) vs COO sparse for
+    W K W^T; for W C(v) W^T the block-diagonal fine-matrix form (used) against the two earlier
+    forms, side by side."""
     import copy
 
     mesh = model.mesh
@@ -75,16 +103,21 @@ def operator_rows(model) -> list[str]:
     W = torch.softmax(torch.randn(64, mesh.n, 33, generator=g), -1).transpose(1, 2).contiguous()
     psi = torch.randn(64, mesh.n, generator=g)
     coo = copy.deepcopy(mesh)
-    for name in ("K_sparse", "M_sparse", "cell_sum_t", "grad_x_t", "grad_y_t"):
+    for name in ("K_sparse", "M_sparse"):
         setattr(coo, name, getattr(mesh, name).to_sparse_coo().coalesce())
-    err = float((gather_advection(mesh, W, psi) - mesh.advection_coarse(W, psi)).abs().max())
+    cellgrad = CellGradientAdvection(mesh)
+    used = mesh.advection_coarse(W, psi)
+    err = max(
+        float((gather_advection(mesh, W, psi) - used).abs().max()),
+        float((cellgrad(W, psi) - used).abs().max()),
+    )
     rows = []
     for label, fn in (
         ("W K W^T, CSR (used)", lambda: mesh.stiffness_coarse(W)),
         ("W K W^T, COO", lambda: coo.stiffness_coarse(W)),
-        ("W C(v) W^T, sparse cell gradients, CSR (used)", lambda: mesh.advection_coarse(W, psi)),
-        ("W C(v) W^T, sparse cell gradients, COO", lambda: coo.advection_coarse(W, psi)),
-        ("W C(v) W^T, gather at triangles (first version)", lambda: gather_advection(mesh, W, psi)),
+        ("W C(v) W^T, block-diagonal fine C(v), CSR (used)", lambda: mesh.advection_coarse(W, psi)),
+        ("W C(v) W^T, sparse cell gradients (session 2)", lambda: cellgrad(W, psi)),
+        ("W C(v) W^T, gather at triangles (session 1)", lambda: gather_advection(mesh, W, psi)),
     ):
         rows.append(f"| coarse operator, 64 draws: {label} | {1e3 * timeit(fn, 3):.0f} ms | |")
     rows[-1] = rows[-1][:-3] + f"| max abs difference to the used form {err:.1e} |"

@@ -152,3 +152,36 @@ def test_forward_operator_is_galerkin_with_true_velocity(tiny_circle):
     expect = W[0].numpy() @ fine @ W[0].numpy().T
     got = 0.1 * mesh.stiffness_coarse(W) + mesh.advection_coarse(W, psi)
     np.testing.assert_allclose(got[0].numpy(), expect, atol=1e-12)
+
+
+def test_batched_advection_matches_per_draw_assembly_and_its_gradient(tiny_circle):
+    """The block-diagonal sparse form of W C(v) W^T equals, draw by draw, the assembled fine
+    matrix C(v)_ab = sum_c |c|/3 v_c . grad(phi_b) for a varying velocity, and its gradient in
+    the stream function and the basis passes gradcheck (training relies on both)."""
+    import scipy.sparse
+
+    from infotaxis_bench.models.fine import FineMesh
+
+    dom = tiny_circle.domain
+    mesh = FineMesh(dom, torch.float64)
+    gen = torch.Generator().manual_seed(5)
+    psi = torch.randn(3, dom.n, dtype=torch.float64, generator=gen)
+    W = torch.rand(3, 4, dom.n, dtype=torch.float64, generator=gen)
+    got = mesh.advection_coarse(W, psi)
+    tri = dom.triangles
+    area = dom.space.geometry.detJ / 2
+    grad = dom.space.grad[:, 0]  # (c, 3, 2)
+    for b in range(3):
+        v = mesh.cell_velocity(psi[b : b + 1])[0].numpy()  # (c, 2)
+        vals = (area[:, None] / 3) * np.einsum("cjk,ck->cj", grad, v)  # (c, 3) per column b
+        rows = np.repeat(tri, 3, axis=1).ravel()  # a = tri[c, i] for i, j in 3 x 3
+        cols = np.tile(tri, (1, 3)).ravel()
+        data = np.tile(vals, (1, 3)).ravel()
+        C = scipy.sparse.coo_matrix((data, (rows, cols)), shape=(dom.n, dom.n)).toarray()
+        expect = W[b].numpy() @ C @ W[b].numpy().T
+        np.testing.assert_allclose(got[b].numpy(), expect, atol=1e-12)
+    small_psi = psi[:2].clone().requires_grad_(True)
+    small_w = W[:2, :2].clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(
+        lambda w, p: mesh.advection_coarse(w, p), (small_w, small_psi), eps=1e-6, atol=1e-6
+    )

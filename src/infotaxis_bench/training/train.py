@@ -80,9 +80,7 @@ class TrainConfig:
             if getattr(self, name) <= 0:
                 raise UserInputError(f"{name} must be positive, got {getattr(self, name)}")
         if not (0.0 <= self.source_coupling <= 1.0):
-            raise UserInputError(
-                f"source_coupling must be in [0, 1], got {self.source_coupling}"
-            )
+            raise UserInputError(f"source_coupling must be in [0, 1], got {self.source_coupling}")
         if self.max_minutes <= 0:
             raise UserInputError(f"max_minutes must be positive, got {self.max_minutes}")
         if not (1 <= self.m_range[0] <= self.m_range[1]):
