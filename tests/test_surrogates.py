@@ -394,3 +394,57 @@ def test_source_coupling_scales_only_the_field_gradient_into_the_source_head(tra
     torch.testing.assert_close(grads[0.5], 0.5 * grads[1.0], rtol=1e-4, atol=1e-9)
     with pytest.raises(UserInputError, match="source_coupling"):
         TrainConfig(source_coupling=2.0).validate()
+
+
+def test_posterior_scores_of_an_oracle_posterior_are_the_noise_alone(tiny_circle):
+    """A posterior whose every draw is the true source and field: W2 to the truth and spread
+    vanish, and the log score is exactly the Gaussian noise log density of the held-out
+    readings (an identity the metric code must reproduce)."""
+    from infotaxis_bench.data import generate
+    from infotaxis_bench.evaluation import _posterior_metrics
+    from infotaxis_bench.metrics import cost_matrix
+    from infotaxis_bench.posteriors import PosteriorSamples
+    from infotaxis_bench.training.sampler import ObservationSampler
+
+    sc, dom = tiny_circle, tiny_circle.domain
+    ds = generate("circle", 1, 7, 1, False, h=0.2)
+    f, u = ds["f"].values[0], ds["u"].values[0]
+
+    class Oracle:
+        def sample(self, model, obs, S, T, rng):
+            return PosteriorSamples(np.tile(f, (S, 1)), np.tile(u, (S, T, 1)), sc.sigma)
+
+    rng = np.random.default_rng(0)
+    _, cells, bary = ObservationSampler(dom).points(rng, 200)
+    noise = rng.standard_normal(200)
+    w2t, w2m, spread, score, cover = _posterior_metrics(
+        Oracle(), None, None, f, u, sc, cost_matrix(dom.points), (4, 3), (cells, bary, noise), rng
+    )
+    assert w2t < 1e-10 and w2m < 1e-10 and spread < 1e-10
+    expect = np.mean(-0.5 * noise**2 - 0.5 * np.log(2 * np.pi * sc.sigma**2))
+    assert score == pytest.approx(expect, rel=1e-10)
+    assert 0.75 < cover <= 1.0  # 12 noisy draws per point: a coarse 90 % interval
+
+
+def test_evaluate_scores_posteriors_with_draws(trained):
+    from infotaxis_bench.evaluation import evaluate, summary_table
+
+    _, _, out = trained
+    ds = evaluate(
+        "circle",
+        ("cnwf", "vi=cnwf@variational", "exact"),
+        n_test=2,
+        m_values=(5,),
+        checkpoints={"cnwf": out / "best.pt", "vi": out / "best.pt"},
+        h=0.2,
+        progress=False,
+        draws=(3, 2),
+        n_heldout=10,
+    )
+    for k in ("post_w2_sq", "post_mean_w2_sq", "spread_w2_sq", "log_score", "coverage90"):
+        assert np.all(np.isfinite(ds[k].values)), k
+    assert np.all(ds.spread_w2_sq.values > 0)  # dropout / SVI / Gaussian draws differ
+    assert np.all((ds.coverage90.values >= 0) & (ds.coverage90.values <= 1))
+    assert "| 5 | vi (variational) |" in summary_table(ds)
+    with pytest.raises(UserInputError, match="only used with draws"):
+        evaluate("circle", ("cnwf@variational",), n_test=1, h=0.2, progress=False)

@@ -14,6 +14,21 @@ validation seed 1, test seed 2026 by default) and each sensor count m, one senso
   the MAP flow hypothesis; NaN for the transformer, which has no forward model).
 * `converged`: the CNWF Newton solves converged.
 
+With `draws=(S, T)` the posteriors themselves are scored as well (what BALD consumes). Each
+model entry uses its default posterior (`exact` for the exact reference, `mc_dropout` for the
+learned ones) or the one named as `NAME@POSTERIOR` (e.g. `cnwf_vi=cnwf@variational`). Per set:
+
+* `post_w2_sq`: mean over the S source draws of W2^2(f_s, f_true);
+* `post_mean_w2_sq`: W2^2 of the draws' mean to f_true;
+* `spread_w2_sq`: mean over draws of W2^2(f_s, mean) -- the posterior's own spread. For a
+  calibrated posterior the truth is like one more draw, so `post_mean_w2_sq / spread_w2_sq`
+  is near 1 (much larger: over-confident);
+* `log_score`: mean log predictive density (nats per reading) of `n_heldout` held-out noisy
+  readings at uniform random points, under the sample mixture `1/(ST) sum N(u_st(x), sigma^2)`
+  (the same held-out points and noise for every model);
+* `coverage90`: the fraction of those readings inside the central 90 % interval of the
+  sampled predictive (`u_st(x)` plus one noise draw each).
+
 Errors are relative M-norm errors (not squared). Results: an xarray Dataset with dims
 `model`, `test`, `m` and attrs `study_type = "surrogate_evaluation"`.
 """
@@ -75,6 +90,34 @@ def _exact(model, scenario, obs_list, f_true):
     return np.array(fs), np.array(us), np.array(fw), np.ones(len(fs), dtype=bool)
 
 
+def _posterior_metrics(post, model, obs, f_true, u_true, sc, C, draws, held, rng) -> list[float]:
+    """`[post_w2_sq, post_mean_w2_sq, spread_w2_sq, log_score, coverage90]` for one sensor set;
+    `held = (cells, bary, noise)` the held-out points and their noise draws (shared)."""
+    from scipy.special import logsumexp
+
+    dom = sc.domain
+    ps = post.sample(model, obs, draws[0], draws[1], rng)
+    w2 = lambda a, b: w2_squared(a, b, dom.points, dom.weights, C, W2_SUPPORT_TOL)  # noqa: E731
+    fbar = ps.mean_source
+    to_true = np.mean([w2(f, f_true) for f in ps.source])
+    spread = np.mean([w2(f, fbar) for f in ps.source])
+    cells, bary, noise = held
+    tri = dom.triangles[cells]
+    d = np.einsum("kv,kv->k", bary, u_true[tri]) + sc.sigma * noise
+    fld = ps.field.reshape(-1, ps.field.shape[-1])
+    pred = np.einsum("kv,skv->sk", bary, fld[:, tri])  # (S*T, K)
+    sig = ps.sigma
+    logp = -0.5 * ((d - pred) / sig) ** 2 - 0.5 * np.log(2 * np.pi * sig**2)
+    score = float(np.mean(logsumexp(logp, axis=0) - np.log(len(pred))))
+    noisy = pred + sig * rng.standard_normal(pred.shape)
+    lo, hi = np.quantile(noisy, [0.05, 0.95], axis=0)
+    cover = float(np.mean((d >= lo) & (d <= hi)))
+    return [to_true, w2(fbar, f_true), spread, score, cover]
+
+
+POSTERIOR_VARS = ("post_w2_sq", "post_mean_w2_sq", "spread_w2_sq", "log_score", "coverage90")
+
+
 def _model_labels(models) -> tuple[list[str], list[str]]:
     """Entries `NAME` or `LABEL=NAME` (e.g. `cnwf_v1=cnwf`, to evaluate a second checkpoint of
     one model in the same run) -> labels and surrogate names; labels must be distinct."""
@@ -100,10 +143,13 @@ def evaluate(
     checkpoints: dict[str, str] | None = None,
     h: float | None = None,
     progress: bool = True,
+    draws: tuple[int, int] | None = None,
+    n_heldout: int = 50,
 ) -> xr.Dataset:
     from tqdm.auto import tqdm
 
     from .models import load_surrogate
+    from .posteriors import get_posterior
 
     if n_test <= 0:
         raise UserInputError(f"n_test must be positive, got {n_test}")
@@ -111,11 +157,22 @@ def evaluate(
         raise UserInputError(f"sensor counts must be positive integers, got {m_values}")
     if not models:
         raise UserInputError("name at least one model to evaluate")
+    if draws is not None and (len(draws) != 2 or min(draws) < 1 or n_heldout < 1):
+        raise UserInputError(
+            f"draws must be (S, T) with S, T >= 1 and n_heldout >= 1, got {draws}, {n_heldout}"
+        )
     kw = {} if h is None else {"h": h}
     sc = get_scenario(scenario, **kw)
     dom = sc.domain
     checkpoints = checkpoints or {}
     labels, kinds = _model_labels(models)
+    posteriors = {}
+    for k, (label, name) in enumerate(zip(labels, kinds, strict=True)):
+        name, _, pname = name.partition("@")
+        kinds[k] = name
+        if pname and draws is None:
+            raise UserInputError(f"{label}: a posterior (@{pname}) is only used with draws=(S, T)")
+        posteriors[label] = pname or ("exact" if name == "exact" else "mc_dropout")
     unknown = set(checkpoints) - set(labels)
     if unknown:
         raise UserInputError(
@@ -167,6 +224,38 @@ def evaluate(
                     bar.update(1)
     bar.close()
     dims = ("model", "test", "m")
+    post_vars = {}
+    if draws is not None:
+        post = {k: get_posterior(v) for k, v in posteriors.items()}
+        vals = np.full((len(POSTERIOR_VARS), *shape), np.nan)
+        held = {}
+        for j, m in enumerate(m_values):
+            for i in range(n_test):
+                rng = np.random.default_rng([test_seed, i, m, 1])
+                _, cells, bary = sampler.points(rng, n_heldout)
+                held[i, j] = (cells, bary, rng.standard_normal(n_heldout))
+        bar = tqdm(
+            total=len(models) * len(m_values) * n_test, desc="posteriors", disable=not progress
+        )
+        for a, name in enumerate(models):
+            for j, m in enumerate(m_values):
+                for i in range(n_test):
+                    rng = np.random.default_rng([test_seed, i, m, 2])
+                    vals[:, a, i, j] = _posterior_metrics(
+                        post[name],
+                        loaded[name],
+                        obs[m][i],
+                        F[i],
+                        U[i],
+                        sc,
+                        C,
+                        draws,
+                        held[i, j],
+                        rng,
+                    )
+                    bar.update(1)
+        bar.close()
+        post_vars = {k: (dims, vals[q]) for q, k in enumerate(POSTERIOR_VARS)}
     ds = xr.Dataset(
         {
             "w2_sq": (dims, out["w2_sq"]),
@@ -175,6 +264,7 @@ def evaluate(
             "forward_error": (dims, out["forward_error"]),
             "converged": (dims, conv),
             "n_sources": (("test",), test["n_sources"].values),
+            **post_vars,
         },
         coords={"model": list(models), "test": np.arange(n_test), "m": list(m_values)},
         attrs={
@@ -188,8 +278,16 @@ def evaluate(
             "field_error": "relative M-norm error of G(f_hat) (not squared)",
             "forward_error": "relative M-norm error of G(f_true) (not squared); NaN without a forward model",
             "checkpoints": json.dumps({k: str(v) for k, v in checkpoints.items()}),
+            "posteriors": json.dumps(posteriors if draws is not None else {}),
             "config": json.dumps(
-                {"models": list(models), "n_test": n_test, "m": list(m_values), "h": h}
+                {
+                    "models": list(models),
+                    "n_test": n_test,
+                    "m": list(m_values),
+                    "h": h,
+                    "draws": None if draws is None else list(draws),
+                    "n_heldout": n_heldout,
+                }
             ),
         },
     )
@@ -243,4 +341,40 @@ def summary_table(ds: xr.Dataset) -> str:
                     r, lo, hi = ratio_interval(ds.w2_sq.sel(m=m, model=k).values, den)
                     cells.append(f"{r:.3f} [{lo:.3f}, {hi:.3f}]")
                 lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    if "log_score" in ds:
+        lines += ["", posterior_table(ds)]
+    return "\n".join(lines)
+
+
+def posterior_table(ds: xr.Dataset) -> str:
+    """Markdown table of the posterior scores (`evaluate(..., draws=(S, T))`)."""
+    from .reports.tables import mean_interval
+
+    cfg = json.loads(ds.attrs.get("config", "{}"))
+    names = json.loads(ds.attrs.get("posteriors", "{}"))
+
+    def fmt(v) -> str:
+        mean, lo, hi, k = mean_interval(np.asarray(v))
+        return f"{float(mean):.3g} ± {float(hi - mean):.2g}" if k else "–"
+
+    S, T = cfg.get("draws") or ("?", "?")
+    lines = [
+        f"Posteriors ({S} source x {T} field draws; {cfg.get('n_heldout')} held-out readings per "
+        "set): W2² of the draws to the truth, of their mean to the truth, and of the draws to "
+        "their mean (spread); mean/spread ≈ 1 for a calibrated posterior, > 1 over-confident. "
+        "Log score: nats per held-out reading (higher is better); coverage of the central 90 % "
+        "predictive interval (0.90 when calibrated).",
+        "",
+        "| m | model (posterior) | E W2²(f_s, f) | W2²(f̄, f) | spread E W2²(f_s, f̄) | mean/spread | log score | 90 % coverage |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for m in ds["m"].values:
+        for model in ds["model"].values:
+            sel = ds.sel(m=m, model=model)
+            ratio = float(sel.post_mean_w2_sq.mean() / sel.spread_w2_sq.mean())
+            lines.append(
+                f"| {m} | {model} ({names.get(str(model), '?')}) | {fmt(sel.post_w2_sq)} | "
+                f"{fmt(sel.post_mean_w2_sq)} | {fmt(sel.spread_w2_sq)} | {ratio:.3g} | "
+                f"{fmt(sel.log_score)} | {fmt(sel.coverage90)} |"
+            )
     return "\n".join(lines)

@@ -25,6 +25,14 @@ def add_parser(sub):
         metavar="LABEL=PATH",
         help="use this checkpoint for that model entry instead of the shipped one (repeatable)",
     )
+    p.add_argument(
+        "--draws",
+        default=None,
+        metavar="S,T",
+        help="also score the posteriors with S source x T field draws (calibration, log score); "
+        "an entry NAME@POSTERIOR (e.g. cnwf_vi=cnwf@variational) picks a non-default posterior",
+    )
+    p.add_argument("--heldout", type=int, default=50, help="held-out readings per set (--draws)")
     p.add_argument("--out", default=None, help="write the numbers to this .nc file")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--quiet", action="store_true")
@@ -50,9 +58,24 @@ def run(args) -> int:
             raise UserInputError(f"--checkpoint expects MODEL=PATH, got {item!r}")
         k, v = item.split("=", 1)
         ckpt[k] = v
+    draws = None
+    if args.draws:
+        try:
+            draws = tuple(int(v) for v in args.draws.split(","))
+        except ValueError:
+            raise UserInputError(f"--draws must be S,T (integers), got {args.draws!r}") from None
     models = tuple(s.strip() for s in args.models.split(",") if s.strip())
     ds = evaluate(
-        args.scenario, models, args.n_test, m_values, args.seed, ckpt, args.h, not args.quiet
+        args.scenario,
+        models,
+        args.n_test,
+        m_values,
+        args.seed,
+        ckpt,
+        args.h,
+        not args.quiet,
+        draws=draws,
+        n_heldout=args.heldout,
     )
     print(summary_table(ds))
     if args.out:
