@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import json
 import re
 from pathlib import Path
 
@@ -215,6 +216,32 @@ def test_surrogate_report(tmp_path):
     assert "Forward-model error" in md
     assert {"error_histograms.png", "error_vs_m.png"} <= {f.name for f in files.figures}
     assert_self_contained(files)
+
+
+def test_surrogate_report_shows_posterior_scores_when_present(tmp_path):
+    ds = xr.load_dataset(SURROGATE)
+    rng = np.random.default_rng(0)
+    shape = ds["w2_sq"].shape
+    dims = ds["w2_sq"].dims
+    for k in ("post_w2_sq", "post_mean_w2_sq", "spread_w2_sq", "coverage90"):
+        ds[k] = (dims, rng.uniform(0.1, 0.9, shape))
+    ds["log_score"] = (dims, rng.normal(-2.0, 0.3, shape))
+    names = [str(v) for v in ds["model"].values]
+    ds.attrs["posteriors"] = json.dumps({n: "mc_dropout" for n in names})
+    path = tmp_path / "post.nc"
+    ds.to_netcdf(path)
+    md = write_report([path], tmp_path / "s").markdown.read_text()
+    assert "## Posteriors" in md
+    row = md_table(md, "| model (posterior) |")[0]
+    sel = ds.isel(model=0, m=0)
+    assert row[0] == f"{names[0]} (mc_dropout)"
+    assert float(row[5]) == pytest.approx(
+        float(sel.post_mean_w2_sq.mean() / sel.spread_w2_sq.mean()), rel=2e-3
+    )
+    assert float(row[6].split()[0]) == pytest.approx(float(sel.log_score.mean()), rel=5e-3)
+    # an evaluation without posterior scores has no such section
+    plain = write_report([SURROGATE], tmp_path / "p").markdown.read_text()
+    assert "## Posteriors" not in plain
 
 
 # ---- the information gradient --------------------------------------------------------------------

@@ -10,6 +10,7 @@ deterministic function of its input files.
 from __future__ import annotations
 
 import html
+import json
 import re
 from dataclasses import dataclass, field
 
@@ -659,4 +660,55 @@ def forward_error_table(entries: list[Entry]) -> Table | None:
             "a model without one)."
         ),
         key="forward",
+    )
+
+
+def posterior_table(entries: list[Entry]) -> Table | None:
+    """Posterior scores (`evaluate --draws`): W2 of draws and mean, spread, calibration, log
+    score and 90 % coverage per model and m."""
+    if not any("log_score" in e.ds for e in entries):
+        return None
+    rows = []
+    for e in entries:
+        ds = e.ds
+        if "log_score" not in ds:
+            continue
+        names = json.loads(ds.attrs.get("posteriors", "{}") or "{}")
+        for mi, m in enumerate(_m_values(ds)):
+            for k, name in enumerate(_models(ds)):
+                mm = None if m is None else mi
+                row = [] if len(entries) == 1 else [e.name]
+                row += [f"{name} ({names.get(name, '?')})", "" if m is None else str(m)]
+                for var in ("post_w2_sq", "post_mean_w2_sq", "spread_w2_sq"):
+                    v = _select(ds, var, k, mm)
+                    row.append(fmt_interval(*mean_interval(v, axis=0, nonnegative=True)[:3]))
+                ratio = np.nanmean(_select(ds, "post_mean_w2_sq", k, mm)) / np.nanmean(
+                    _select(ds, "spread_w2_sq", k, mm)
+                )
+                row.append(f"{ratio:.3g}")
+                for var in ("log_score", "coverage90"):
+                    row.append(fmt_interval(*mean_interval(_select(ds, var, k, mm), axis=0)[:3]))
+                rows.append(row)
+    cols = (["file"] if len(entries) > 1 else []) + [
+        "model (posterior)",
+        "sensors m",
+        "E W2²(f_s, f) [95 % CI]",
+        "W2²(mean, f)",
+        "spread E W2²(f_s, mean)",
+        "mean / spread",
+        "log score (nats/reading)",
+        "90 % coverage",
+    ]
+    return Table(
+        title="Posteriors",
+        columns=cols,
+        rows=rows,
+        note=(
+            "Posterior draws scored against the truth: W2² of each source draw and of the draws' "
+            "mean to the true source, and the draws' own spread about their mean. For a "
+            "calibrated posterior mean/spread is near 1 (much larger: over-confident). Log "
+            "score and coverage are for held-out noisy readings at random points under the "
+            "sampled predictive (higher log score is better; coverage 0.90 when calibrated)."
+        ),
+        key="posterior",
     )

@@ -280,6 +280,10 @@ def _surrogate_report(rep: Report, entries: list[Entry]) -> None:
     )
     rep.h("Forward model")
     rep.table(T.forward_error_table(entries))
+    post = T.posterior_table(entries)
+    if post is not None:
+        rep.h("Posteriors")
+        rep.table(post)
 
 
 def build_report(
