@@ -31,7 +31,10 @@ from .mc_dropout import _check
 class VariationalPosterior(Posterior):
     name = "variational"
 
-    def __init__(self, steps: int = 50, lr: float = 0.01, prior_scale: float = 0.05) -> None:
+    # lr 3e-4 (50 steps) chosen on validation instances (seed 1, circle CNWF): with the
+    # earlier 1e-2 the fit overfits the readings through the field heads and the source gets
+    # worse than the trained point estimate (reports/benchmarks.md, "Posteriors")
+    def __init__(self, steps: int = 50, lr: float = 3e-4, prior_scale: float = 0.05) -> None:
         from ..errors import UserInputError
 
         if steps < 0 or lr <= 0 or prior_scale <= 0:
