@@ -26,6 +26,10 @@ def main() -> None:
     ap.add_argument("--models", default="cnwf,transformer,exact")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument(
+        "--draws", default=None, help="S,T: also score the posteriors (evaluate --draws)"
+    )
+    ap.add_argument("--heldout", type=int, default=50)
+    ap.add_argument(
         "--append",
         default=None,
         help="a netCDF of an earlier run of this script on the same test set (scenario, seed, "
@@ -58,6 +62,8 @@ def main() -> None:
         tuple(int(v) for v in args.m.split(",")),
         checkpoints=dict(item.split("=", 1) for item in args.checkpoint),
         progress=True,
+        draws=tuple(int(v) for v in args.draws.split(",")) if args.draws else None,
+        n_heldout=args.heldout,
     )
     wall = time.perf_counter() - t
     note = ""
@@ -74,9 +80,10 @@ def main() -> None:
         if clash:
             raise SystemExit(f"--append: models {sorted(clash)} are in both runs")
         attrs = dict(ds.attrs)
-        attrs["checkpoints"] = json.dumps(
-            {**json.loads(prev.attrs["checkpoints"]), **json.loads(ds.attrs["checkpoints"])}
-        )
+        for key in ("checkpoints", "posteriors"):
+            attrs[key] = json.dumps(
+                {**json.loads(prev.attrs.get(key, "{}")), **json.loads(ds.attrs.get(key, "{}"))}
+            )
         ds = xr.concat([prev.drop_vars("n_sources"), ds.drop_vars("n_sources")], dim="model")
         ds["n_sources"] = prev["n_sources"]
         ds.attrs = attrs
@@ -90,6 +97,7 @@ def main() -> None:
             "",
             f"Command: `python benchmarks/bench_accuracy.py --scenario {args.scenario} --n-test {args.n_test} "
             f"--m {args.m} --models {args.models}"
+            + (f" --draws {args.draws}" if args.draws else "")
             + "".join(f" --checkpoint {c}" for c in args.checkpoint)
             + f"`; {platform.node()} ({platform.processor() or platform.machine()}), "
             f"torch threads {args.threads}, {time.strftime('%Y-%m-%d')}, {wall / 60:.1f} min.{note}",
