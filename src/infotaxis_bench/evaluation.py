@@ -303,6 +303,8 @@ def summary_table(ds: xr.Dataset) -> str:
         mean, lo, hi, k = mean_interval(v)
         if not k:
             return "–"
+        if not np.isfinite(hi):  # one value: no interval
+            return f"{float(mean):.3g}"
         return f"{float(mean):.3g} ± {float(hi - mean):.2g}"
 
     lines = [
@@ -355,7 +357,13 @@ def posterior_table(ds: xr.Dataset) -> str:
 
     def fmt(v) -> str:
         mean, lo, hi, k = mean_interval(np.asarray(v))
-        return f"{float(mean):.3g} ± {float(hi - mean):.2g}" if k else "–"
+        if not k:
+            return "–"
+        return (
+            f"{float(mean):.3g} ± {float(hi - mean):.2g}"
+            if np.isfinite(hi)
+            else f"{float(mean):.3g}"
+        )
 
     S, T = cfg.get("draws") or ("?", "?")
     lines = [
