@@ -17,6 +17,8 @@ import platform
 import time
 from pathlib import Path
 
+import numpy as np
+
 
 def main() -> None:
     ap = argparse.ArgumentParser()
@@ -84,7 +86,10 @@ def main() -> None:
             attrs[key] = json.dumps(
                 {**json.loads(prev.attrs.get(key, "{}")), **json.loads(ds.attrs.get(key, "{}"))}
             )
+        # labels as Python strings: numpy's fixed-width ones would be cut to the shorter width
+        labels = [str(v) for v in prev["model"].values] + [str(v) for v in ds["model"].values]
         ds = xr.concat([prev.drop_vars("n_sources"), ds.drop_vars("n_sources")], dim="model")
+        ds = ds.assign_coords(model=np.array(labels, dtype=object))
         ds["n_sources"] = prev["n_sources"]
         ds.attrs = attrs
         note = f" Models {', '.join(map(str, prev['model'].values))} from the earlier run `{args.append}` on the same instances and sensor sets."
