@@ -294,19 +294,21 @@ def evaluate(
     return ds
 
 
+def _fmt_mean(v) -> str:
+    """`mean ± half-width` of a 95 % t-interval; the mean alone for one value; – for none."""
+    from .reports.tables import mean_interval
+
+    mean, lo, hi, k = mean_interval(np.asarray(v))
+    if not k:
+        return "–"
+    if not np.isfinite(hi):  # one value: no interval
+        return f"{float(mean):.3g}"
+    return f"{float(mean):.3g} ± {float(hi - mean):.2g}"
+
+
 def summary_table(ds: xr.Dataset) -> str:
     """Markdown table: mean and 95 % t-interval of W2^2, W2 and both field errors."""
     n = ds.sizes["test"]
-    from .reports.tables import mean_interval
-
-    def fmt(v: np.ndarray) -> str:
-        mean, lo, hi, k = mean_interval(v)
-        if not k:
-            return "–"
-        if not np.isfinite(hi):  # one value: no interval
-            return f"{float(mean):.3g}"
-        return f"{float(mean):.3g} ± {float(hi - mean):.2g}"
-
     lines = [
         f"Scenario `{ds.attrs['scenario']}`, {n} test instances (seed {ds.attrs['test_seed']}); "
         "mean ± 95 % interval. W2² and W2 exact (POT emd2); field errors relative M-norm.",
@@ -318,8 +320,8 @@ def summary_table(ds: xr.Dataset) -> str:
         for model in ds["model"].values:
             sel = ds.sel(m=m, model=model)
             lines.append(
-                f"| {m} | {model} | {fmt(sel.w2_sq.values)} | {fmt(sel.w2.values)} | "
-                f"{fmt(sel.field_error.values)} | {fmt(sel.forward_error.values)} | "
+                f"| {m} | {model} | {_fmt_mean(sel.w2_sq.values)} | {_fmt_mean(sel.w2.values)} | "
+                f"{_fmt_mean(sel.field_error.values)} | {_fmt_mean(sel.forward_error.values)} | "
                 f"{float(sel.converged.mean()):.0%} |"
             )
     models = [str(v) for v in ds["model"].values]
@@ -350,21 +352,8 @@ def summary_table(ds: xr.Dataset) -> str:
 
 def posterior_table(ds: xr.Dataset) -> str:
     """Markdown table of the posterior scores (`evaluate(..., draws=(S, T))`)."""
-    from .reports.tables import mean_interval
-
     cfg = json.loads(ds.attrs.get("config", "{}"))
     names = json.loads(ds.attrs.get("posteriors", "{}"))
-
-    def fmt(v) -> str:
-        mean, lo, hi, k = mean_interval(np.asarray(v))
-        if not k:
-            return "–"
-        return (
-            f"{float(mean):.3g} ± {float(hi - mean):.2g}"
-            if np.isfinite(hi)
-            else f"{float(mean):.3g}"
-        )
-
     S, T = cfg.get("draws") or ("?", "?")
     lines = [
         f"Posteriors ({S} source x {T} field draws; {cfg.get('n_heldout')} held-out readings per "
@@ -381,8 +370,8 @@ def posterior_table(ds: xr.Dataset) -> str:
             sel = ds.sel(m=m, model=model)
             ratio = float(sel.post_mean_w2_sq.mean() / sel.spread_w2_sq.mean())
             lines.append(
-                f"| {m} | {model} ({names.get(str(model), '?')}) | {fmt(sel.post_w2_sq)} | "
-                f"{fmt(sel.post_mean_w2_sq)} | {fmt(sel.spread_w2_sq)} | {ratio:.3g} | "
-                f"{fmt(sel.log_score)} | {fmt(sel.coverage90)} |"
+                f"| {m} | {model} ({names.get(str(model), '?')}) | {_fmt_mean(sel.post_w2_sq)} | "
+                f"{_fmt_mean(sel.post_mean_w2_sq)} | {_fmt_mean(sel.spread_w2_sq)} | {ratio:.3g} | "
+                f"{_fmt_mean(sel.log_score)} | {_fmt_mean(sel.coverage90)} |"
             )
     return "\n".join(lines)
