@@ -201,6 +201,31 @@ def test_posterior_draws_from_threads_equal_serial_draws(trained):
         np.testing.assert_array_equal(a, b)
 
 
+def test_mc_dropout_applies_the_calibration_for_the_number_of_readings(trained):
+    import math
+
+    from infotaxis_bench.posteriors import get_posterior
+    from infotaxis_bench.posteriors.calibration import CalibrationTable
+
+    tr, _, _ = trained
+    model, dom = tr.model, tr.scenario.domain
+    model._domain = dom
+    obs = Observations(dom.points[:8], np.linspace(0.1, 0.5, 8), 0.02)
+    raw = get_posterior("mc_dropout").sample(model, obs, 3, 2, np.random.default_rng(0))
+    table = CalibrationTable((4, 8, 16), (1.0, 3.0, 5.0), (0.0, 0.1, 0.2))
+    cal = get_posterior("mc_dropout", calibration=table).sample(
+        model, obs, 3, 2, np.random.default_rng(0)
+    )
+    np.testing.assert_allclose(cal.source, raw.source)
+    np.testing.assert_allclose(cal.field - cal.mean_field, 3.0 * (raw.field - raw.mean_field))
+    assert cal.sigma == pytest.approx(math.hypot(0.02, 0.1))
+    assert cal.info["calibration"] == pytest.approx({"inflation": 3.0, "discrepancy": 0.1})
+    with pytest.raises(UserInputError, match="needs a surrogate loaded from a checkpoint"):
+        get_posterior("mc_dropout", calibration="auto").sample(
+            model, obs, 2, 1, np.random.default_rng(0)
+        )
+
+
 @pytest.mark.parametrize("name", ["mc_dropout", "variational"])
 def test_posteriors_shapes_and_spread(trained, name):
     from infotaxis_bench.posteriors import get_posterior
@@ -448,3 +473,52 @@ def test_evaluate_scores_posteriors_with_draws(trained):
     assert "| 5 | vi (variational) |" in summary_table(ds)
     with pytest.raises(UserInputError, match="only used with draws"):
         evaluate("circle", ("cnwf@variational",), n_test=1, h=0.2, progress=False)
+
+
+def test_calibrate_command_writes_a_file_that_evaluate_applies(trained, tmp_path, capsys):
+    """`calibrate` fits on validation data and writes `<checkpoint>.calibration.json`;
+    `evaluate` with `{"calibration": "auto"}` applies it; a second fit is not overwritten
+    silently; the calibrated predictive scores at least as well on the data it was fitted to."""
+    import json
+    import shutil
+
+    from infotaxis_bench import cli
+    from infotaxis_bench.evaluation import evaluate
+
+    _, _, out = trained
+    ckpt = tmp_path / "tiny.pt"
+    shutil.copy(out / "best.pt", ckpt)
+    argv = ["calibrate", "--model", "cnwf", "--checkpoint", str(ckpt), "--h", "0.2"]
+    argv += ["--n-val", "3", "--m", "5,10", "--draws", "3,2", "--heldout", "10", "--quiet"]
+    assert cli.main(argv) == 0
+    rec = json.loads((tmp_path / "tiny.calibration.json").read_text())
+    assert rec["by_m"]["m"] == [5, 10] and rec["inflation"] > 0 and rec["discrepancy"] >= 0
+    for m in ("5", "10"):
+        assert rec["scores"][m]["log_score_by_m"] >= rec["scores"][m]["log_score_raw"] - 1e-9
+    assert cli.main(argv) == 2  # exists: refused without --overwrite
+    assert "pass --overwrite" in capsys.readouterr().err
+    ds = evaluate(
+        "circle",
+        ("raw=cnwf", "cal=cnwf@mc_dropout"),
+        n_test=2,
+        m_values=(5,),
+        checkpoints={"raw": ckpt, "cal": ckpt},
+        h=0.2,
+        progress=False,
+        draws=(3, 2),
+        n_heldout=10,
+        posterior_configs={"cal": {"calibration": "auto"}},
+    )
+    spread = ds.spread_w2_sq.sel(m=5).values
+    np.testing.assert_allclose(spread[0], spread[1])  # the same source draws
+    assert json.loads(ds.attrs["posterior_configs"]) == {"cal": {"calibration": "auto"}}
+    with pytest.raises(UserInputError, match="only used with draws"):
+        evaluate(
+            "circle",
+            ("cal=cnwf",),
+            n_test=1,
+            h=0.2,
+            progress=False,
+            checkpoints={"cal": ckpt},
+            posterior_configs={"cal": {"calibration": "auto"}},
+        )

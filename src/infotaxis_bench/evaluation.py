@@ -44,7 +44,7 @@ import xarray as xr
 from . import __version__
 from .data import generate
 from .errors import UserInputError
-from .metrics import cost_matrix, w2_squared
+from .metrics import cost_matrix, mixture_log_density, w2_squared
 from .scenarios import get_scenario
 from .sensing import Observations
 from .training.sampler import ObservationSampler
@@ -90,11 +90,26 @@ def _exact(model, scenario, obs_list, f_true):
     return np.array(fs), np.array(us), np.array(fw), np.ones(len(fs), dtype=bool)
 
 
+def sensor_set(sampler: ObservationSampler, u: np.ndarray, m: int, seed) -> Observations:
+    """`m` sensors of one instance at seeded uniform positions (`seed`, a sequence of ints),
+    reading the field `u` with the sampler's noise."""
+    dom = sampler.domain
+    rng = np.random.default_rng(list(seed))
+    x, cells, bary = sampler.points(rng, m)
+    vals = np.einsum("kv,kv->k", bary, u[dom.triangles[cells]])
+    return Observations(x, vals + sampler.sigma * rng.standard_normal(m), sampler.sigma)
+
+
+def heldout_set(sampler: ObservationSampler, seed, n: int):
+    """`(cells, bary, noise)`: `n` seeded held-out points and standard-normal noise draws."""
+    rng = np.random.default_rng(list(seed))
+    _, cells, bary = sampler.points(rng, n)
+    return cells, bary, rng.standard_normal(n)
+
+
 def _posterior_metrics(post, model, obs, f_true, u_true, sc, C, draws, held, rng) -> list[float]:
     """`[post_w2_sq, post_mean_w2_sq, spread_w2_sq, log_score, coverage90]` for one sensor set;
     `held = (cells, bary, noise)` the held-out points and their noise draws (shared)."""
-    from scipy.special import logsumexp
-
     dom = sc.domain
     ps = post.sample(model, obs, draws[0], draws[1], rng)
     w2 = lambda a, b: w2_squared(a, b, dom.points, dom.weights, C, W2_SUPPORT_TOL)  # noqa: E731
@@ -107,8 +122,7 @@ def _posterior_metrics(post, model, obs, f_true, u_true, sc, C, draws, held, rng
     fld = ps.field.reshape(-1, ps.field.shape[-1])
     pred = np.einsum("kv,skv->sk", bary, fld[:, tri])  # (S*T, K)
     sig = ps.sigma
-    logp = -0.5 * ((d - pred) / sig) ** 2 - 0.5 * np.log(2 * np.pi * sig**2)
-    score = float(np.mean(logsumexp(logp, axis=0) - np.log(len(pred))))
+    score = float(np.mean(mixture_log_density(pred, d, sig)))
     noisy = pred + sig * rng.standard_normal(pred.shape)
     lo, hi = np.quantile(noisy, [0.05, 0.95], axis=0)
     cover = float(np.mean((d >= lo) & (d <= hi)))
@@ -145,6 +159,7 @@ def evaluate(
     progress: bool = True,
     draws: tuple[int, int] | None = None,
     n_heldout: int = 50,
+    posterior_configs: dict[str, dict] | None = None,
 ) -> xr.Dataset:
     from tqdm.auto import tqdm
 
@@ -173,11 +188,15 @@ def evaluate(
         if pname and draws is None:
             raise UserInputError(f"{label}: a posterior (@{pname}) is only used with draws=(S, T)")
         posteriors[label] = pname or ("exact" if name == "exact" else "mc_dropout")
-    unknown = set(checkpoints) - set(labels)
-    if unknown:
-        raise UserInputError(
-            f"checkpoints given for {sorted(unknown)}, which are not among the models {labels}"
-        )
+    posterior_configs = posterior_configs or {}
+    for what, given in (("checkpoints", checkpoints), ("posterior options", posterior_configs)):
+        unknown = set(given) - set(labels)
+        if unknown:
+            raise UserInputError(
+                f"{what} given for {sorted(unknown)}, which are not among the models {labels}"
+            )
+    if posterior_configs and draws is None:
+        raise UserInputError("posterior options are only used with draws=(S, T)")
     loaded = {}
     for label, name in zip(labels, kinds, strict=True):
         opts = {"checkpoint": checkpoints[label]} if label in checkpoints else {}
@@ -186,14 +205,10 @@ def evaluate(
     test = generate(scenario, n_test, test_seed, 1, progress, **kw)
     F, U = test["f"].values, test["u"].values
     sampler = ObservationSampler(dom, sigma=sc.sigma)
-    obs = {}
-    for m in m_values:
-        obs[m] = []
-        for i in range(n_test):
-            rng = np.random.default_rng([test_seed, i, m])
-            x, cells, bary = sampler.points(rng, m)
-            vals = np.einsum("kv,kv->k", bary, U[i][dom.triangles[cells]])
-            obs[m].append(Observations(x, vals + sc.sigma * rng.standard_normal(m), sc.sigma))
+    obs = {
+        m: [sensor_set(sampler, U[i], m, (test_seed, i, m)) for i in range(n_test)]
+        for m in m_values
+    }
     shape = (len(models), n_test, len(m_values))
     out = {k: np.full(shape, np.nan) for k in ("w2_sq", "field_error", "forward_error")}
     conv = np.ones(shape, dtype=bool)
@@ -226,14 +241,13 @@ def evaluate(
     dims = ("model", "test", "m")
     post_vars = {}
     if draws is not None:
-        post = {k: get_posterior(v) for k, v in posteriors.items()}
+        post = {k: get_posterior(v, **posterior_configs.get(k, {})) for k, v in posteriors.items()}
         vals = np.full((len(POSTERIOR_VARS), *shape), np.nan)
-        held = {}
-        for j, m in enumerate(m_values):
-            for i in range(n_test):
-                rng = np.random.default_rng([test_seed, i, m, 1])
-                _, cells, bary = sampler.points(rng, n_heldout)
-                held[i, j] = (cells, bary, rng.standard_normal(n_heldout))
+        held = {
+            (i, j): heldout_set(sampler, (test_seed, i, m, 1), n_heldout)
+            for j, m in enumerate(m_values)
+            for i in range(n_test)
+        }
         bar = tqdm(
             total=len(models) * len(m_values) * n_test, desc="posteriors", disable=not progress
         )
@@ -279,6 +293,7 @@ def evaluate(
             "forward_error": "relative M-norm error of G(f_true) (not squared); NaN without a forward model",
             "checkpoints": json.dumps({k: str(v) for k, v in checkpoints.items()}),
             "posteriors": json.dumps(posteriors if draws is not None else {}),
+            "posterior_configs": json.dumps(posterior_configs),
             "config": json.dumps(
                 {
                     "models": list(models),

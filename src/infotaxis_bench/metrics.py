@@ -59,3 +59,12 @@ def w2_squared(
 
 def w2(f_pred, f_true, points, weights, cost=None) -> float:
     return float(np.sqrt(max(w2_squared(f_pred, f_true, points, weights, cost), 0.0)))
+
+
+def mixture_log_density(pred: np.ndarray, d: np.ndarray, sigma: float) -> np.ndarray:
+    """Log density `(..., K)` of readings `d (..., K)` under the equal-weight mixture of the
+    draws `pred (..., R, K)`: `log (1/R) sum_r N(d; pred_r, sigma^2)` (the sampled predictive)."""
+    from scipy.special import logsumexp
+
+    logp = -0.5 * ((d[..., None, :] - pred) / sigma) ** 2 - 0.5 * np.log(2 * np.pi * sigma**2)
+    return logsumexp(logp, axis=-2) - np.log(pred.shape[-2])

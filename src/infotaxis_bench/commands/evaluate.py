@@ -32,6 +32,14 @@ def add_parser(sub):
         help="also score the posteriors with S source x T field draws (calibration, log score); "
         "an entry NAME@POSTERIOR (e.g. cnwf_vi=cnwf@variational) picks a non-default posterior",
     )
+    p.add_argument(
+        "--posterior-config",
+        action="append",
+        default=[],
+        metavar="LABEL=JSON",
+        help="options of that entry's posterior (--draws), e.g. "
+        "'cal=cnwf@mc_dropout' with --posterior-config 'cal={\"calibration\": \"auto\"}'",
+    )
     p.add_argument("--heldout", type=int, default=50, help="held-out readings per set (--draws)")
     p.add_argument("--out", default=None, help="write the numbers to this .nc file")
     p.add_argument("--overwrite", action="store_true")
@@ -40,6 +48,7 @@ def add_parser(sub):
 
 
 def run(args) -> int:
+    import json
     from pathlib import Path
 
     from ..errors import UserInputError
@@ -58,6 +67,15 @@ def run(args) -> int:
             raise UserInputError(f"--checkpoint expects MODEL=PATH, got {item!r}")
         k, v = item.split("=", 1)
         ckpt[k] = v
+    pcfg = {}
+    for item in args.posterior_config:
+        k, sep, v = item.partition("=")
+        try:
+            pcfg[k] = json.loads(v) if sep else None
+        except json.JSONDecodeError as e:
+            raise UserInputError(f"--posterior-config {k}: not JSON ({e}): {v!r}") from None
+        if not isinstance(pcfg[k], dict):
+            raise UserInputError(f"--posterior-config expects LABEL={{JSON object}}, got {item!r}")
     draws = None
     if args.draws:
         try:
@@ -76,6 +94,7 @@ def run(args) -> int:
         not args.quiet,
         draws=draws,
         n_heldout=args.heldout,
+        posterior_configs=pcfg,
     )
     print(summary_table(ds))
     if args.out:

@@ -11,6 +11,11 @@ draw, which is what the Bayesian reading of MC dropout means. `masks="independen
 mask per node and feature (what `model.train()` does, the training-time noise); its draws are
 rough from node to node, and cost about 1.5x more to draw (random masks of size S*T x n x d).
 Attention-weight dropout inside `nn.MultiheadAttention` stays per element in both modes.
+
+`calibration` (off by default, the paper's method): `"auto"` applies the calibration fitted
+for the surrogate's checkpoint by `infotaxis-bench calibrate` (field-spread inflation and a
+model-discrepancy noise, see `posteriors.calibration`), a path names such a file, a dict
+`{"inflation": a, "discrepancy": tau}` gives the numbers.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from .base import (
     PosteriorSamples,
     replace_unconverged,
 )
+from .calibration import resolve
 
 
 def _check(surrogate, n_source: int, n_field: int) -> None:
@@ -44,10 +50,13 @@ class MCDropoutPosterior(Posterior):
     name = "mc_dropout"
     MASKS = ("shared", "independent")
 
-    def __init__(self, masks: str = "shared") -> None:
+    def __init__(self, masks: str = "shared", calibration=None) -> None:
         if masks not in self.MASKS:
             raise UserInputError(f"mc_dropout masks must be one of {self.MASKS}, got {masks!r}")
         self.masks = masks
+        self.calibration = calibration
+        if calibration is not None and not isinstance(calibration, str):
+            resolve(calibration, None)  # a dict or Calibration is checked now, files at use
 
     def sample(
         self, surrogate, obs: Observations, n_source: int, n_field: int, rng: np.random.Generator
@@ -61,9 +70,11 @@ class MCDropoutPosterior(Posterior):
         src, fld, replaced = replace_unconverged(
             f.double().numpy(), u.double().numpy().reshape(n_source, n_field, n), flags
         )
-        return PosteriorSamples(
+        ps = PosteriorSamples(
             src, fld, obs.sigma, info={"converged": flags, "replaced_draws": replaced}
         )
+        cal = resolve(self.calibration, surrogate)
+        return ps if cal is None else cal.at(len(obs)).apply(ps)
 
     def _draw(self, surrogate, obs: Observations, n_source: int, n_field: int, seed: int):
         was = surrogate.training

@@ -3,9 +3,11 @@
 The source head and the field heads (CNWF basis/flux heads, or the baseline's field head) get
 priors `Normal(trained weight, prior_scale * (|w| + 0.01))` (models/pyro_model.py); an
 `AutoNormal` guide (initialised at the prior means) is fitted to the current observations by
-`Trace_ELBO` for `steps` Adam steps, with dropout off. Draws: source-head weights from guide
-draw s give f_s; field-head weights from T further guide draws give u_st = G_t(f_s). Cost:
-`steps` model evaluations per posterior plus S*T head evaluations.
+`Trace_ELBO` (or, with `elbo="mean_field"`, `TraceMeanField_ELBO`: the Gaussian-to-Gaussian
+KL in closed form instead of its one-sample estimate) for `steps` Adam steps, with dropout off.
+Draws: source-head weights from guide draw s give f_s; field-head weights from T further guide
+draws give u_st = G_t(f_s). Cost: `steps` model evaluations per posterior plus S*T head
+evaluations.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pyro
 import torch
-from pyro.infer import SVI, Trace_ELBO
+from pyro.infer import SVI, Trace_ELBO, TraceMeanField_ELBO
 from pyro.infer.autoguide import AutoNormal, init_to_mean
 
 from ..sensing import Observations
@@ -34,14 +36,22 @@ class VariationalPosterior(Posterior):
     # lr 3e-4 (50 steps) chosen on validation instances (seed 1, circle CNWF): with the
     # earlier 1e-2 the fit overfits the readings through the field heads and the source gets
     # worse than the trained point estimate (reports/benchmarks.md, "Posteriors")
-    def __init__(self, steps: int = 50, lr: float = 3e-4, prior_scale: float = 0.05) -> None:
+    ELBOS = {"trace": Trace_ELBO, "mean_field": TraceMeanField_ELBO}
+
+    def __init__(
+        self, steps: int = 50, lr: float = 3e-4, prior_scale: float = 0.05, elbo: str = "trace"
+    ) -> None:
         from ..errors import UserInputError
 
         if steps < 0 or lr <= 0 or prior_scale <= 0:
             raise UserInputError(
                 f"need steps >= 0, lr > 0, prior_scale > 0; got {steps}, {lr}, {prior_scale}"
             )
-        self.steps, self.lr, self.prior_scale = steps, lr, prior_scale
+        if elbo not in self.ELBOS:
+            raise UserInputError(
+                f"variational elbo must be one of {sorted(self.ELBOS)}, got {elbo!r}"
+            )
+        self.steps, self.lr, self.prior_scale, self.elbo = steps, lr, prior_scale, elbo
 
     def sample(
         self, surrogate, obs: Observations, n_source: int, n_field: int, rng: np.random.Generator
@@ -64,7 +74,7 @@ class VariationalPosterior(Posterior):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             guide = AutoNormal(model, init_loc_fn=init_to_mean, init_scale=1e-3)
-            svi = SVI(model, guide, pyro.optim.Adam({"lr": self.lr}), Trace_ELBO())
+            svi = SVI(model, guide, pyro.optim.Adam({"lr": self.lr}), self.ELBOS[self.elbo]())
             for _ in range(self.steps if len(obs) else 0):
                 svi.step(obs)
             guide(obs)  # make sure the guide is initialised even with 0 steps

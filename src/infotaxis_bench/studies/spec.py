@@ -12,17 +12,16 @@ written. `to_config()` / `from_config()` round-trip through plain JSON.
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import itertools
 import json
-import os
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
 
 from ..errors import UserInputError
+from ..paths import file_digest
 
 INITS = ("uniform", "cluster", "line", "explicit")
 MAX_TRUE_SOURCES = 5
@@ -334,28 +333,28 @@ def _int_at_least(what: str, v, lo: int) -> None:
         raise UserInputError(f"{what} must be an integer >= {lo}, got {v!r}")
 
 
-@functools.lru_cache(maxsize=64)
-def _file_digest(path: str, size: int, mtime_ns: int) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()[:16]
-
-
 def _surrogate_file_hash(arm: Arm, scenario: str) -> str | None:
     """Content hash of the checkpoint a learned arm loads (`surrogate_config["checkpoint"]` or
-    the shipped default); None where there is no such file (the exact reference has none)."""
+    the shipped default), and of the calibration file its posterior applies; None where there
+    is no such checkpoint (the exact reference has none)."""
     path = arm.surrogate_config.get("checkpoint")
     if path is None:
         from ..models.checkpoint import default_checkpoint
 
         path = default_checkpoint(arm.surrogate, scenario)
     try:
-        st = os.stat(path)
+        digest = file_digest(path)
     except OSError:
         return None  # missing: validation reports it
-    return _file_digest(str(path), st.st_size, st.st_mtime_ns)
+    cal = arm.posterior_config.get("calibration")
+    if isinstance(cal, str):  # a calibration file: refitting it invalidates stored trials
+        from ..posteriors.calibration import calibration_path
+
+        try:
+            digest += ":" + file_digest(calibration_path(path) if cal == "auto" else cal)
+        except OSError:
+            pass  # missing: the posterior refuses it when the trial runs
+    return digest
 
 
 def load_study(
