@@ -367,6 +367,18 @@ def test_the_trial_hash_follows_the_checkpoint_content(tmp_path):
     ckpt.write_bytes(b"weights two, re-trained")
     assert st.trial_hash() != first  # resumed parts of the old model are refused, not mixed
     assert tiny().trial_hash() == tiny().trial_hash()  # the exact reference has no file
+    # a posterior calibration file is part of the trained model: refitting it changes the hash
+    cal = Arm(
+        "bald",
+        surrogate="cnwf",
+        surrogate_config={"checkpoint": str(ckpt)},
+        posterior_config={"calibration": "auto"},
+    )
+    (tmp_path / "model.calibration.json").write_text('{"inflation": 2.0}')
+    before = tiny(arms=[cal]).trial_hash()
+    assert before != st.trial_hash()
+    (tmp_path / "model.calibration.json").write_text('{"inflation": 3.0}')
+    assert tiny(arms=[cal]).trial_hash() != before
 
 
 def test_an_output_of_another_package_version_is_refused(tmp_path, monkeypatch):

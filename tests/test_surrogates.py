@@ -488,6 +488,26 @@ def test_calibrate_command_writes_a_file_that_evaluate_applies(trained, tmp_path
     _, _, out = trained
     ckpt = tmp_path / "tiny.pt"
     shutil.copy(out / "best.pt", ckpt)
+    from infotaxis_bench.studies import Arm, Study
+
+    study = Study(
+        name="cal",
+        scenario="circle",
+        scenario_kwargs={"h": 0.2},
+        arms=[
+            Arm(
+                "cal",
+                surrogate="cnwf",
+                surrogate_config={"checkpoint": str(ckpt)},
+                posterior_config={"calibration": "auto"},
+            )
+        ],
+        n_robots=2,
+        n_iterations=1,
+        n_trials=1,
+    )
+    with pytest.raises(UserInputError, match="arm 'cal': no calibration for"):
+        study.validate()  # refused before any trial runs
     argv = ["calibrate", "--model", "cnwf", "--checkpoint", str(ckpt), "--h", "0.2"]
     argv += ["--n-val", "3", "--m", "5,10", "--draws", "3,2", "--heldout", "10", "--quiet"]
     assert cli.main(argv) == 0
@@ -495,6 +515,7 @@ def test_calibrate_command_writes_a_file_that_evaluate_applies(trained, tmp_path
     assert rec["by_m"]["m"] == [5, 10] and rec["inflation"] > 0 and rec["discrepancy"] >= 0
     for m in ("5", "10"):
         assert rec["scores"][m]["log_score_by_m"] >= rec["scores"][m]["log_score_raw"] - 1e-9
+    study.validate()  # now it has one
     assert cli.main(argv) == 2  # exists: refused without --overwrite
     assert "pass --overwrite" in capsys.readouterr().err
     ds = evaluate(

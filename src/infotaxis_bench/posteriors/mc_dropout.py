@@ -58,6 +58,11 @@ class MCDropoutPosterior(Posterior):
         if calibration is not None and not isinstance(calibration, str):
             resolve(calibration, None)  # a dict or Calibration is checked now, files at use
 
+    def check(self, surrogate) -> None:
+        """Refuse, before a study runs, a surrogate this posterior cannot serve."""
+        _check(surrogate, 1, 1)
+        resolve(self.calibration, surrogate)
+
     def sample(
         self, surrogate, obs: Observations, n_source: int, n_field: int, rng: np.random.Generator
     ) -> PosteriorSamples:
