@@ -176,3 +176,35 @@ def test_load_dataset_errors(tmp_path):
     xr.Dataset({"a": ("t", np.arange(3))}).to_netcdf(other)
     with pytest.raises(UserInputError, match="missing"):
         load_dataset(other)
+
+
+def test_training_sensor_layouts(tiny_circle):
+    """`uniform` sets are the original draws (no extra random numbers, so earlier runs resume
+    bit for bit); `mixed` sets are half clustered, every point inside with its own barycentric
+    coordinates reproducing its position; an unknown layout is refused."""
+    from infotaxis_bench.errors import UserInputError
+    from infotaxis_bench.training.sampler import ObservationSampler
+
+    dom = tiny_circle.domain
+    u = np.random.default_rng(0).random((40, dom.n))
+    uni = ObservationSampler(dom)
+    x, _, mask = uni.sample(np.random.default_rng(5), u, m=12)
+    rng = np.random.default_rng(5)
+    for b in range(3):  # the same stream as drawing the points one set at a time
+        xb, _, _ = uni.points(rng, 12)
+        rng.standard_normal(12)
+        np.testing.assert_array_equal(x[b], xb)
+    mixed = ObservationSampler(dom, layout="mixed")
+    spreads = []
+    for b in range(40):
+        xb, cells, bary = mixed.clustered(np.random.default_rng(b), 12)
+        assert np.all(cells >= 0)
+        back = np.einsum("kv,kvd->kd", bary, dom.points[dom.triangles[cells]])
+        np.testing.assert_allclose(back, xb, atol=1e-9)
+        spreads.append(xb.std(0).sum())
+    uniform_spread = np.mean([x[b].std(0).sum() for b in range(40)])
+    assert np.median(spreads) < 0.8 * uniform_spread  # clustered sets are tighter
+    xm, _, mm = mixed.sample(np.random.default_rng(5), u, m=12)
+    assert mm.all() and not np.allclose(xm, x)
+    with pytest.raises(UserInputError, match="sensor layout must be one of"):
+        ObservationSampler(dom, layout="grid")

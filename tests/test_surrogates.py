@@ -389,6 +389,15 @@ def test_resume_with_other_settings_is_refused(trained):
     cfg = _config(out, lr=1e-2, max_steps=300)
     with pytest.raises(UserInputError, match="other settings.*lr"):
         Trainer(cfg, progress=False)
+    cfg = _config(out, sensor_layout="mixed", max_steps=300)
+    with pytest.raises(UserInputError, match="other settings.*sensor_layout"):
+        Trainer(cfg, progress=False)
+
+
+def test_training_with_mixed_sensor_layout_runs(tmp_path):
+    tr, res = _train(tmp_path, steps=6, sensor_layout="mixed", eval_every=3)
+    assert res["steps"] == 6 and tr.sampler.layout == "mixed"
+    assert np.isfinite(tr.history[-1]["val_ot"])
 
 
 def test_source_coupling_scales_only_the_field_gradient_into_the_source_head(trained):

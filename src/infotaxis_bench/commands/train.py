@@ -44,6 +44,13 @@ def add_parser(sub):
         help="cnwf: scale of the field loss's gradient into the source head through G "
         "(1 = joint training as in the paper, 0 = source head trained by the OT term only)",
     )
+    p.add_argument(
+        "--sensor-layout",
+        choices=("uniform", "mixed"),
+        default="uniform",
+        help="training sensor sets: uniform in the domain, or mixed (half of them clustered, as "
+        "active sensing places readings); validation sets stay uniform",
+    )
     p.add_argument("--eval-every", type=int, default=250)
     p.add_argument(
         "--patience", type=int, default=12, help="evaluations without improvement before stopping"
@@ -91,6 +98,7 @@ def run(args) -> int:
         teacher=args.teacher,
         velocity_weight=args.velocity_weight,
         source_coupling=args.source_coupling,
+        sensor_layout=args.sensor_layout,
         eval_every=args.eval_every,
         checkpoint_every=args.eval_every,
         patience=args.patience,

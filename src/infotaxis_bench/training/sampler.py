@@ -3,6 +3,11 @@
 Defaults (documented in docs/models.md): m ~ U{5..40} sensors per set, positions uniform in
 Omega (a cell with probability proportional to its area, then a uniform point in it), readings
 `u(x) + N(0, sigma^2)` with sigma = 0.02 in field units (the scenario's sensor noise).
+
+`layout="mixed"` draws half of the sets clustered instead: 1-3 centres uniform in Omega, each
+sensor near one of them (Gaussian offset of 0.08 x the domain's diameter, projected inside).
+Active sensing places readings in clusters, and an encoder trained on uniform sets alone reads
+such sets worse (measured: reports/benchmarks.md, "BALD on the calibrated CNWF predictive").
 """
 
 from __future__ import annotations
@@ -11,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import UserInputError
 from ..geometry import Domain
 
 
@@ -19,8 +25,17 @@ class ObservationSampler:
     domain: Domain
     m_range: tuple[int, int] = (5, 40)
     sigma: float = 0.02
+    layout: str = "uniform"
+
+    LAYOUTS = ("uniform", "mixed")
+    CLUSTER_RADIUS = 0.08  # x the domain's diameter
+    MAX_CLUSTERS = 3
 
     def __post_init__(self) -> None:
+        if self.layout not in self.LAYOUTS:
+            raise UserInputError(
+                f"sensor layout must be one of {self.LAYOUTS}, got {self.layout!r}"
+            )
         area = self.domain.space.geometry.detJ / 2
         self._p = area / area.sum()
 
@@ -31,6 +46,18 @@ class ObservationSampler:
         s = np.sqrt(r1)
         bary = np.column_stack([1 - s, s * (1 - r2), s * r2])
         x = np.einsum("kv,kvd->kd", bary, self.domain.points[self.domain.triangles[cells]])
+        return x, cells, bary
+
+    def clustered(self, rng: np.random.Generator, k: int):
+        """`k` points around 1..MAX_CLUSTERS uniform centres; same returns as `points`."""
+        centres = self.points(rng, int(rng.integers(1, self.MAX_CLUSTERS + 1)))[0]
+        which = rng.integers(0, len(centres), size=k)
+        r = self.CLUSTER_RADIUS * self.domain.diameter
+        x = self.domain.project_inside(centres[which] + r * rng.standard_normal((k, 2)))
+        cells, bary = self.domain.locate(x)
+        lost = cells < 0  # not expected after project_inside; drawn uniformly instead
+        if lost.any():
+            x[lost], cells[lost], bary[lost] = self.points(rng, int(lost.sum()))
         return x, cells, bary
 
     def sample(self, rng: np.random.Generator, u: np.ndarray, m: int | np.ndarray | None = None):
@@ -44,7 +71,10 @@ class ObservationSampler:
         d = np.zeros((B, K))
         mask = np.zeros((B, K), dtype=bool)
         for b in range(B):
-            xb, cells, bary = self.points(rng, int(m[b]))
+            draw = self.points
+            if self.layout == "mixed" and rng.random() < 0.5:  # "uniform" draws no extra number
+                draw = self.clustered
+            xb, cells, bary = draw(rng, int(m[b]))
             vals = np.einsum("kv,kv->k", bary, u[b][self.domain.triangles[cells]])
             x[b, : m[b]] = xb
             d[b, : m[b]] = vals + self.sigma * rng.standard_normal(m[b])

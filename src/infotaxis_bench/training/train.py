@@ -69,6 +69,9 @@ class TrainConfig:
     seed: int = 0
     workers: int = 2
     m_range: tuple[int, int] = (5, 40)
+    # training sensor sets: "uniform" (positions uniform in Omega) or "mixed" (half of the sets
+    # clustered, as active sensing places readings; training/sampler.py)
+    sensor_layout: str = "uniform"
     model_config: dict = field(default_factory=dict)
 
     def validate(self) -> None:
@@ -85,6 +88,10 @@ class TrainConfig:
             raise UserInputError(f"max_minutes must be positive, got {self.max_minutes}")
         if not (1 <= self.m_range[0] <= self.m_range[1]):
             raise UserInputError(f"m_range must be 1 <= lo <= hi, got {self.m_range}")
+        if self.sensor_layout not in ObservationSampler.LAYOUTS:
+            raise UserInputError(
+                f"sensor_layout must be one of {ObservationSampler.LAYOUTS}, got {self.sensor_layout!r}"
+            )
 
 
 def rel_m_error(mesh, pred: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
@@ -199,6 +206,7 @@ RESUME_KEYS = (
     "velocity_weight",
     "source_coupling",
     "m_range",
+    "sensor_layout",
     "model_config",
     "seed",
     "data_seed",
@@ -234,9 +242,11 @@ class Trainer:
             self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay
         )
         self.ot = SinkhornLoss(dom.points, dom.weights)
-        self.sampler = ObservationSampler(dom, cfg.m_range, self.scenario.sigma)
+        self.sampler = ObservationSampler(dom, cfg.m_range, self.scenario.sigma, cfg.sensor_layout)
         vrng = np.random.default_rng([cfg.val_seed, 7])
-        self.val_obs = self.sampler.sample(vrng, self.vu, m=cfg.val_sensors)
+        # validation sets stay uniform whatever the training layout, so that runs compare
+        uniform = ObservationSampler(dom, cfg.m_range, self.scenario.sigma)
+        self.val_obs = uniform.sample(vrng, self.vu, m=cfg.val_sensors)
         self.step, self.elapsed, self.best, self.bad_evals = 0, 0.0, math.inf, 0
         self.history: list[dict] = []
         last = self.out / "last.pt"
