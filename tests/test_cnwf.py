@@ -76,7 +76,7 @@ def test_newton_converges_on_random_inputs(cnwf64, tiny_circle):
         u, conv = cnwf64.solve_coarse(op, f)
         assert conv.all()
         res = residual(u, op.L, op.alpha, op.beta, op.c, op.gamma, cnwf64.load(op, f))
-        assert float(res.abs().max()) < 1e-11
+        assert float(res.detach().abs().max()) < 1e-11
 
 
 def test_ift_backward_gradcheck():
