@@ -44,7 +44,7 @@ import xarray as xr
 from . import __version__
 from .data import generate
 from .errors import UserInputError
-from .metrics import cost_matrix, mixture_log_density, w2_squared
+from .metrics import cost_matrix, mixture_log_density, predictive_coverage, w2_squared
 from .scenarios import get_scenario
 from .sensing import Observations
 from .training.sampler import ObservationSampler
@@ -123,9 +123,7 @@ def _posterior_metrics(post, model, obs, f_true, u_true, sc, C, draws, held, rng
     pred = np.einsum("kv,skv->sk", bary, fld[:, tri])  # (S*T, K)
     sig = ps.sigma
     score = float(np.mean(mixture_log_density(pred, d, sig)))
-    noisy = pred + sig * rng.standard_normal(pred.shape)
-    lo, hi = np.quantile(noisy, [0.05, 0.95], axis=0)
-    cover = float(np.mean((d >= lo) & (d <= hi)))
+    cover = predictive_coverage(pred, d, sig, rng)
     return [to_true, w2(fbar, f_true), spread, score, cover]
 
 

@@ -68,3 +68,11 @@ def mixture_log_density(pred: np.ndarray, d: np.ndarray, sigma: float) -> np.nda
 
     logp = -0.5 * ((d[..., None, :] - pred) / sigma) ** 2 - 0.5 * np.log(2 * np.pi * sigma**2)
     return logsumexp(logp, axis=-2) - np.log(pred.shape[-2])
+
+
+def predictive_coverage(pred: np.ndarray, d: np.ndarray, sigma: float, rng, level: float = 0.9):
+    """Fraction of readings `d (..., K)` inside the central `level` interval of the sampled
+    predictive: each draw `pred (..., R, K)` plus one `N(0, sigma^2)` noise draw."""
+    noisy = pred + sigma * rng.standard_normal(pred.shape)
+    lo, hi = np.quantile(noisy, [(1 - level) / 2, (1 + level) / 2], axis=-2)
+    return float(np.mean((d >= lo) & (d <= hi)))

@@ -26,24 +26,13 @@ def add_parser(sub):
     return p
 
 
-def _ints(text: str, what: str, n: int | None = None) -> tuple[int, ...]:
-    from ..errors import UserInputError
-
-    try:
-        vals = tuple(int(v) for v in text.split(","))
-    except ValueError:
-        raise UserInputError(f"{what} must be a comma list of integers, got {text!r}") from None
-    if n is not None and len(vals) != n:
-        raise UserInputError(f"{what} needs {n} integers, got {text!r}")
-    return vals
-
-
 def run(args) -> int:
     from pathlib import Path
 
     from ..errors import UserInputError
     from ..models.checkpoint import default_checkpoint
     from ..posteriors.calibration import calibrate, calibration_path, write_calibration
+    from . import int_list
 
     ckpt = args.checkpoint or default_checkpoint(args.model, args.scenario)
     target = Path(args.out) if args.out else calibration_path(ckpt)
@@ -54,9 +43,9 @@ def run(args) -> int:
         args.scenario,
         args.checkpoint,
         args.n_val,
-        _ints(args.m, "--m"),
+        int_list(args.m, "--m"),
         args.seed,
-        _ints(args.draws, "--draws", 2),
+        int_list(args.draws, "--draws", 2),
         args.heldout,
         h=args.h,
         progress=not args.quiet,

@@ -54,13 +54,11 @@ def run(args) -> int:
     from ..errors import UserInputError
     from ..evaluation import evaluate, summary_table
     from ..paths import atomic_write
+    from . import int_list
 
     if args.out and Path(args.out).exists() and not args.overwrite:
         raise UserInputError(f"{args.out} exists; pass --overwrite to replace it")
-    try:
-        m_values = tuple(int(v) for v in args.m.split(","))
-    except ValueError:
-        raise UserInputError(f"--m must be a comma list of integers, got {args.m!r}") from None
+    m_values = int_list(args.m, "--m")
     ckpt = {}
     for item in args.checkpoint:
         if "=" not in item:

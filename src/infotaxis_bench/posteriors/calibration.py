@@ -26,6 +26,7 @@ for other weights is refused.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from dataclasses import dataclass
@@ -34,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import UserInputError
-from ..metrics import mixture_log_density
+from ..metrics import mixture_log_density, predictive_coverage
 from ..paths import atomic_write, file_digest
 from .base import PosteriorSamples
 
@@ -132,19 +133,8 @@ def resolve(spec, surrogate) -> Calibration | CalibrationTable | None:
         path = Path(spec)
         if not path.exists():
             raise UserInputError(f"calibration file {path} does not exist")
-    try:
-        rec = json.loads(path.read_text())
-        cal = Calibration(float(rec["inflation"]), float(rec["discrepancy"]))
-        if rec.get("by_m"):
-            t = rec["by_m"]
-            cal = CalibrationTable(
-                tuple(int(v) for v in t["m"]),
-                tuple(float(v) for v in t["inflation"]),
-                tuple(float(v) for v in t["discrepancy"]),
-            )
-        fitted_for = rec["checkpoint_digest"]
-    except (ValueError, KeyError, TypeError) as e:
-        raise UserInputError(f"{path} is not a calibration file ({e})") from None
+    st = path.stat()
+    cal, fitted_for = _read(str(path), st.st_size, st.st_mtime_ns)
     if ckpt is not None and file_digest(ckpt) != fitted_for:
         raise UserInputError(
             f"{path} was fitted for checkpoint digest {fitted_for}, but the surrogate was loaded "
@@ -153,21 +143,42 @@ def resolve(spec, surrogate) -> Calibration | CalibrationTable | None:
     return cal
 
 
+@functools.lru_cache(maxsize=32)
+def _read(path: str, size: int, mtime_ns: int):
+    """`(calibration, checkpoint digest)` of a calibration file; cached by path, size and
+    mtime, so a posterior called every study iteration does not re-read it."""
+    try:
+        rec = json.loads(Path(path).read_text())
+        cal = Calibration(float(rec["inflation"]), float(rec["discrepancy"]))
+        if rec.get("by_m"):
+            t = rec["by_m"]
+            cal = CalibrationTable(
+                tuple(int(v) for v in t["m"]),
+                tuple(float(v) for v in t["inflation"]),
+                tuple(float(v) for v in t["discrepancy"]),
+            )
+        return cal, rec["checkpoint_digest"]
+    except (ValueError, KeyError, TypeError) as e:
+        raise UserInputError(f"{path} is not a calibration file ({e})") from None
+
+
+def _inflated(pred, inflation: float):
+    """Draws `pred (..., R, K)` scaled by `inflation` about their mean over R."""
+    mean = pred.mean(axis=-2, keepdims=True)
+    return mean + inflation * (pred - mean)
+
+
 def mean_log_score(pred, d, sigma: float, inflation: float, discrepancy: float) -> float:
     """Mean log predictive density of readings `d (N, K)` under draws `pred (N, R, K)`
     calibrated with `(inflation, discrepancy)`."""
-    mean = pred.mean(axis=1, keepdims=True)
-    p = mean + inflation * (pred - mean)
-    return float(np.mean(mixture_log_density(p, d, math.sqrt(sigma**2 + discrepancy**2))))
+    s = math.sqrt(sigma**2 + discrepancy**2)
+    return float(np.mean(mixture_log_density(_inflated(pred, inflation), d, s)))
 
 
 def coverage(pred, d, sigma: float, inflation: float, discrepancy: float, rng, level=0.9) -> float:
     """Fraction of readings inside the central `level` interval of the calibrated predictive."""
-    mean = pred.mean(axis=1, keepdims=True)
     s = math.sqrt(sigma**2 + discrepancy**2)
-    noisy = mean + inflation * (pred - mean) + s * rng.standard_normal(pred.shape)
-    lo, hi = np.quantile(noisy, [(1 - level) / 2, (1 + level) / 2], axis=1)
-    return float(np.mean((d >= lo) & (d <= hi)))
+    return predictive_coverage(_inflated(pred, inflation), d, s, rng, level)
 
 
 def fit(pred: np.ndarray, d: np.ndarray, sigma: float) -> Calibration:
