@@ -226,7 +226,14 @@ def test_mc_dropout_applies_the_calibration_for_the_number_of_readings(trained):
         )
 
 
-@pytest.mark.parametrize("name", ["mc_dropout", "variational"])
+POSTERIOR_OPTIONS = {
+    "mc_dropout": {},
+    "variational": {"steps": 5},
+    "refined": {"steps": 5, "calibration": {"discrepancy": 0.05}},
+}
+
+
+@pytest.mark.parametrize("name", sorted(POSTERIOR_OPTIONS))
 def test_posteriors_shapes_and_spread(trained, name):
     from infotaxis_bench.posteriors import get_posterior
 
@@ -237,7 +244,7 @@ def test_posteriors_shapes_and_spread(trained, name):
     inst = tr.scenario.sample(rng)
     x = tr.scenario.domain.project_inside(rng.uniform(-0.7, 0.7, (10, 2)))
     obs = Observations(x, inst.sense(x, rng))
-    post = get_posterior(name, **({"steps": 5} if name == "variational" else {}))
+    post = get_posterior(name, **POSTERIOR_OPTIONS[name])
     ps = post.sample(model, obs, 4, 3, np.random.default_rng(2))
     n = tr.scenario.domain.n
     assert ps.source.shape == (4, n) and ps.field.shape == (4, 3, n)
@@ -247,6 +254,62 @@ def test_posteriors_shapes_and_spread(trained, name):
     assert ps.info["converged"].shape == (4, 3)
     again = post.sample(model, obs, 4, 3, np.random.default_rng(2))
     np.testing.assert_allclose(ps.source, again.source)  # deterministic for a seed
+
+
+def test_refined_posterior_fits_the_readings_through_the_forward_model(trained):
+    from infotaxis_bench.models.pyro_model import _interp_weights
+    from infotaxis_bench.posteriors import get_posterior
+    from infotaxis_bench.posteriors.refined import refine_sources
+
+    tr, _, _ = trained
+    model, sc = tr.model, tr.scenario
+    model._domain = sc.domain
+    rng = np.random.default_rng(3)
+    inst = sc.sample(rng)
+    x = sc.domain.project_inside(rng.uniform(-0.8, 0.8, (20, 2)))
+    obs = Observations(x, inst.sense(x, rng))
+    # no steps: exactly the MC-dropout draws (the hook consumes no randomness)
+    plain = get_posterior("mc_dropout").sample(model, obs, 3, 2, np.random.default_rng(0))
+    same = get_posterior("refined", steps=0, calibration=None).sample(
+        model, obs, 3, 2, np.random.default_rng(0)
+    )
+    np.testing.assert_allclose(same.source, plain.source)
+    np.testing.assert_allclose(same.field, plain.field)
+    # the MAP step lowers the misfit through G and keeps a normalised, positive density
+    model.eval()
+    with torch.no_grad():
+        ctx = model.context(*model.tensors([obs] * 2))
+        f0 = model.source(ctx)
+        op = model.operator(ctx)
+    nodes, bary = _interp_weights(model, obs.x)
+    d = torch.as_tensor(obs.d, dtype=f0.dtype)
+
+    def misfit(f):
+        with torch.no_grad():
+            u, _ = model.field_with_operator(op, f)
+        return (((u[:, nodes] * bary).sum(-1) - d) ** 2).sum(-1)
+
+    f1, conv = refine_sources(model, op, f0, nodes, bary, d, 0.02**2, 1.0, 30, 0.05)
+    w = model.mesh.weights
+    assert conv.all()
+    assert torch.all(misfit(f1) < 0.9 * misfit(f0))
+    assert torch.all(f1 > 0)
+    torch.testing.assert_close((f1 * w).sum(-1), torch.ones(2))
+    # a strong prior keeps the draw
+    f2, _ = refine_sources(model, op, f0, nodes, bary, d, 0.02**2, 1e6, 30, 0.05)
+    torch.testing.assert_close(f2, f0, rtol=0.05, atol=1e-3)
+
+
+def test_refined_posterior_refuses_a_surrogate_without_forward_model(tiny_circle):
+    from infotaxis_bench.posteriors import get_posterior
+
+    model = build_model(
+        "transformer", tiny_circle, SurrogateConfig(d_model=16, heads=2, enc_depth=1)
+    )
+    with pytest.raises(UserInputError, match="has none"):
+        get_posterior("refined", calibration=None).check(model)
+    with pytest.raises(UserInputError, match="strength > 0"):
+        get_posterior("refined", strength=0)
 
 
 def test_pyro_model_has_named_sites(trained):

@@ -1,7 +1,7 @@
 """Posteriors: ways of drawing `PosteriorSamples` from a surrogate conditioned on observations.
 
 `exact` (conjugate update of the exact-physics reference) is always available; the learned
-posteriors `mc_dropout` and `variational` register when their modules (and torch/pyro) import.
+posteriors `mc_dropout`, `refined` and `variational` register when their modules (and torch/pyro) import.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ import inspect
 from ..errors import UserInputError
 from . import (
     mc_dropout,  # noqa: F401  (registers 'mc_dropout')
+    refined,  # noqa: F401  (registers 'refined')
     variational,  # noqa: F401  (registers 'variational')
 )
 from .base import POSTERIORS, Posterior, PosteriorSamples

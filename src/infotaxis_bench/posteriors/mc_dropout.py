@@ -69,17 +69,22 @@ class MCDropoutPosterior(Posterior):
         _check(surrogate, n_source, n_field)
         gen_seed = int(rng.integers(0, 2**62))
         with GLOBAL_STATE_LOCK:
-            f, u, conv = self._draw(surrogate, obs, n_source, n_field, gen_seed)
+            f, u, conv, extra = self._draw(surrogate, obs, n_source, n_field, gen_seed)
         n = f.shape[1]
         flags = conv.numpy().reshape(n_source, n_field)
         src, fld, replaced = replace_unconverged(
             f.double().numpy(), u.double().numpy().reshape(n_source, n_field, n), flags
         )
         ps = PosteriorSamples(
-            src, fld, obs.sigma, info={"converged": flags, "replaced_draws": replaced}
+            src, fld, obs.sigma, info={"converged": flags, "replaced_draws": replaced, **extra}
         )
         cal = resolve(self.calibration, surrogate)
         return ps if cal is None else cal.at(len(obs)).apply(ps)
+
+    def _adjust_sources(self, surrogate, ctx, f: torch.Tensor, obs: Observations):
+        """Hook for subclasses: change the source draws `f (S, n)` before the field draws;
+        returns `(f, info)`, `info` a dict merged into `PosteriorSamples.info`."""
+        return f, {}
 
     def _draw(self, surrogate, obs: Observations, n_source: int, n_field: int, seed: int):
         was = surrogate.training
@@ -92,10 +97,10 @@ class MCDropoutPosterior(Posterior):
                 ctx = surrogate.context(
                     x.expand(n_source, -1, -1), d.expand(n_source, -1), m.expand(n_source, -1)
                 )
-                f = surrogate.source(ctx)
+                f, extra = self._adjust_sources(surrogate, ctx, surrogate.source(ctx), obs)
                 u, conv = surrogate.field_from_context(
                     ctx.repeat(n_field), f.repeat_interleave(n_field, 0)
                 )
         finally:
             surrogate.train(was)
-        return f, u, conv
+        return f, u, conv, extra
