@@ -379,6 +379,13 @@ def test_the_trial_hash_follows_the_checkpoint_content(tmp_path):
     assert before != st.trial_hash()
     (tmp_path / "model.calibration.json").write_text('{"inflation": 3.0}')
     assert tiny(arms=[cal]).trial_hash() != before
+    # ... also where the posterior applies it by default ('refined': calibration="auto")
+    ref = Arm(
+        "bald", surrogate="cnwf", posterior="refined", surrogate_config={"checkpoint": str(ckpt)}
+    )
+    before = tiny(arms=[ref]).trial_hash()
+    (tmp_path / "model.calibration.json").write_text('{"inflation": 4.0}')
+    assert tiny(arms=[ref]).trial_hash() != before
 
 
 def test_an_output_of_another_package_version_is_refused(tmp_path, monkeypatch):

@@ -333,6 +333,18 @@ def _int_at_least(what: str, v, lo: int) -> None:
         raise UserInputError(f"{what} must be an integer >= {lo}, got {v!r}")
 
 
+def _posterior_default(name: str | None, option: str):
+    """The default of a registered posterior's constructor option (None if it has none)."""
+    import inspect
+
+    from ..posteriors import POSTERIORS
+
+    if name is None or name not in POSTERIORS.names():
+        return None
+    param = inspect.signature(POSTERIORS.get(name)).parameters.get(option)
+    return None if param is None or param.default is inspect.Parameter.empty else param.default
+
+
 def _surrogate_file_hash(arm: Arm, scenario: str) -> str | None:
     """Content hash of the checkpoint a learned arm loads (`surrogate_config["checkpoint"]` or
     the shipped default), and of the calibration file its posterior applies; None where there
@@ -346,7 +358,7 @@ def _surrogate_file_hash(arm: Arm, scenario: str) -> str | None:
         digest = file_digest(path)
     except OSError:
         return None  # missing: validation reports it
-    cal = arm.posterior_config.get("calibration")
+    cal = arm.posterior_config.get("calibration", _posterior_default(arm.posterior, "calibration"))
     if isinstance(cal, str):  # a calibration file: refitting it invalidates stored trials
         from ..posteriors.calibration import calibration_path
 
