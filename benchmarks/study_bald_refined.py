@@ -9,19 +9,33 @@ dropout) are paired with these on the same trials.
 
     infotaxis-bench run benchmarks/study_bald_refined.py --executor processes --workers 2 \\
         --out runs/studies/bald_refined.nc
+
+With the environment variable `INFOTAXIS_VARIANCE_ARM=1` the file defines the third arm,
+variance on the refined posterior, as a study of its own (`bald_refined_variance`; give it
+another `--out`), so the two-arm results already stored stay valid:
+
+    INFOTAXIS_VARIANCE_ARM=1 infotaxis-bench run benchmarks/study_bald_refined.py \\
+        --executor processes --out runs/studies/variance_refined.nc
 """
 
 from __future__ import annotations
 
+import os
+
 from infotaxis_bench.studies import Arm, Study
 
+VARIANCE = os.environ.get("INFOTAXIS_VARIANCE_ARM") == "1"
+arms = [
+    Arm("bald_refined", surrogate="cnwf", posterior="refined", acquisition="bald"),
+    Arm("random_refined", surrogate="cnwf", posterior="refined", acquisition="random"),
+]
+if VARIANCE:
+    arms = [Arm("variance_refined", surrogate="cnwf", posterior="refined", acquisition="variance")]
+
 study = Study(
-    name="bald_refined",
+    name="bald_refined_variance" if VARIANCE else "bald_refined",
     scenario="circle",
-    arms=[
-        Arm("bald_refined", surrogate="cnwf", posterior="refined", acquisition="bald"),
-        Arm("random_refined", surrogate="cnwf", posterior="refined", acquisition="random"),
-    ],
+    arms=arms,
     n_robots=5,
     n_iterations=8,
     n_trials=128,

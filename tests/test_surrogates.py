@@ -478,7 +478,7 @@ def test_source_coupling_scales_only_the_field_gradient_into_the_source_head(tra
         torch.manual_seed(3)
         fe = loss_terms(model, tr.ot, *t, teacher=0.0, coupling=c)[0].sum()
         fe.backward()
-        values[c] = float(fe)
+        values[c] = float(fe.detach())
         grads[c] = torch.cat(
             [
                 torch.zeros(p.numel()) if p.grad is None else p.grad.flatten()
