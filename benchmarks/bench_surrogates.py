@@ -5,7 +5,8 @@
    trainer uses; each against exact `emd2` W2^2 (relative error).
 2. Posterior draws (encode + source + solve + fine field), one torch thread: one draw, a
    64-draw MC-dropout posterior (S=8, T=8) batched with shared (default) and independent
-   masks, and 64 draws unbatched, for the CNWF and the transformer.
+   masks, and 64 draws unbatched, for the CNWF and the transformer; with --checkpoint-dir also
+   the CNWF's `refined` posterior.
 3. One training step (forward + backward, batch 16) of each model.
 
 Usage: python benchmarks/bench_surrogates.py [--threads 1] [--checkpoint-dir DIR]
@@ -15,6 +16,7 @@ Prints a markdown table; copy it to reports/benchmarks.md with the machine and d
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 import time
 
 import numpy as np
@@ -185,6 +187,7 @@ def main() -> None:
     for name in ("cnwf", "transformer"):
         if args.checkpoint_dir:
             model, _ = load_checkpoint(f"{args.checkpoint_dir}/{name}-circle.pt", sc)
+            model._checkpoint_path = Path(f"{args.checkpoint_dir}/{name}-circle.pt")
         else:
             model = build_model(name, sc)
         model._domain = dom
@@ -208,6 +211,13 @@ def main() -> None:
         rows.append(
             f"| {name}: 64 draws unbatched (64 calls S=1, T=1) | {1e3 * t64u:.0f} ms | {1e3 * t64u / 64:.1f} ms per draw |"
         )
+        if name == "cnwf" and args.checkpoint_dir:  # the refinement uses the calibration file
+            ref = get_posterior("refined")
+            t64r = timeit(lambda: ref.sample(model, obs, 8, 8, np.random.default_rng(0)), 3)
+            t32r = timeit(lambda: ref.sample(model, obs, 8, 4, np.random.default_rng(0)), 3)
+            rows.append(
+                f"| {name}: refined posterior (50 steps), S=8, T=8 / S=8, T=4 | {1e3 * t64r:.0f} / {1e3 * t32r:.0f} ms | MC dropout + the MAP refinement of the 8 source draws |"
+            )
         idx = np.arange(16)
         xs, ds, ms = sampler.sample(rng, np.stack([i.u for i in insts[:16]]))
         tens = (
