@@ -103,6 +103,8 @@ def refine_sources(surrogate, op, f0, nodes, bary, d, s2, strength, steps, lr):
     (see the module docstring); `nodes, bary (k, 3)` locate the readings `d (k,)`. Returns the
     refined densities and the convergence flags `(B,)` of the last solve."""
     w = surrogate.mesh.weights.to(f0.dtype)
+    # f0 > 0 (softplus + 1e-8), and Adam moves each log-density by at most about lr per step,
+    # so exp(logits - max) stays far above float32 underflow and log(f) is finite
     log_f0 = torch.log(f0)
     with torch.enable_grad():
         logits = log_f0.clone().requires_grad_(True)
