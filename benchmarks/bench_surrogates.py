@@ -16,8 +16,8 @@ Prints a markdown table; copy it to reports/benchmarks.md with the machine and d
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 import time
+from pathlib import Path
 
 import numpy as np
 import torch

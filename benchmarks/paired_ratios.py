@@ -43,7 +43,9 @@ def main() -> None:
         raise SystemExit(f"no file holds {var!r} for model {label!r}")
 
     ms = list(ref["m"].values)
-    print(f"{ref.attrs['scenario']}, {ref.sizes['test']} test instances (seed {ref.attrs['test_seed']})\n")
+    print(
+        f"{ref.attrs['scenario']}, {ref.sizes['test']} test instances (seed {ref.attrs['test_seed']})\n"
+    )
     print("| numerator | denominator | m | mean num | mean den | ratio [95 % CI] |")
     print("|---|---|---|---|---|---|")
     for pair in args.pair:

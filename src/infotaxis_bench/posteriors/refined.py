@@ -22,9 +22,10 @@ A refinement whose last solve did not converge keeps its unrefined draw; the cou
 `info["unrefined_draws"]`. Defaults (strength 30, 50 steps, lr 0.05) were chosen on validation
 instances (seed 1) of the circle (reports/benchmarks.md, "Physics-refined posterior").
 Measured (reports/benchmarks.md): on the circle, whose CNWF has a forward error of about 0.2,
-it cuts the posterior-mean W2² by 15-23 % at m >= 20 and lets BALD beat random placement; on
-the hallway (forward error about 0.4) it does not help and at m = 100 it hurt (+30 %): trust it
-only where the forward model's error given the true source is small.
+it cuts the posterior-mean W2² by 11-23 % at m >= 20 (still above the transformer's) and
+lets BALD beat random placement; on the hallway (forward error about 0.4) it does not help and
+at m = 100 it hurt (+30 %): trust it only where the forward model's error given the true
+source is small.
 Cost: `steps` batched coarse solves with backward for the S draws, on top of `mc_dropout`.
 This is semi-amortised inference (an amortised guess refined per instance, Kim et al. 2018,
 "Semi-Amortized Variational Autoencoders"); it is not the paper's method, which uses S_theta
