@@ -72,12 +72,12 @@ def main() -> None:
     if args.append:
         import xarray as xr
 
+        from infotaxis_bench.evaluation import mismatched_test_sets
+
         prev = xr.load_dataset(args.append)
-        for key in ("scenario", "test_seed", "mesh_hash"):
-            if prev.attrs[key] != ds.attrs[key]:
-                raise SystemExit(f"--append: {key} differs ({prev.attrs[key]} vs {ds.attrs[key]})")
-        if prev.sizes["test"] != ds.sizes["test"] or list(prev["m"].values) != list(ds["m"].values):
-            raise SystemExit("--append: the earlier run has other test instances or sensor counts")
+        why = mismatched_test_sets(prev, ds)
+        if why:
+            raise SystemExit(f"--append: the earlier run has {why}")
         clash = set(map(str, prev["model"].values)) & set(map(str, ds["model"].values))
         if clash:
             raise SystemExit(f"--append: models {sorted(clash)} are in both runs")

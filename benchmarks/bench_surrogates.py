@@ -186,8 +186,9 @@ def main() -> None:
     post_indep = get_posterior("mc_dropout", masks="independent")
     for name in ("cnwf", "transformer"):
         if args.checkpoint_dir:
-            model, _ = load_checkpoint(f"{args.checkpoint_dir}/{name}-circle.pt", sc)
-            model._checkpoint_path = Path(f"{args.checkpoint_dir}/{name}-circle.pt")
+            path = Path(args.checkpoint_dir) / f"{name}-circle.pt"
+            model, _ = load_checkpoint(path, sc)
+            model._checkpoint_path = path  # as load_surrogate sets it (calibration files)
         else:
             model = build_model(name, sc)
         model._domain = dom

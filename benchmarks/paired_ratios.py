@@ -18,6 +18,7 @@ import argparse
 
 import xarray as xr
 
+from infotaxis_bench.evaluation import mismatched_test_sets
 from infotaxis_bench.reports.tables import ratio_interval
 
 
@@ -29,11 +30,9 @@ def main() -> None:
     sets = [xr.load_dataset(f) for f in args.files]
     ref = sets[0]
     for ds, path in zip(sets[1:], args.files[1:], strict=True):
-        for key in ("scenario", "test_seed", "mesh_hash"):
-            if ds.attrs[key] != ref.attrs[key]:
-                raise SystemExit(f"{path}: {key} differs from {args.files[0]}")
-        if ds.sizes["test"] != ref.sizes["test"] or list(ds["m"].values) != list(ref["m"].values):
-            raise SystemExit(f"{path}: other test instances or sensor counts than {args.files[0]}")
+        why = mismatched_test_sets(ref, ds)
+        if why:
+            raise SystemExit(f"{path} does not pair with {args.files[0]}: {why}")
 
     def values(spec: str):
         label, _, var = spec.partition(":")

@@ -107,6 +107,19 @@ def heldout_set(sampler: ObservationSampler, seed, n: int):
     return cells, bary, rng.standard_normal(n)
 
 
+def mismatched_test_sets(a: xr.Dataset, b: xr.Dataset) -> str | None:
+    """Why two `evaluate` results do not score the same inputs (None if they do): the scenario,
+    test seed, mesh, instance count and sensor counts must agree. Evaluation is deterministic
+    per instance, sensor set and held-out readings, so matching results pair instance by
+    instance."""
+    for key in ("scenario", "test_seed", "mesh_hash"):
+        if a.attrs[key] != b.attrs[key]:
+            return f"{key} differs ({a.attrs[key]} vs {b.attrs[key]})"
+    if a.sizes["test"] != b.sizes["test"] or list(a["m"].values) != list(b["m"].values):
+        return "other test instances or sensor counts"
+    return None
+
+
 def _posterior_metrics(post, model, obs, f_true, u_true, sc, C, draws, held, rng) -> list[float]:
     """`[post_w2_sq, post_mean_w2_sq, spread_w2_sq, log_score, coverage90]` for one sensor set;
     `held = (cells, bary, noise)` the held-out points and their noise draws (shared)."""

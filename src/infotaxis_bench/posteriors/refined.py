@@ -64,11 +64,7 @@ class RefinedPosterior(MCDropoutPosterior):
 
     def check(self, surrogate) -> None:
         super().check(surrogate)
-        if not getattr(surrogate, "has_forward_model", False):
-            raise UserInputError(
-                f"posterior 'refined' corrects sources through the surrogate's forward model; "
-                f"{getattr(surrogate, 'name', surrogate)!r} has none (use cnwf, or mc_dropout)"
-            )
+        _require_forward_model(surrogate)
 
     def _noise_var(self, surrogate, obs: Observations) -> float:
         cal = resolve(self.calibration, surrogate)
@@ -76,7 +72,7 @@ class RefinedPosterior(MCDropoutPosterior):
         return obs.sigma**2 + tau**2
 
     def _adjust_sources(self, surrogate, ctx, f: torch.Tensor, obs: Observations):
-        self.check(surrogate)
+        _require_forward_model(surrogate)  # the rest of `check` runs in `sample`
         if len(obs) == 0 or self.steps == 0:
             return f, {"unrefined_draws": 0}
         from ..models.pyro_model import _interp_weights
@@ -99,6 +95,20 @@ class RefinedPosterior(MCDropoutPosterior):
         return f_out, {"unrefined_draws": int((~conv).sum())}
 
 
+def _require_forward_model(surrogate) -> None:
+    if not getattr(surrogate, "has_forward_model", False):
+        raise UserInputError(
+            f"posterior 'refined' corrects sources through the surrogate's forward model; "
+            f"{getattr(surrogate, 'name', surrogate)!r} has none (use cnwf, or mc_dropout)"
+        )
+
+
+def _density(logits: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """exp(logits) normalised to a density: sum_i w_i f_i = 1."""
+    e = torch.exp(logits - logits.max(-1, keepdim=True).values)
+    return e / (e * w).sum(-1, keepdim=True)
+
+
 def refine_sources(surrogate, op, f0, nodes, bary, d, s2, strength, steps, lr):
     """MAP refinement of source densities `f0 (B, n)` through `surrogate.field_with_operator`
     (see the module docstring); `nodes, bary (k, 3)` locate the readings `d (k,)`. Returns the
@@ -112,8 +122,7 @@ def refine_sources(surrogate, op, f0, nodes, bary, d, s2, strength, steps, lr):
         opt = torch.optim.Adam([logits], lr=lr)
         conv = torch.ones(f0.shape[0], dtype=torch.bool)
         for _ in range(steps):
-            e = torch.exp(logits - logits.max(-1, keepdim=True).values)
-            f = e / (e * w).sum(-1, keepdim=True)
+            f = _density(logits, w)
             u, conv = surrogate.field_with_operator(op, f)
             ux = (u[:, nodes] * bary).sum(-1)
             misfit = ((ux - d) ** 2).sum(-1) / (2.0 * s2)
@@ -123,7 +132,6 @@ def refine_sources(surrogate, op, f0, nodes, bary, d, s2, strength, steps, lr):
             loss.backward()
             opt.step()
     with torch.no_grad():
-        e = torch.exp(logits - logits.max(-1, keepdim=True).values)
-        f = e / (e * w).sum(-1, keepdim=True)
+        f = _density(logits, w)
         _, conv_last = surrogate.field_with_operator(op, f)
     return f.detach(), conv & conv_last
