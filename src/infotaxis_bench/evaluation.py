@@ -44,7 +44,14 @@ import xarray as xr
 from . import __version__
 from .data import generate
 from .errors import UserInputError
-from .metrics import cost_matrix, mixture_log_density, predictive_coverage, w2_squared
+from .metrics import (
+    cost_matrix,
+    mixture_log_density,
+    predictive_coverage,
+    w2_barycenter_to,
+    w2_squared,
+)
+from .posteriors.base import PosteriorSamples
 from .scenarios import get_scenario
 from .sensing import Observations
 from .training.sampler import ObservationSampler
@@ -90,6 +97,35 @@ def _exact(model, scenario, obs_list, f_true):
     return np.array(fs), np.array(us), np.array(fw), np.ones(len(fs), dtype=bool)
 
 
+def _via_posterior(post, model, scenario, obs_list, f_true, seed, draws, keep, key):
+    """Point estimates of an exact-physics entry scored through a named posterior (e.g.
+    `exact@smc`): the posterior mean (`studies.trial.posterior_mean`), its field under the
+    posterior's most probable tabulated flow, and the exact field of the true source there.
+    The draws are kept in `keep[(*key, i)]` for the posterior scores (same seed as there)."""
+    from .studies.trial import posterior_mean
+
+    test_seed, start, m = seed
+    S = draws[0] if draws else 16
+    T = draws[1] if draws else 1
+    fs, us, fw = [], [], []
+    for k, (obs, ft) in enumerate(zip(obs_list, f_true, strict=False)):
+        i = start + k
+        rng = np.random.default_rng([test_seed, i, m, 2])
+        ps = post.sample(model, obs, S, T, rng)
+        f = posterior_mean(ps)
+        probs = ps.info.get("flow_probs")
+        if probs is not None:
+            flow = post.engine(scenario).responses.flows[int(np.argmax(probs))]
+        else:
+            flow = model.hypotheses[model.posterior(obs).map_hypothesis()]
+        fs.append(f)
+        us.append(scenario.solve(f, flow))
+        fw.append(scenario.solve(ft, flow))
+        if draws:
+            keep[(*key, i)] = (PosteriorSamples(ps.source, ps.field, ps.sigma), rng)
+    return np.array(fs), np.array(us), np.array(fw), np.ones(len(fs), dtype=bool)
+
+
 def sensor_set(sampler: ObservationSampler, u: np.ndarray, m: int, seed) -> Observations:
     """`m` sensors of one instance at seeded uniform positions (`seed`, a sequence of ints),
     reading the field `u` with the sampler's noise."""
@@ -120,11 +156,17 @@ def mismatched_test_sets(a: xr.Dataset, b: xr.Dataset) -> str | None:
     return None
 
 
-def _posterior_metrics(post, model, obs, f_true, u_true, sc, C, draws, held, rng) -> list[float]:
-    """`[post_w2_sq, post_mean_w2_sq, spread_w2_sq, log_score, coverage90]` for one sensor set;
-    `held = (cells, bary, noise)` the held-out points and their noise draws (shared)."""
+def _posterior_metrics(
+    post, model, obs, f_true, u_true, sc, C, draws, held, rng, kept=None
+) -> list[float]:
+    """`[post_w2_sq, post_mean_w2_sq, spread_w2_sq, log_score, coverage90, bary_w2_sq]` for
+    one sensor set; `held = (cells, bary, noise)` the held-out points and their noise draws
+    (shared); `kept = (samples, rng)` draws already made for the point estimate."""
     dom = sc.domain
-    ps = post.sample(model, obs, draws[0], draws[1], rng)
+    if kept is not None:
+        ps, rng = kept
+    else:
+        ps = post.sample(model, obs, draws[0], draws[1], rng)
     w2 = lambda a, b: w2_squared(a, b, dom.points, dom.weights, C, W2_SUPPORT_TOL)  # noqa: E731
     fbar = ps.mean_source
     to_true = np.mean([w2(f, f_true) for f in ps.source])
@@ -137,10 +179,18 @@ def _posterior_metrics(post, model, obs, f_true, u_true, sc, C, draws, held, rng
     sig = ps.sigma
     score = float(np.mean(mixture_log_density(pred, d, sig)))
     cover = predictive_coverage(pred, d, sig, rng)
-    return [to_true, w2(fbar, f_true), spread, score, cover]
+    bary = w2_barycenter_to(ps.source, f_true, dom.points, dom.weights, rng)
+    return [to_true, w2(fbar, f_true), spread, score, cover, bary]
 
 
-POSTERIOR_VARS = ("post_w2_sq", "post_mean_w2_sq", "spread_w2_sq", "log_score", "coverage90")
+POSTERIOR_VARS = (
+    "post_w2_sq",
+    "post_mean_w2_sq",
+    "spread_w2_sq",
+    "log_score",
+    "coverage90",
+    "bary_w2_sq",
+)
 
 
 def _model_labels(models) -> tuple[list[str], list[str]]:
@@ -193,12 +243,15 @@ def evaluate(
     checkpoints = checkpoints or {}
     labels, kinds = _model_labels(models)
     posteriors = {}
+    via_posterior: set[str] = set()  # exact@POSTERIOR: point estimate = that posterior's mean
     for k, (label, name) in enumerate(zip(labels, kinds, strict=True)):
         name, _, pname = name.partition("@")
         kinds[k] = name
-        if pname and draws is None:
+        if pname and draws is None and name != "exact":
             raise UserInputError(f"{label}: a posterior (@{pname}) is only used with draws=(S, T)")
         posteriors[label] = pname or ("exact" if name == "exact" else "mc_dropout")
+        if pname and name == "exact":
+            via_posterior.add(label)
     posterior_configs = posterior_configs or {}
     for what, given in (("checkpoints", checkpoints), ("posterior options", posterior_configs)):
         unknown = set(given) - set(labels)
@@ -206,8 +259,10 @@ def evaluate(
             raise UserInputError(
                 f"{what} given for {sorted(unknown)}, which are not among the models {labels}"
             )
-    if posterior_configs and draws is None:
+    if draws is None and set(posterior_configs) - via_posterior:
         raise UserInputError("posterior options are only used with draws=(S, T)")
+    post = {k: get_posterior(v, **posterior_configs.get(k, {})) for k, v in posteriors.items()}
+    kept_samples: dict = {}  # (label, i, j) -> draws of an exact@POSTERIOR entry, scored below
     loaded = {}
     for label, name in zip(labels, kinds, strict=True):
         opts = {"checkpoint": checkpoints[label]} if label in checkpoints else {}
@@ -235,7 +290,19 @@ def evaluate(
         for j, m in enumerate(m_values):
             for s in range(0, n_test, 25):
                 sl = slice(s, min(n_test, s + 25))
-                if not hasattr(model, "context"):
+                if name in via_posterior:
+                    f, u, fwd, cv = _via_posterior(
+                        post[name],
+                        model,
+                        sc,
+                        obs[m][sl],
+                        F[sl],
+                        (test_seed, sl.start, m),
+                        draws,
+                        kept_samples,
+                        (name, j),
+                    )
+                elif not hasattr(model, "context"):
                     f, u, fwd, cv = _exact(model, sc, obs[m][sl], F[sl])
                 else:
                     f, u, fwd, cv = _learned(model, obs[m][sl], F[sl])
@@ -252,7 +319,6 @@ def evaluate(
     dims = ("model", "test", "m")
     post_vars = {}
     if draws is not None:
-        post = {k: get_posterior(v, **posterior_configs.get(k, {})) for k, v in posteriors.items()}
         vals = np.full((len(POSTERIOR_VARS), *shape), np.nan)
         held = {
             (i, j): heldout_set(sampler, (test_seed, i, m, 1), n_heldout)
@@ -277,6 +343,7 @@ def evaluate(
                         draws,
                         held[i, j],
                         rng,
+                        kept_samples.pop((name, j, i), None),
                     )
                     bar.update(1)
         bar.close()

@@ -76,3 +76,47 @@ def predictive_coverage(pred: np.ndarray, d: np.ndarray, sigma: float, rng, leve
     noisy = pred + sigma * rng.standard_normal(pred.shape)
     lo, hi = np.quantile(noisy, [(1 - level) / 2, (1 + level) / 2], axis=-2)
     return float(np.mean((d >= lo) & (d <= hi)))
+
+
+def w2_barycenter(
+    sources: np.ndarray,
+    points: np.ndarray,
+    weights: np.ndarray,
+    rng: np.random.Generator,
+    k: int = 100,
+    support_tol: float = 1e-3,
+    max_iter: int = 10,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Free-support W2 barycenter of the nodal densities `sources (S, n)`: `k` points `(k, 2)`
+    with equal weights `(k,)` (POT `ot.lp.free_support_barycenter`, exact transport per
+    iteration; started from `k` points drawn from the draws' average measure). It minimises
+    the average W2^2 to the draws, so for posterior draws it is the Bayes estimate under W2^2
+    loss (the draws' empirical posterior)."""
+    locs, ws = [], []
+    for f in np.atleast_2d(sources):
+        a = node_measure(f, weights)
+        keep = np.flatnonzero(a > support_tol * a.max())
+        locs.append(points[keep])
+        ws.append(a[keep] / a[keep].sum())
+    pool = np.concatenate(locs)
+    pw = np.concatenate(ws) / len(ws)
+    X0 = pool[rng.choice(len(pool), size=k, p=pw / pw.sum())]
+    X0 = X0 + 1e-9 * rng.standard_normal(X0.shape)  # distinct support points
+    X = ot.lp.free_support_barycenter(locs, ws, X0, numItermax=max_iter)
+    return X, np.full(k, 1.0 / k)
+
+
+def w2_barycenter_to(
+    sources: np.ndarray,
+    f_true: np.ndarray,
+    points: np.ndarray,
+    weights: np.ndarray,
+    rng: np.random.Generator,
+    support_tol: float = 1e-6,
+) -> float:
+    """W2^2 (exact) from the (default-size) W2 barycenter of `sources (S, n)` to the nodal density `f_true`."""
+    X, b = w2_barycenter(sources, points, weights, rng)
+    a = node_measure(f_true, weights)
+    keep = np.flatnonzero(a > support_tol * a.max())
+    M = ot.dist(X, points[keep], metric="sqeuclidean")
+    return float(ot.emd2(b, a[keep] / a[keep].sum(), M, numItermax=MAX_ITER))

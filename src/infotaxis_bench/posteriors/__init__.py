@@ -12,6 +12,7 @@ from ..errors import UserInputError
 from . import (
     mc_dropout,  # noqa: F401  (registers 'mc_dropout')
     refined,  # noqa: F401  (registers 'refined')
+    smc,  # noqa: F401  (registers 'smc')
     variational,  # noqa: F401  (registers 'variational')
 )
 from .base import POSTERIORS, Posterior, PosteriorSamples

@@ -1,0 +1,218 @@
+"""The exact forward map of a source of Gaussian bumps, tabulated for fast likelihoods.
+
+Given the flow `h`, a reading is linear in the source: with `f = sum_k beta_k g^(c_k)`
+(`g^(c)` the unit-integral nodal bump of width `w` at centre `c`, `beta` on the simplex),
+
+    u_h(x_i) = sum_k beta_k r_{h,i}(c_k),     r_{h,i}(c) = H_i A_h^{-1} M g^(c) = g^(c) . y_{h,i},
+
+where `y_{h,i} = M_I^T A_II^{-T} H_{i,I}^T` is one adjoint solve per sensor and flow with the
+cached LU of the flow's interior system (`physics/advection_diffusion.py`; Dirichlet nodes
+carry u = 0, so only the interior block enters). New sensors add columns; old ones never change.
+
+Continuous centres: `r_{h,i}` is tabulated on a regular lattice of centres of spacing
+`spacing` (default w / 2) and interpolated by Keys' cubic convolution (a 4 x 4 stencil).
+`r(c)` is the bump-smoothed adjoint field, smooth on the scale w; the interpolation error is
+measured by `benchmarks/bench_smc.py` and checked against the sensor noise in the tests.
+
+Flows: a scenario with a continuous angle (`flow_param == "theta"`, the circle) is tabulated
+on `n_angles` equispaced angles and interpolated linearly in the angle (periodic); a scenario
+with a finite family (the hallway's 63 outlet sets) uses its `flow_hypotheses()` exactly.
+Nodal fields of individual draws (`fields`) use the same rule: exact solves at the one or two
+tabulated flows, combined with the same weights, so the fields are the model the likelihood
+uses. The interpolation in angle is the one approximation of the physics; its effect on the
+posterior is measured by halving the step (`reports/benchmarks.md`).
+
+Shapes: `n` mesh nodes, `L` lattice centres, `F` tabulated flows, `k` sensors, `P` queries.
+"""
+
+from __future__ import annotations
+
+from functools import cached_property
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from ..errors import UserInputError
+
+#: Keys' cubic-convolution parameter (a = -1/2: third-order accurate for smooth data)
+_KEYS_A = -0.5
+
+
+def _keys(t: np.ndarray) -> np.ndarray:
+    """Weights `(..., 4)` of the points at offsets -1, 0, 1, 2 for fractions `t (...)` in [0, 1)."""
+    a = _KEYS_A
+    s = np.stack([1 + t, t, 1 - t, 2 - t], axis=-1)
+    near = ((a + 2) * s - (a + 3)) * s * s + 1
+    far = ((a * s - 5 * a) * s + 8 * a) * s - 4 * a
+    return np.where(s <= 1, near, far)
+
+
+class ResponseMap:
+    """Tabulated readings of unit bumps for one scenario (see the module docstring).
+
+    `spacing` the lattice step (default `scenario.width / 2`), `n_angles` the angle grid of a
+    continuous flow (ignored for a finite family).
+    """
+
+    def __init__(self, scenario, spacing: float | None = None, n_angles: int = 144) -> None:
+        self.scenario = scenario
+        self.domain = scenario.domain
+        self.width = float(scenario.width)
+        s = self.width / 2 if spacing is None else float(spacing)
+        if not s > 0:
+            raise UserInputError(f"lattice spacing must be positive, got {spacing}")
+        if not (isinstance(n_angles, int | np.integer) and n_angles >= 4):
+            raise UserInputError(f"n_angles must be an integer >= 4, got {n_angles!r}")
+        self.spacing = s
+        self.continuous = scenario.flow_param == "theta"
+        if self.continuous:
+            self.angles = np.arange(n_angles) * 2 * np.pi / n_angles
+            self.flows = [scenario.flow(t) for t in self.angles]
+        else:
+            self.flows = list(scenario.flow_hypotheses())
+        self.n_flows = len(self.flows)
+        lo = self.domain.points.min(0) - 2 * s
+        hi = self.domain.points.max(0) + 2 * s
+        self.origin = lo
+        self.shape = tuple(int(v) for v in np.ceil((hi - lo) / s).astype(int) + 1)  # (nx, ny)
+        self._factors: dict[int, object] = {}
+
+    # ---- lattice --------------------------------------------------------------------------
+    @cached_property
+    def lattice(self) -> np.ndarray:
+        """Lattice centres `(nx * ny, 2)`, x-major."""
+        gx = self.origin[0] + self.spacing * np.arange(self.shape[0])
+        gy = self.origin[1] + self.spacing * np.arange(self.shape[1])
+        return np.stack(np.meshgrid(gx, gy, indexing="ij"), -1).reshape(-1, 2)
+
+    @cached_property
+    def _active(self) -> np.ndarray:
+        """Lattice points near the mesh (others are never in the stencil of a valid centre)."""
+        dist, _ = cKDTree(self.domain.points).query(self.lattice)
+        return np.flatnonzero(dist <= 3 * self.spacing)
+
+    def bumps(self, centres: np.ndarray) -> np.ndarray:
+        """Unnormalised nodal bumps `(P, n)` at centres `(P, 2)`."""
+        x, c = self.domain.points, np.asarray(centres, dtype=float).reshape(-1, 2)
+        d2 = (c * c).sum(1)[:, None] + (x * x).sum(1)[None] - 2.0 * (c @ x.T)
+        return np.exp(np.maximum(d2, 0.0) * (-0.5 / self.width**2))
+
+    @cached_property
+    def _unit_bumps(self) -> np.ndarray:
+        """`G^ (L_active, n)`: unit-integral bumps at the active lattice points (float32)."""
+        g = self.bumps(self.lattice[self._active])
+        z = g @ self.domain.weights
+        return (g / np.maximum(z, 1e-300)[:, None]).astype(np.float32)
+
+    @cached_property
+    def mass_table(self) -> np.ndarray:
+        """`Z(c) = sum_j m_j g_j(c)` on the full lattice `(L,)` (0 off the active set)."""
+        out = np.zeros(len(self.lattice))
+        out[self._active] = self.bumps(self.lattice[self._active]) @ self.domain.weights
+        return out
+
+    # ---- stencils -------------------------------------------------------------------------
+    def stencil(self, centres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Lattice indices `(P, 16)` and cubic weights `(P, 16)` of centres `(P, 2)`."""
+        c = np.asarray(centres, dtype=float).reshape(-1, 2)
+        u = (c - self.origin) / self.spacing
+        i0 = np.floor(u).astype(np.int64)
+        t = u - i0
+        nx, ny = self.shape
+        ix = np.clip(i0[:, 0:1] + np.arange(-1, 3), 0, nx - 1)  # (P, 4)
+        iy = np.clip(i0[:, 1:2] + np.arange(-1, 3), 0, ny - 1)
+        wx, wy = _keys(t[:, 0]), _keys(t[:, 1])
+        idx = (ix[:, :, None] * ny + iy[:, None, :]).reshape(-1, 16)
+        w = (wx[:, :, None] * wy[:, None, :]).reshape(-1, 16)
+        return idx, w
+
+    def flow_stencil(self, flow: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Tabulated flow indices `(P, 2)` and weights `(P, 2)` of flow parameters `(P,)`:
+        angles for a continuous flow (linear, periodic), hypothesis indices otherwise."""
+        flow = np.asarray(flow, dtype=float).reshape(-1)
+        if not self.continuous:
+            j = flow.astype(np.int64)
+            return np.stack([j, j], 1), np.stack([np.ones(len(j)), np.zeros(len(j))], 1)
+        u = np.mod(flow, 2 * np.pi) * self.n_flows / (2 * np.pi)
+        j0 = np.floor(u).astype(np.int64) % self.n_flows
+        t = u - np.floor(u)
+        return np.stack([j0, (j0 + 1) % self.n_flows], 1), np.stack([1 - t, t], 1)
+
+    def mass(self, centres: np.ndarray) -> np.ndarray:
+        """Bump integrals `Z(c) (P,)` at continuous centres (cubic interpolation)."""
+        idx, w = self.stencil(centres)
+        return np.einsum("pq,pq->p", self.mass_table[idx], w)
+
+    # ---- physics --------------------------------------------------------------------------
+    def factor(self, j: int):
+        """Cached LU of tabulated flow `j`'s advection-diffusion system."""
+        fac = self._factors.get(j)
+        if fac is None:
+            flow = self.flows[j]
+            solver = self.scenario.solver
+            if flow.direction is not None:
+                fac = solver.factorize(direction=flow.direction)
+            else:
+                fac = solver.factorize(flow.velocity)
+            self._factors[j] = fac
+        return fac
+
+    def table(self, x: np.ndarray) -> np.ndarray:
+        """Responses `(F, L, k)` (float32) of unit bumps at every lattice centre, read at sensors
+        `x (k, 2)` under every tabulated flow. Raises `UserInputError` for points outside Omega."""
+        x = np.asarray(x, dtype=float).reshape(-1, 2)
+        k = len(x)
+        out = np.zeros((self.n_flows, len(self.lattice), k), dtype=np.float32)
+        if k == 0:
+            return out
+        Hm = self.domain.interpolation_matrix(x)  # raises for points outside Omega
+        solver = self.scenario.solver
+        I = solver.interior
+        HI = sp.csc_matrix(Hm[:, I].T).toarray()  # (nI, k)
+        MI = solver._M_I  # (nI, n)
+        for j in range(self.n_flows):
+            fac = self.factor(j)
+            rhs = HI if fac.perm is None else HI[fac.perm]
+            z = fac.lu.solve(rhs, trans="T")
+            if fac.perm is not None:
+                z[fac.perm] = z.copy()
+            y = (MI.T @ z).astype(np.float32)  # (n, k)
+            out[j, self._active] = self._unit_bumps @ y
+        return out
+
+    def responses(self, table: np.ndarray, flow: np.ndarray, centres: np.ndarray) -> np.ndarray:
+        """Readings `(P, k)` of unit bumps at `centres (P, 2)` under flows `flow (P,)`, from a
+        `table (F, L, k)` of `table(x)`."""
+        F, L, k = table.shape
+        ci, cw = self.stencil(centres)
+        fi, fw = self.flow_stencil(flow)
+        flat = table.reshape(F * L, k)
+        if not self.continuous:
+            rows, w = fi[:, :1] * L + ci, cw  # (P, 16)
+        else:
+            rows = (fi[:, :, None] * L + ci[:, None, :]).reshape(len(ci), 32)
+            w = (fw[:, :, None] * cw[:, None, :]).reshape(len(ci), 32)
+        g = np.take(flat, rows.ravel(), axis=0).reshape(*rows.shape, k)
+        return (w.astype(np.float32)[:, None, :] @ g)[:, 0].astype(np.float64)
+
+    def sources(self, centres: np.ndarray, beta: np.ndarray) -> np.ndarray:
+        """Nodal sources `(S, n)` of `S` draws with centres `(S, K, 2)` and simplex weights
+        `beta (S, K)` (zero weights for absent sources)."""
+        S, K, _ = centres.shape
+        g = self.bumps(centres.reshape(-1, 2)).reshape(S, K, -1)
+        g /= np.maximum(g @ self.domain.weights, 1e-300)[..., None]
+        return np.einsum("sk,skn->sn", beta, g)
+
+    def fields(self, sources: np.ndarray, flow: np.ndarray) -> np.ndarray:
+        """Nodal fields `(S, n)` of sources `(S, n)` under flows `(S,)`: exact solves at the
+        tabulated flows of each draw's stencil, combined with the stencil weights."""
+        sources = np.asarray(sources, dtype=float)
+        fi, fw = self.flow_stencil(flow)
+        out = np.zeros_like(sources)
+        for q in range(fi.shape[1]):
+            for j in np.unique(fi[:, q]):
+                sel = np.flatnonzero((fi[:, q] == j) & (fw[:, q] != 0))
+                if len(sel):
+                    out[sel] += fw[sel, q, None] * self.factor(int(j)).solve(sources[sel])
+        return out

@@ -1,0 +1,602 @@
+"""`smc`: the exact posterior of the exact-physics surrogate by tempered sequential Monte Carlo.
+
+The target is the scenario's own generative model (`models/generative.py`): unknown flow,
+unknown count `n` in 1..5, continuous centres uniform on the admissible set, uniform
+amplitudes, the exact FEM forward map (`models/responses.py`) and Gaussian noise. Nothing is
+approximated but the tabulation of the forward map (cubic in the centre, linear in the flow
+angle; its error is measured in `reports/benchmarks.md`).
+
+Sampler (Del Moral, Doucet & Jasra 2006), one population of `n_particles` per count n,
+combined by their evidence estimates (`p(n | D) ∝ Z_n`, the prior on n uniform):
+
+* likelihood tempering `pi_phi ∝ p(theta) p(D_old | theta) p(D_new | theta)^phi`, each next
+  `phi` found by bisection so that the ESS of the incremental weights is `ess * N`, ending at
+  exactly `phi = 1`; `log Z += log mean_j w_j` at every stage;
+* systematic resampling, then `n_moves` sweeps of Metropolis-Hastings kernels invariant for
+  `pi_phi`: per-source centre moves (a Gaussian random walk, or with probability
+  `P_INDEPENDENT` a fresh draw from the uniform prior on A: both symmetric), a joint
+  amplitude random walk, and a flow move (circle: random walk on the angle or a uniform
+  angle; hallway: flip one outlet or a uniform outlet set). Step sizes adapt between stages
+  towards an acceptance rate of `TARGET_ACCEPT`;
+* sequential use: new readings are assimilated by tempering from the current population on
+  the new readings only (a bridge from `p(theta | D_old)` to `p(theta | D_old, D_new)`), so a
+  closed-loop trial never restarts from the prior. If a bridge needs more than
+  `max_bridge_stages` stages (the population no longer covers the new posterior) it restarts
+  from the prior with all readings; `info["restarts"]` counts those.
+
+The populations of a call are kept (at most `cache` histories, least recently used first out)
+keyed by the readings; a later call whose readings extend a kept history continues from it.
+Which history a call continues from depends only on the readings, so serial, process and dask
+runs give the same draws for a seed.
+
+Draws: `S` particles drawn by `p(n | D)` then uniformly within the population; each is exact,
+so `T = 1` and BALD's second term is the noise entropy. `info`: `p_n (5,)`, `log_evidence
+(5,)` (per n; the total is `log mean_n Z_n`), `flow_probs (F,)` (posterior mass at each
+tabulated flow), `ess (5,)` and `accept (5, 3)` of the last stage, `stages`, `restarts`, and
+`posterior` (an `SMCState` with `mean_source()`).
+"""
+
+from __future__ import annotations
+
+import copy
+from collections import OrderedDict
+from dataclasses import asdict, dataclass, field
+from functools import cached_property
+
+import numpy as np
+from scipy.special import logsumexp
+
+from ..errors import UserInputError
+from ..sensing import Observations
+from .base import POSTERIORS, Posterior, PosteriorSamples, _systematic
+
+TARGET_ACCEPT = 0.3
+P_INDEPENDENT = 0.1  # share of centre / flow proposals drawn afresh from the prior
+_MOVES = ("centre", "amplitude", "flow")
+
+
+@dataclass(frozen=True)
+class SMCConfig:
+    """`n_particles` per source count; `ess` the tempering target (fraction of N); `n_moves`
+    MCMC sweeps per stage; `max_bridge_stages` before an update restarts from the prior;
+    `spacing` / `n_angles` of the response tables; `cache` kept histories. `counts` restricts
+    the source counts (a uniform prior over them; default 1..max_sources) and `flow` fixes a
+    known flow (the circle's angle, or the index of the hallway's outlet set in
+    `flow_hypotheses()`): the prior becomes conditional on it."""
+
+    n_particles: int = 512
+    ess: float = 0.5
+    n_moves: int = 4
+    max_bridge_stages: int = 60
+    spacing: float | None = None
+    n_angles: int = 144
+    cache: int = 8
+    counts: tuple[int, ...] | None = None
+    flow: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.counts is not None:
+            c = tuple(self.counts)
+            if not c or any(not (isinstance(v, int | np.integer) and 1 <= v <= 5) for v in c):
+                raise UserInputError(f"smc: counts must be integers in 1..5, got {self.counts!r}")
+            object.__setattr__(self, "counts", tuple(sorted(set(int(v) for v in c))))
+        if self.flow is not None and not np.isfinite(self.flow):
+            raise UserInputError(f"smc: flow must be a finite number, got {self.flow!r}")
+        for name in ("n_particles", "n_moves", "max_bridge_stages", "n_angles", "cache"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | np.integer) and v >= 1):
+                raise UserInputError(f"smc: {name} must be a positive integer, got {v!r}")
+        if self.n_particles < 8:
+            raise UserInputError(f"smc: n_particles must be >= 8, got {self.n_particles}")
+        if not 0 < self.ess < 1:
+            raise UserInputError(f"smc: ess must be in (0, 1), got {self.ess}")
+
+
+@dataclass
+class Population:
+    """Particles of one count n: `flow (N,)`, `centres (N, n, 2)`, `amp (N, n)`, bump masses
+    `Z (N, n)`, responses `R (N, n, m)` at the assimilated sensors, log-likelihood `ll (N,)`
+    of the assimilated readings, running `log_z`, step sizes and last diagnostics."""
+
+    n: int
+    flow: np.ndarray
+    centres: np.ndarray
+    amp: np.ndarray
+    Z: np.ndarray
+    R: np.ndarray
+    ll: np.ndarray
+    log_z: float
+    steps: dict
+    ess: float = 1.0
+    accept: tuple = (np.nan, np.nan, np.nan)
+    stages: int = 0
+    schedule: list = field(default_factory=list)  # the tempering steps of the last update
+
+    def beta(self, amp=None, Z=None) -> np.ndarray:
+        w = (self.amp if amp is None else amp) * (self.Z if Z is None else Z)
+        return w / w.sum(1, keepdims=True)
+
+
+class SMCState:
+    """The populations after a call; `mean_source()` the exact posterior-mean source."""
+
+    def __init__(self, engine: SMCEngine, pops: list[Population], m: int, restarts: int):
+        self.engine, self.pops, self.m, self.restarts = engine, pops, m, restarts
+
+    @property
+    def log_evidence(self) -> np.ndarray:
+        """`log p(D | n)` for n = 1..max_sources (-inf for counts not considered)."""
+        out = np.full(self.engine.K, -np.inf)
+        for p in self.pops:
+            out[p.n - 1] = p.log_z
+        return out
+
+    @property
+    def p_n(self) -> np.ndarray:
+        """`p(n | D)` for n = 1..max_sources (the prior uniform over the counts considered)."""
+        lz = self.log_evidence
+        return np.exp(lz - logsumexp(lz))
+
+    @property
+    def _weights(self) -> np.ndarray:
+        return self.p_n[[p.n - 1 for p in self.pops]]
+
+    @cached_property
+    def _mean(self) -> np.ndarray:
+        rm, out = self.engine.responses, np.zeros(self.engine.domain.n)
+        for p, w in zip(self.pops, self._weights, strict=True):
+            if w > 1e-10:
+                out += w * rm.sources(p.centres, p.beta()).mean(0)
+        return out
+
+    def mean_source(self) -> np.ndarray:
+        return self._mean.copy()
+
+    def flow_probs(self) -> np.ndarray:
+        rm = self.engine.responses
+        out = np.zeros(rm.n_flows)
+        for p, w in zip(self.pops, self._weights, strict=True):
+            fi, fw = rm.flow_stencil(p.flow)
+            np.add.at(out, fi.ravel(), (w / len(p.flow)) * fw.ravel())
+        return out
+
+    def draw(self, S: int, rng: np.random.Generator):
+        """`S` joint draws: counts `(S,)`, flows `(S,)`, centres `(S, 5, 2)`, beta `(S, 5)`."""
+        K = self.engine.K
+        w = self._weights
+        ks = rng.choice(len(self.pops), size=S, p=w / w.sum())
+        flow, c, b = np.zeros(S), np.zeros((S, K, 2)), np.zeros((S, K))
+        for k in np.unique(ks):
+            sel = np.flatnonzero(ks == k)
+            p = self.pops[k]
+            j = rng.choice(len(p.flow), size=len(sel), replace=len(sel) > len(p.flow))
+            flow[sel] = p.flow[j]
+            c[sel, : p.n] = p.centres[j]
+            c[sel, p.n :] = p.centres[j, :1]  # absent sources: weight 0
+            b[sel, : p.n] = p.beta()[j]
+        return np.array([self.pops[k].n for k in ks]), flow, c, b
+
+
+class SMCEngine:
+    """Response tables, the generative model and the sampler for one scenario."""
+
+    def __init__(self, scenario, cfg: SMCConfig) -> None:
+        from ..models.generative import GenerativeModel
+        from ..models.responses import ResponseMap
+
+        self.scenario, self.cfg = scenario, cfg
+        self.domain = scenario.domain
+        self.model = GenerativeModel(scenario)
+        self.responses = ResponseMap(scenario, cfg.spacing, cfg.n_angles)
+        self.K = scenario.max_sources
+        self.counts = cfg.counts or tuple(range(1, self.K + 1))
+        if max(self.counts) > self.K:
+            raise UserInputError(
+                f"smc: counts {self.counts} exceed the scenario's max_sources {self.K}"
+            )
+        if cfg.flow is not None and not self.responses.continuous:
+            if not (float(cfg.flow).is_integer() and 0 <= cfg.flow < self.responses.n_flows):
+                raise UserInputError(
+                    f"smc: flow must be a hypothesis index in 0..{self.responses.n_flows - 1}, "
+                    f"got {cfg.flow!r}"
+                )
+
+    # ---- likelihood -----------------------------------------------------------------------
+    def _resp(self, table, flow, centres) -> np.ndarray:
+        """`(N, n, k)` responses of centres `(N, n, 2)` under flows `(N,)`."""
+        N, n, _ = centres.shape
+        r = self.responses.responses(table, np.repeat(flow, n), centres.reshape(-1, 2))
+        return r.reshape(N, n, -1)
+
+    @staticmethod
+    def _loglik(beta, R, d, sigma) -> np.ndarray:
+        pred = (beta[:, None, :] @ R)[:, 0]
+        m = len(d)
+        return -0.5 * np.sum(((d - pred) / sigma) ** 2, 1) - 0.5 * m * np.log(2 * np.pi * sigma**2)
+
+    # ---- populations ----------------------------------------------------------------------
+    def prior_population(self, n: int, rng: np.random.Generator) -> Population:
+        N = self.cfg.n_particles
+        flow, c, a = self.model.sample_prior(n, N, rng)
+        if self.cfg.flow is not None:
+            flow = np.full(N, float(self.cfg.flow))
+        Z = self.responses.mass(c.reshape(-1, 2)).reshape(N, n)
+        w = self.scenario.width
+        steps = {"centre": 0.5 * w, "amplitude": 0.2, "flow": 0.3}
+        return Population(n, flow, c, a, Z, np.zeros((N, n, 0)), np.zeros(N), 0.0, steps)
+
+    def assimilate(self, pop: Population, table, d, m0: int, sigma: float, rng, limit=None):
+        """Temper `pop` (posterior given the first `m0` readings) to the posterior given all of
+        `d`; `table (F, L, m)` the responses at all sensors. Returns False (pop unusable) if
+        the bridge needs more than `limit` stages."""
+        N = len(pop.flow)
+        m = len(d)
+        if m > m0:
+            Rn = self._resp(table[:, :, m0:], pop.flow, pop.centres)
+            pop.R = np.concatenate([pop.R, Rn], axis=2)
+        beta = pop.beta()
+        ll_o = pop.ll
+        ll_n = self._loglik(beta, pop.R[:, :, m0:], d[m0:], sigma) if m > m0 else np.zeros(N)
+        phi, stages = 0.0, 0
+        pop.schedule = [0.0]
+        while phi < 1.0:
+            dphi = self._next_step(ll_n, 1.0 - phi)
+            logw = dphi * ll_n
+            pop.log_z += float(logsumexp(logw) - np.log(N))
+            phi = 1.0 if dphi >= 1.0 - phi else phi + dphi
+            pop.schedule.append(phi)
+            w = np.exp(logw - logw.max())
+            w /= w.sum()
+            pop.ess = float(1.0 / np.sum(w**2) / N)
+            idx = _systematic(w, N, rng)
+            for name in ("flow", "centres", "amp", "Z", "R"):
+                setattr(pop, name, getattr(pop, name)[idx])
+            ll_o, ll_n = ll_o[idx], ll_n[idx]
+            ll_o, ll_n = self._move(pop, table, d, m0, sigma, phi, ll_o, ll_n, rng)
+            stages += 1
+            pop.stages += 1
+            if limit is not None and stages > limit and phi < 1.0:
+                return False
+        pop.ll = ll_o + ll_n
+        return True
+
+    def _next_step(self, ll_n: np.ndarray, room: float) -> float:
+        """The largest step <= `room` keeping the ESS of `exp(step * ll_n)` >= `ess * N`."""
+        target = self.cfg.ess * len(ll_n)
+
+        def ess(s):
+            w = np.exp(s * (ll_n - ll_n.max()))
+            return w.sum() ** 2 / np.dot(w, w)
+
+        if ess(room) >= target:
+            return room
+        lo, hi = 0.0, room
+        for _ in range(50):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if ess(mid) >= target else (lo, mid)
+        return max(lo, 1e-12 * room)
+
+    def _move(self, pop, table, d, m0, sigma, phi, ll_o, ll_n, rng):
+        """`n_moves` sweeps of MH kernels invariant for prior x L_old x L_new^phi."""
+        N, n = pop.amp.shape
+        model, rm = self.model, self.responses
+        acc = {k: [] for k in _MOVES}
+        walks = {k: [] for k in _MOVES}
+        # population proposals, fixed for the stage: a kernel density of all particles'
+        # centres (label-free, so a source can jump to where other particles put one) and of
+        # their flows, mixed with a random walk and the uniform prior
+        kc = _CentreProposal(pop.centres, pop.steps["centre"], model.region, rng)
+        kf = _FlowProposal(pop.flow, pop.steps["flow"], rm, rng)
+        kde_c = kc.log_kde(pop.centres.reshape(-1, 2)).reshape(N, n)  # at the current centres
+
+        def split_ll(beta, R):
+            lo = self._loglik(beta, R[:, :, :m0], d[:m0], sigma) if m0 else np.zeros(N)
+            ln = self._loglik(beta, R[:, :, m0:], d[m0:], sigma) if len(d) > m0 else np.zeros(N)
+            return lo, ln
+
+        def accept(name, ok, lo_new, ln_new, log_q=0.0, walk=None):
+            cur = ll_o + phi * ll_n
+            prop = np.where(ok, lo_new + phi * ln_new + log_q, -np.inf)
+            a = np.log(rng.random(N)) < prop - cur
+            acc[name].append(a.mean())
+            # the random walk's own acceptance sets its step (the other proposals' rate
+            # says nothing about its scale)
+            walks[name].append(
+                a.mean() if walk is None else a[walk].mean() if walk.any() else np.nan
+            )
+            return a
+
+        for sweep in range(self.cfg.n_moves):
+            if sweep:
+                # adapt the walks' steps to the population's acceptance of the last sweep
+                # (population-level adaptation, Beskos, Jasra, Kantas & Thiery 2016)
+                for key in _MOVES:
+                    r = np.nanmean(walks[key]) if np.any(np.isfinite(walks[key])) else np.nan
+                    if np.isfinite(r):
+                        f = np.exp(2.0 * (r - TARGET_ACCEPT))
+                        pop.steps[key] = float(np.clip(pop.steps[key] * f, 1e-4, 10))
+                    walks[key].clear()
+            # centres, one source at a time
+            for k in range(n):
+                c_new = pop.centres.copy()
+                c_new[:, k], log_q, kde_k = kc.propose(
+                    pop.centres[:, k], kde_c[:, k], pop.steps["centre"], rng
+                )
+                ok = model.region.contains(c_new[:, k])
+                R_new, Z_new = pop.R.copy(), pop.Z.copy()
+                sel = np.flatnonzero(ok)
+                if len(sel):
+                    R_new[sel, k] = self._resp(table, pop.flow[sel], c_new[sel, k : k + 1])[:, 0]
+                    Z_new[sel, k] = rm.mass(c_new[sel, k])
+                lo, ln = split_ll(pop.beta(Z=Z_new), R_new)
+                a = accept("centre", ok, lo, ln, log_q, kc.walk)
+                pop.centres[a], pop.R[a], pop.Z[a] = c_new[a], R_new[a], Z_new[a]
+                kde_c[a, k] = kde_k[a]
+                ll_o, ll_n = np.where(a, lo, ll_o), np.where(a, ln, ll_n)
+            # amplitudes, jointly
+            a_new = pop.amp + pop.steps["amplitude"] * rng.standard_normal((N, n))
+            ok = model.in_support(pop.centres, a_new)
+            lo, ln = split_ll(pop.beta(amp=a_new), pop.R)
+            a = accept("amplitude", ok, lo, ln)
+            pop.amp[a] = a_new[a]
+            ll_o, ll_n = np.where(a, lo, ll_o), np.where(a, ln, ll_n)
+            if self.cfg.flow is not None:
+                continue
+            # flow
+            f_new, log_q = kf.propose(pop.flow, rng)
+            ok = np.isfinite(f_new)
+            R_new = pop.R.copy()
+            sel = np.flatnonzero(ok)
+            if len(sel):
+                R_new[sel] = self._resp(table, f_new[sel], pop.centres[sel])
+            lo, ln = split_ll(pop.beta(), R_new)
+            a = accept("flow", ok, lo, ln, log_q, kf.walk)
+            pop.flow[a], pop.R[a] = f_new[a], R_new[a]
+            ll_o, ll_n = np.where(a, lo, ll_o), np.where(a, ln, ll_n)
+        pop.accept = tuple(float(np.mean(acc[k])) if acc[k] else np.nan for k in _MOVES)
+        return ll_o, ll_n
+
+
+#: proposal mixture weights: random walk, population kernel density, prior
+P_WALK, P_KDE = 0.6, 0.3
+_KDE_POINTS = 64
+
+
+def _lse_rows(a: np.ndarray) -> np.ndarray:
+    """`log sum exp` over the last axis (plain numpy: scipy's is slow for small rows)."""
+    mx = a.max(axis=-1)
+    return mx + np.log(np.exp(a - mx[..., None]).sum(axis=-1))
+
+
+def _lse3(a, b, c) -> np.ndarray:
+    mx = np.maximum(np.maximum(a, b), c)
+    return mx + np.log(np.exp(a - mx) + np.exp(b - mx) + np.exp(c - mx))
+
+
+class _CentreProposal:
+    """Mixture proposal for one centre: `P_WALK` a Gaussian random walk of scale `step`,
+    `P_KDE` a draw from a Gaussian kernel density (bandwidth `step`) on a subsample of all
+    particles' centres, the rest uniform on A. `propose` returns the proposal and the
+    Hastings term `log q(c | c') - log q(c' | c)`."""
+
+    def __init__(self, centres, step, region, rng):
+        pts = centres.reshape(-1, 2)
+        if len(pts) > _KDE_POINTS:
+            pts = pts[rng.choice(len(pts), _KDE_POINTS, replace=False)]
+        self.pts, self.h, self.region = pts, float(step), region
+        self.log_u = -np.log(region.area)
+
+    def log_kde(self, c):
+        d2 = np.sum((c[:, None, :] - self.pts[None]) ** 2, -1) / self.h**2
+        return _lse_rows(-0.5 * d2) - np.log(len(self.pts) * 2 * np.pi * self.h**2)
+
+    def _log_q(self, kde, walk):
+        """log of the mixture density at a point of kernel density `kde`; `walk` the random
+        walk's term, the same both ways."""
+        return _lse3(
+            np.log(P_WALK) + walk, np.log(P_KDE) + kde, np.log(1 - P_WALK - P_KDE) + self.log_u
+        )
+
+    def propose(self, c, kde_c, step, rng):
+        """Proposals for centres `c (N, 2)` whose kernel densities are `kde_c (N,)`; returns
+        the proposals, the Hastings terms and the proposals' kernel densities."""
+        N = len(c)
+        u = rng.random(N)
+        new = c + step * rng.standard_normal((N, 2))
+        self.walk = u < P_WALK
+        kde = (u >= P_WALK) & (u < P_WALK + P_KDE)
+        j = rng.integers(0, len(self.pts), int(kde.sum()))
+        new[kde] = self.pts[j] + self.h * rng.standard_normal((len(j), 2))
+        prior = u >= P_WALK + P_KDE
+        if prior.any():
+            new[prior] = self.region.sample((int(prior.sum()),), rng)
+        walk = -0.5 * np.sum((new - c) ** 2, 1) / step**2 - np.log(2 * np.pi * step**2)
+        kde_new = self.log_kde(new)
+        return new, self._log_q(kde_c, walk) - self._log_q(kde_new, walk), kde_new
+
+
+class _FlowProposal:
+    """Mixture proposal for the flow. Continuous angle: random walk of scale `step`, wrapped
+    Gaussian kernel density on the particles' angles (bandwidth `step`), uniform. Finite
+    family (outlet sets): flip one outlet (symmetric), or a draw from the particles'
+    empirical distribution smoothed by one count per set."""
+
+    def __init__(self, flow, step, rm, rng):
+        self.rm, self.step = rm, float(step)
+        if rm.continuous:
+            pts = flow if len(flow) <= _KDE_POINTS else rng.choice(flow, _KDE_POINTS, False)
+            self.pts = np.asarray(pts, dtype=float)
+        else:
+            counts = np.bincount(flow.astype(np.int64), minlength=rm.n_flows) + 1.0
+            self.pmf = counts / counts.sum()
+            self.bits = int(np.log2(rm.n_flows + 1))
+
+    @staticmethod
+    def _wrap(d):
+        return np.mod(d + np.pi, 2 * np.pi) - np.pi
+
+    def _log_q(self, to, walk):
+        h = self.step
+        d = self._wrap(to[:, None] - self.pts[None]) / h
+        kde = _lse_rows(-0.5 * d * d) - np.log(len(self.pts) * np.sqrt(2 * np.pi) * h)
+        return _lse3(
+            np.log(P_WALK) + walk,
+            np.log(P_KDE) + kde,
+            np.log(1 - P_WALK - P_KDE) - np.log(2 * np.pi),
+        )
+
+    def propose(self, flow, rng):
+        N, h = len(flow), self.step
+        u = rng.random(N)
+        if self.rm.continuous:
+            new = flow + h * rng.standard_normal(N)
+            self.walk = u < P_WALK
+            kde = (u >= P_WALK) & (u < P_WALK + P_KDE)
+            new[kde] = rng.choice(self.pts, int(kde.sum())) + h * rng.standard_normal(
+                int(kde.sum())
+            )
+            prior = u >= P_WALK + P_KDE
+            new[prior] = rng.uniform(0, 2 * np.pi, int(prior.sum()))
+            new = np.mod(new, 2 * np.pi)
+            dd = self._wrap(new - flow) / h
+            walk = -0.5 * dd * dd - np.log(np.sqrt(2 * np.pi) * h)
+            return new, self._log_q(flow, walk) - self._log_q(new, walk)
+        # outlet sets: index j is set code j + 1
+        code = flow.astype(np.int64) + 1
+        flip = self.walk = u < P_WALK
+        new_code = np.where(flip, code ^ (1 << rng.integers(0, self.bits, N)), 0)
+        emp = ~flip
+        new_code[emp] = rng.choice(len(self.pmf), int(emp.sum()), p=self.pmf) + 1
+        valid = new_code > 0
+        new = np.where(valid, new_code - 1.0, np.nan)
+        nb = (
+            valid & (np.bitwise_count(code ^ new_code) == 1)
+            if hasattr(np, "bitwise_count")
+            else (valid & (np.array([bin(v).count("1") for v in (code ^ new_code)]) == 1))
+        )
+        j_new = np.where(valid, new_code - 1, 0)
+        q_fwd = np.where(nb, P_WALK / self.bits, 0) + (1 - P_WALK) * self.pmf[j_new]
+        q_bwd = np.where(nb, P_WALK / self.bits, 0) + (1 - P_WALK) * self.pmf[code - 1]
+        return new, np.where(valid, np.log(q_bwd) - np.log(q_fwd), 0.0)
+
+
+def _key(obs: Observations) -> bytes:
+    return obs.x.tobytes() + obs.d.tobytes() + np.float64(obs.sigma).tobytes()
+
+
+@dataclass
+class _Kept:
+    obs: Observations
+    table: np.ndarray
+    state: SMCState
+
+
+@POSTERIORS.register("smc")
+class SMCPosterior(Posterior):
+    """Tempered SMC on the exact-physics model (surrogate 'exact'); options as `SMCConfig`."""
+
+    name = "smc"
+
+    def __init__(self, **cfg) -> None:
+        try:
+            self.cfg = SMCConfig(**cfg)
+        except TypeError as e:
+            raise UserInputError(f"bad options for posterior 'smc': {e}") from None
+        self._engines: dict[str, SMCEngine] = {}
+        self._kept: OrderedDict[bytes, _Kept] = OrderedDict()
+
+    def config(self) -> dict:
+        return asdict(self.cfg)
+
+    def check(self, surrogate) -> None:
+        from ..models.exact import ExactPhysicsModel
+
+        if not isinstance(surrogate, ExactPhysicsModel):
+            name = getattr(surrogate, "name", type(surrogate).__name__)
+            raise UserInputError(
+                f"posterior 'smc' needs the exact-physics surrogate ('exact'), got {name!r}"
+            )
+
+    def engine(self, scenario) -> SMCEngine:
+        key = scenario.domain.hash + repr(scenario.describe())
+        if key not in self._engines:
+            self._engines[key] = SMCEngine(scenario, self.cfg)
+        return self._engines[key]
+
+    def __getstate__(self):  # kept histories are a per-process cache, never shipped
+        return {"cfg": self.cfg, "_engines": {}, "_kept": OrderedDict()}
+
+    def _prefix(self, obs: Observations) -> _Kept | None:
+        best = None
+        for kept in self._kept.values():
+            o, m = kept.obs, len(kept.obs)
+            # an empty history is a prefix of every history: never continue from it, so a
+            # call's result never depends on calls for other trials made in this process
+            if 1 <= m <= len(obs) and o.sigma == obs.sigma and (best is None or m > len(best.obs)):
+                if np.array_equal(o.x, obs.x[:m]) and np.array_equal(o.d, obs.d[:m]):
+                    best = kept
+        return best
+
+    def update(self, scenario, obs: Observations, rng: np.random.Generator) -> SMCState:
+        """The posterior given `obs`, continuing from the longest kept prefix of it."""
+        eng = self.engine(scenario)
+        base = self._prefix(obs)
+        m0 = 0 if base is None else len(base.obs)
+        new = eng.responses.table(obs.x[m0:])  # raises for sensors outside Omega: nothing kept
+        table = new if base is None else np.concatenate([base.table, new], axis=2)
+        restarts = 0 if base is None else base.state.restarts
+        pops = []
+        for q, n in enumerate(eng.counts):
+            pop = None
+            if base is not None:
+                pop = copy.deepcopy(base.state.pops[q])
+                if not eng.assimilate(
+                    pop, table, obs.d, m0, obs.sigma, rng, eng.cfg.max_bridge_stages
+                ):
+                    pop = None
+                    restarts += 1
+            if pop is None:
+                pop = eng.prior_population(n, rng)
+                eng.assimilate(pop, table, obs.d, 0, obs.sigma, rng)
+            pops.append(pop)
+        state = SMCState(eng, pops, len(obs), restarts)
+        key = _key(obs)
+        self._kept[key] = _Kept(obs, table, state)
+        self._kept.move_to_end(key)
+        while len(self._kept) > self.cfg.cache:
+            self._kept.popitem(last=False)
+        return state
+
+    def sample(
+        self,
+        surrogate,
+        obs: Observations,
+        n_source: int,
+        n_field: int,
+        rng: np.random.Generator,
+    ) -> PosteriorSamples:
+        """`PosteriorSamples(source (S, n), field (S, 1, n))`: S exact joint draws."""
+        self.check(surrogate)
+        if not isinstance(obs, Observations):
+            raise UserInputError(f"expected an Observations instance, got {type(obs).__name__}")
+        for what, v in (("n_source", n_source), ("n_field", n_field)):
+            if not (isinstance(v, int | np.integer) and v >= 1):
+                raise UserInputError(f"{what} must be a positive integer, got {v!r}")
+        state = self.update(surrogate.scenario, obs, rng)
+        eng = state.engine
+        ns, flow, c, b = state.draw(int(n_source), rng)
+        source = eng.responses.sources(c, b)
+        fields = eng.responses.fields(source, flow)
+        info = {
+            "posterior": state,
+            "p_n": state.p_n,
+            "log_evidence": state.log_evidence,
+            "flow_probs": state.flow_probs(),
+            "ess": np.array([p.ess for p in state.pops]),
+            "accept": np.array([p.accept for p in state.pops]),
+            "stages": int(sum(p.stages for p in state.pops)),
+            "restarts": int(state.restarts),
+            "n": ns,
+            "flow": flow,
+        }
+        return PosteriorSamples(source, fields[:, None, :], float(obs.sigma), info=info)

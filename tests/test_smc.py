@@ -1,0 +1,378 @@
+"""`exact@smc`: the generative model, the tabulated forward map and the tempered SMC sampler.
+
+Tiny meshes; a smooth variant of the tiny circle (bump width 0.3 on the h = 0.2 mesh, so the
+bumps are resolved as at the default mesh) for the numerical identities.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyro
+import pytest
+from scipy import stats
+
+from infotaxis_bench.errors import UserInputError
+from infotaxis_bench.models import load_surrogate
+from infotaxis_bench.models.generative import (
+    AMPLITUDE_SITE,
+    CENTRE_SITE,
+    COUNT_SITE,
+    FIELD_SITE,
+    FLOW_SITE,
+    GenerativeModel,
+)
+from infotaxis_bench.models.responses import ResponseMap
+from infotaxis_bench.posteriors import POSTERIORS, get_posterior
+from infotaxis_bench.scenarios import get_scenario
+from infotaxis_bench.sensing import Observations
+
+
+@pytest.fixture(scope="module")
+def smooth():
+    return get_scenario("circle", h=0.2, width=0.3)
+
+
+@pytest.fixture(scope="module")
+def exact(smooth):
+    return load_surrogate("exact", smooth, n_angles=4)
+
+
+def readings(scenario, m, rng, instance=None):
+    inst = scenario.sample(rng) if instance is None else instance
+    dom = scenario.domain
+    x = rng.uniform(dom.points.min(0), dom.points.max(0), (6 * m + 20, 2))
+    x = x[dom.contains(x)][:m]
+    return inst, Observations(x, inst.sense(x, rng), scenario.sigma)
+
+
+# ---- the generative model ---------------------------------------------------------------------
+def test_prior_of_the_pyro_model_matches_the_scenario_sampler(tiny_circle):
+    sc, gm = tiny_circle, GenerativeModel(tiny_circle)
+    rng = np.random.default_rng(0)
+    ours = {"n": [], "r": [], "theta": [], "peak": [], "x": []}
+    theirs = {k: [] for k in ours}
+    pyro.set_rng_seed(1)
+    for _ in range(300):
+        tr = pyro.poutine.trace(gm.model).get_trace()
+        c = tr.nodes[CENTRE_SITE]["value"].numpy()
+        ours["n"].append(int(tr.nodes[COUNT_SITE]["value"]) + 1)
+        ours["r"] += list(np.hypot(*c.T))
+        ours["x"] += list(c[:, 0])
+        ours["theta"].append(float(tr.nodes[FLOW_SITE]["value"]))
+        ours["peak"].append(float(tr.nodes[FIELD_SITE]["value"].max()))
+        inst = sc.sample(rng)
+        theirs["n"].append(len(inst.amplitudes))
+        theirs["r"] += list(np.hypot(*inst.source_xy.T))
+        theirs["x"] += list(inst.source_xy[:, 0])
+        theirs["theta"].append(inst.flow.params["theta"])
+        theirs["peak"].append(float(inst.u.max()))
+    counts = np.array([np.bincount(v["n"], minlength=6)[1:] for v in (ours, theirs)])
+    assert stats.chi2_contingency(counts).pvalue > 1e-3
+    for key in ("r", "x", "theta", "peak"):
+        assert stats.ks_2samp(ours[key], theirs[key]).pvalue > 1e-3, key
+    # the vectorised particle program draws the same law
+    flow, c, a = gm.sample_prior(2, 500, np.random.default_rng(2))
+    assert stats.ks_2samp(np.hypot(*c.reshape(-1, 2).T), theirs["r"]).pvalue > 1e-3
+    assert stats.kstest(flow / (2 * np.pi), "uniform").pvalue > 1e-3
+    lo, hi = sc.amplitude_range
+    assert a.min() >= lo and a.max() <= hi
+
+
+def test_observed_model_scores_readings_with_the_fem_field(tiny_circle):
+    gm = GenerativeModel(tiny_circle)
+    x = np.array([[0.1, 0.2], [-0.3, 0.0]])
+    pyro.set_rng_seed(0)
+    tr = pyro.poutine.trace(gm.model).get_trace(x, np.array([0.5, 0.1]))
+    u = tr.nodes[FIELD_SITE]["value"].numpy()
+    flow = gm.flow_of(tr.nodes[FLOW_SITE]["value"])
+    f = tr.nodes["source"]["value"].numpy()
+    np.testing.assert_allclose(u, tiny_circle.solve(f, flow), atol=1e-12)
+    assert tr.nodes["d"]["is_observed"]
+    assert {AMPLITUDE_SITE, CENTRE_SITE} <= set(tr.nodes)
+
+
+def test_admissible_region_agrees_with_the_scenario_rule(tiny_circle):
+    gm = GenerativeModel(tiny_circle)
+    pts = np.random.default_rng(3).uniform(-1, 1, (20_000, 2))
+    fast, exact = gm.region.contains(pts), gm.region.exact(pts)
+    # they may differ only on a sliver along the level set dist = w
+    assert np.mean(fast != exact) < 2e-3
+    bad = pts[fast != exact]
+    if len(bad):
+        d = tiny_circle.domain.distance_to_boundary(bad)
+        assert np.all(np.abs(d - tiny_circle.width) < tiny_circle.width / 20)
+
+
+# ---- the forward map --------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["circle", "hallway"])
+def test_tabulated_readings_match_the_fem_solve_within_the_noise(name):
+    sc = get_scenario(name, h={"circle": 0.2, "hallway": 0.35}[name], width=0.3)
+    rm = ResponseMap(sc, n_angles=144)
+    rng = np.random.default_rng(5)
+    worst = 0.0
+    for _ in range(6):
+        inst, obs = readings(sc, 7, rng)
+        T = rm.table(obs.x)
+        Z = rm.mass(inst.source_xy)
+        beta = inst.amplitudes * Z / np.sum(inst.amplitudes * Z)
+        if rm.continuous:
+            flow = np.full(len(beta), inst.flow.params["theta"])
+        else:
+            hyps = sc.flow_hypotheses()
+            j = [
+                k
+                for k, h in enumerate(hyps)
+                if np.array_equal(h.params["open_outlets"], inst.flow.params["open_outlets"])
+            ][0]
+            flow = np.full(len(beta), float(j))
+        pred = beta @ rm.responses(T, flow, inst.source_xy)
+        worst = max(worst, np.abs(pred - sc.domain.interpolate(inst.u, obs.x)).max())
+        # nodal sources and fields of draws are the scenario's
+        f = rm.sources(inst.source_xy[None], beta[None])[0]
+        np.testing.assert_allclose(f, inst.f, atol=1e-3 * inst.f.max())
+    assert worst < 0.1 * sc.sigma
+
+
+def test_tables_grow_by_columns(smooth):
+    rm = ResponseMap(smooth, n_angles=16)
+    x = np.array([[0.1, 0.2], [-0.3, 0.0], [0.0, -0.5]])
+    np.testing.assert_allclose(
+        rm.table(x), np.concatenate([rm.table(x[:1]), rm.table(x[1:])], axis=2), atol=1e-6
+    )
+    with pytest.raises(UserInputError, match="outside the domain"):
+        rm.table(np.array([[3.0, 0.0]]))
+
+
+# ---- the sampler ------------------------------------------------------------------------------
+def test_registered_for_the_exact_surrogate_only(tiny_circle):
+    assert "smc" in POSTERIORS
+    cnwf_like = type("Learned", (), {"name": "cnwf"})()
+    with pytest.raises(UserInputError, match="needs the exact-physics surrogate"):
+        get_posterior("smc").sample(cnwf_like, Observations.empty(), 4, 1, np.random.default_rng())
+    with pytest.raises(UserInputError, match="n_particles"):
+        get_posterior("smc", n_particles=0)
+    with pytest.raises(UserInputError, match="bad options"):
+        get_posterior("smc", particles=10)
+
+
+def test_one_source_known_flow_matches_brute_force(smooth, exact):
+    """n = 1, known flow: the posterior over the centre on a dense lattice is exact."""
+    theta = 0.7
+    rng = np.random.default_rng(11)
+    inst = smooth.sample(rng, n_sources=1)
+    inst = smooth.sample(np.random.default_rng(12), n_sources=1)
+    flow = smooth.flow(theta)
+    u = smooth.solve(inst.f, flow)
+    dom = smooth.domain
+    x = np.array([[0.2, 0.1], [-0.1, 0.3], [0.3, -0.3], [0.0, 0.0], [-0.4, -0.1], [0.1, 0.5]])
+    d = dom.interpolate(u, x) + smooth.sigma * rng.standard_normal(len(x)) * 5
+    obs = Observations(x, d, smooth.sigma * 5)
+    post = get_posterior("smc", n_particles=2000, counts=(1,), flow=theta)
+    s = post.sample(exact, obs, 8, 1, np.random.default_rng(0))
+    pop = s.info["posterior"].pops[0]
+    eng = post.engine(smooth)
+    # brute force on a lattice of step 0.005 over A
+    g = np.arange(-1, 1, 0.005)
+    C = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
+    C = C[eng.model.region.contains(C)]
+    T = eng.responses.table(x)
+    r = eng.responses.responses(T, np.full(len(C), theta), C)
+    ll = -0.5 * np.sum(((d - r) / obs.sigma) ** 2, 1) - 0.5 * len(d) * np.log(
+        2 * np.pi * obs.sigma**2
+    )
+    w = np.exp(ll - ll.max())
+    w /= w.sum()
+    mean = w @ C
+    cov = (C - mean).T @ ((C - mean) * w[:, None])
+    log_z = (
+        np.log(np.sum(np.exp(ll - ll.max()))) + ll.max() + np.log(0.005**2 / eng.model.region.area)
+    )
+    c = pop.centres[:, 0]
+    sd = np.sqrt(np.diag(cov))
+    assert np.all(np.abs(c.mean(0) - mean) < 0.15 * sd)
+    np.testing.assert_allclose(np.cov(c.T), cov, rtol=0.25, atol=0.05 * sd.max() ** 2)
+    assert abs(pop.log_z - log_z) < 0.2
+    assert pop.schedule[-1] == 1.0 and s.info["p_n"][0] == 1.0
+
+
+def test_schedule_ends_at_one_and_weights_stay_finite_with_200_readings(smooth, exact):
+    rng = np.random.default_rng(4)
+    _, obs = readings(smooth, 200, rng)
+    s = get_posterior("smc", n_particles=64, n_moves=1, counts=(1, 2)).sample(exact, obs, 4, 1, rng)
+    for pop in s.info["posterior"].pops:
+        assert pop.schedule[0] == 0.0 and pop.schedule[-1] == 1.0
+        assert np.all(np.diff(pop.schedule) > 0)
+        assert np.all(np.isfinite(pop.ll)) and np.isfinite(pop.log_z)
+    assert np.all(np.isfinite(s.info["ess"])) and np.isclose(s.info["p_n"].sum(), 1.0)
+    assert np.all(np.isfinite(s.source)) and np.all(np.isfinite(s.field))
+
+
+def test_no_readings_give_prior_draws(smooth, exact):
+    s = get_posterior("smc", n_particles=64).sample(
+        exact, Observations.empty(smooth.sigma), 200, 3, np.random.default_rng(0)
+    )
+    np.testing.assert_allclose(s.info["p_n"], 0.2)
+    assert s.source.shape == (200, smooth.domain.n) and s.field.shape == (200, 1, smooth.domain.n)
+    np.testing.assert_allclose(s.source @ smooth.domain.weights, 1.0, rtol=1e-9)
+    counts = np.bincount(s.info["n"], minlength=6)[1:]
+    assert stats.chisquare(counts).pvalue > 1e-3
+
+
+def test_bad_input_is_refused_and_keeps_no_state(smooth, exact):
+    post = get_posterior("smc", n_particles=32, n_moves=1)
+    rng = np.random.default_rng(1)
+    _, obs = readings(smooth, 3, rng)
+    post.sample(exact, obs, 2, 1, rng)
+    kept = list(post._kept)
+    outside = Observations(np.vstack([obs.x, [[5.0, 0.0]]]), np.append(obs.d, 0.1), obs.sigma)
+    with pytest.raises(UserInputError, match="outside the domain"):
+        post.sample(exact, outside, 2, 1, rng)
+    assert list(post._kept) == kept
+    for x, d, sigma, msg in [
+        (obs.x, np.where(np.arange(3) == 1, np.nan, obs.d), 0.02, "NaN or infinite"),
+        (obs.x, np.append(obs.d, np.inf)[:3] * np.array([1, 1, np.inf]), 0.02, "NaN or infinite"),
+        (obs.x, obs.d, 0.0, "sigma must be positive"),
+        (obs.x, obs.d[:2], 0.02, "one reading per point"),
+    ]:
+        with pytest.raises(UserInputError, match=msg):
+            post.sample(exact, Observations(x, d, sigma), 2, 1, rng)
+    with pytest.raises(UserInputError, match="n_source"):
+        post.sample(exact, obs, 0, 1, rng)
+
+
+def test_deterministic_for_a_seed_and_a_fresh_posterior_object(smooth, exact):
+    _, obs = readings(smooth, 6, np.random.default_rng(2))
+    a = get_posterior("smc", n_particles=64, n_moves=2).sample(
+        exact, obs, 8, 1, np.random.default_rng(9)
+    )
+    b = get_posterior("smc", n_particles=64, n_moves=2).sample(
+        exact, obs, 8, 1, np.random.default_rng(9)
+    )
+    np.testing.assert_array_equal(a.source, b.source)
+    np.testing.assert_array_equal(a.info["log_evidence"], b.info["log_evidence"])
+
+
+def _summary(s, dom):
+    post = s.info["posterior"]
+    mean = post.mean_source()
+    return mean, post.p_n, (dom.points * (mean * dom.weights)[:, None]).sum(0)
+
+
+def test_sequential_updates_and_reading_order_give_the_same_posterior(smooth, exact):
+    """Within Monte Carlo error: all at once, in two batches (continuing, no restart), and in
+    reverse order."""
+    dom = smooth.domain
+    rng = np.random.default_rng(21)
+    inst, obs = readings(smooth, 12, rng, smooth.sample(np.random.default_rng(8), n_sources=1))
+    kw = dict(n_particles=400, n_moves=3, counts=(1, 2))
+    once = _summary(
+        get_posterior("smc", **kw).sample(exact, obs, 4, 1, np.random.default_rng(0)), dom
+    )
+    seq = get_posterior("smc", **kw)
+    first = Observations(obs.x[:6], obs.d[:6], obs.sigma)
+    seq.sample(exact, first, 4, 1, np.random.default_rng(1))
+    s2 = seq.sample(exact, obs, 4, 1, np.random.default_rng(2))
+    assert s2.info["restarts"] == 0 and len(seq._kept) == 2
+    rev = Observations(obs.x[::-1], obs.d[::-1], obs.sigma)
+    back = _summary(
+        get_posterior("smc", **kw).sample(exact, rev, 4, 1, np.random.default_rng(3)), dom
+    )
+    for other in (_summary(s2, dom), back):
+        assert np.abs(other[1] - once[1]).max() < 0.2  # p(n | D): its MC sd is ~0.07 here
+        assert np.linalg.norm(other[2] - once[2]) < 0.03  # centre of mass of the mean source
+        assert np.abs(other[0] - once[0]).max() < 0.1 * once[0].max()
+
+
+@pytest.mark.slow
+def test_simulation_based_calibration(smooth, exact):
+    """Talts et al. 2018: ranks of the true n, flow angle and a centre coordinate among
+    posterior draws are uniform over prior replications with a few readings."""
+    post = get_posterior("smc", n_particles=128, n_moves=2, cache=1)
+    L, reps = 9, 80
+    ranks = {"n": [], "theta": [], "x": []}
+    rng = np.random.default_rng(77)
+    ref = np.array([0.3, 0.2])
+    for _ in range(reps):
+        inst, obs = readings(smooth, 3, rng)
+        s = post.sample(exact, obs, L, 1, rng)
+        pops = s.info["posterior"]
+        n_draws, flow, c, b = pops.draw(L, rng)
+
+        # ties (n is discrete) broken at random, as SBC prescribes
+        def rank(true, draws):
+            less, eq = np.sum(draws < true), np.sum(draws == true)
+            return less + rng.integers(0, eq + 1)
+
+        ranks["n"].append(rank(len(inst.amplitudes), n_draws))
+        d_theta = np.mod(flow - inst.flow.params["theta"] + np.pi, 2 * np.pi)  # true at pi
+        ranks["theta"].append(rank(np.pi, d_theta))
+        near = lambda cs: cs[np.argmin(np.sum((cs - ref) ** 2, 1))][0]  # noqa: E731
+        xs = np.array([near(c[k][b[k] > 0]) for k in range(L)])
+        ranks["x"].append(rank(near(inst.source_xy), xs))
+    for key, r in ranks.items():
+        counts = np.bincount(np.asarray(r) // 2, minlength=5)[:5]  # ranks 0..9 in 5 bins
+        assert stats.chisquare(counts).pvalue > 1e-3, (key, counts)
+
+
+# ---- in studies -------------------------------------------------------------------------------
+def _smc_study(**changes):
+    from infotaxis_bench.studies import Arm, Study
+
+    cfg = {"n_particles": 32, "n_moves": 1}
+    arms = [
+        Arm("bald", surrogate="exact", posterior="smc", posterior_config=cfg),
+        Arm(
+            "variance",
+            surrogate="exact",
+            posterior="smc",
+            acquisition="variance",
+            posterior_config=cfg,
+        ),
+        Arm(
+            "gossip", surrogate="exact", posterior="smc", controller="gossip", posterior_config=cfg
+        ),
+        Arm(
+            "fantasize",
+            surrogate="exact",
+            posterior="smc",
+            posterior_config=cfg,
+            controller_config={"batch": "fantasize"},
+        ),
+    ]
+    base = dict(
+        name="smc-tiny",
+        arms=arms,
+        scenario="circle",
+        scenario_kwargs={"h": 0.2},
+        n_robots=2,
+        n_iterations=2,
+        n_trials=2,
+        n_source=4,
+        n_field=1,
+        seed=5,
+    )
+    base.update(changes)
+    return Study(**base)
+
+
+def test_a_study_on_smc_gives_one_dataset_on_every_executor_and_after_a_kill(tmp_path):
+    import xarray as xr
+
+    class Killed(Exception):
+        pass
+
+    def kill(trial, result):
+        raise Killed
+
+    strip = lambda ds: ds.drop_vars("wall_time")  # noqa: E731
+    serial = _smc_study().run(progress=False)
+    assert np.all(np.isfinite(serial["w2"].values))
+    for executor in ("processes", "dask"):
+        other = _smc_study().run(executor=executor, workers=2, progress=False)
+        xr.testing.assert_identical(strip(other), strip(serial))
+    out = tmp_path / "smc.nc"
+    with pytest.raises(Killed):
+        _smc_study().run(out=out, progress=False, on_trial=kill)
+    _smc_study().run(out=out, progress=False)
+    with xr.open_dataset(out) as ds:
+        xr.testing.assert_identical(strip(ds.load()), strip(serial))
