@@ -453,6 +453,9 @@ def test_cli_run(tmp_path, capsys):
         ("raise RuntimeError('boom')\n", [], "failed to load: RuntimeError: boom"),
         (STUDY_FILE, ["--trials", "0"], "--trials"),
         (STUDY_FILE, ["--draws", "8"], "--draws expects S,T"),
+        (STUDY_FILE, ["--posterior", "smcc"], "unknown posterior 'smcc'; known: exact"),
+        (STUDY_FILE, ["--posterior-config", "{}"], "need a posterior"),
+        (STUDY_FILE, ["--posterior", "smc", "--posterior-config", "[1]"], "JSON object"),
         (STUDY_FILE.replace("n_robots=2", "n_robots=0"), [], "n_robots"),
     ],
 )
@@ -467,6 +470,17 @@ def test_cli_run_bad_input_is_one_line_exit_2(tmp_path, capsys, content, args, m
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err
     assert not out.exists()
+
+
+def test_run_posterior_option_puts_every_arm_on_it_and_into_the_hash(tmp_path):
+    p = tmp_path / "s.py"
+    p.write_text(STUDY_FILE)
+    base = load_study(p)
+    smc = load_study(p, posterior="smc", posterior_config={"n_particles": 64})
+    assert smc.name == f"{base.name}-smc"
+    assert all(a.posterior == "smc" and a.posterior_config == {"n_particles": 64} for a in smc.arms)
+    other = load_study(p, posterior="smc", posterior_config={"n_particles": 128})
+    assert len({base.trial_hash(), smc.trial_hash(), other.trial_hash()}) == 3
 
 
 def test_readme_study_example_is_valid():

@@ -157,11 +157,13 @@ def mismatched_test_sets(a: xr.Dataset, b: xr.Dataset) -> str | None:
 
 
 def _posterior_metrics(
-    post, model, obs, f_true, u_true, sc, C, draws, held, rng, kept=None
+    post, model, obs, f_true, u_true, sc, C, draws, held, rng, kept=None, barycenter=False
 ) -> list[float]:
     """`[post_w2_sq, post_mean_w2_sq, spread_w2_sq, log_score, coverage90, bary_w2_sq]` for
     one sensor set; `held = (cells, bary, noise)` the held-out points and their noise draws
-    (shared); `kept = (samples, rng)` draws already made for the point estimate."""
+    (shared); `kept = (samples, rng)` draws already made for the point estimate;
+    `bary_w2_sq` (the draws' W2 barycenter to the truth, `metrics.w2_barycenter`) only with
+    `barycenter` (NaN otherwise: it costs about a second per set)."""
     dom = sc.domain
     if kept is not None:
         ps, rng = kept
@@ -179,7 +181,9 @@ def _posterior_metrics(
     sig = ps.sigma
     score = float(np.mean(mixture_log_density(pred, d, sig)))
     cover = predictive_coverage(pred, d, sig, rng)
-    bary = w2_barycenter_to(ps.source, f_true, dom.points, dom.weights, rng)
+    bary = (
+        w2_barycenter_to(ps.source, f_true, dom.points, dom.weights, rng) if barycenter else np.nan
+    )
     return [to_true, w2(fbar, f_true), spread, score, cover, bary]
 
 
@@ -344,6 +348,7 @@ def evaluate(
                         held[i, j],
                         rng,
                         kept_samples.pop((name, j, i), None),
+                        barycenter=name in via_posterior,
                     )
                     bar.update(1)
         bar.close()

@@ -25,6 +25,17 @@ def add_parser(sub):
         help="run every arm on this surrogate (with its default posterior), e.g. cnwf",
     )
     p.add_argument(
+        "--posterior",
+        default=None,
+        help="run every arm with this posterior, e.g. smc (on the exact surrogate)",
+    )
+    p.add_argument(
+        "--posterior-config",
+        default=None,
+        metavar="JSON",
+        help='options of that posterior, e.g. \'{"n_particles": 256}\'',
+    )
+    p.add_argument(
         "--draws",
         default=None,
         metavar="S,T",
@@ -79,8 +90,24 @@ def run(args) -> int:
             draws = ()
         if len(draws) != 2 or min(draws) < 1:
             raise UserInputError(f"--draws expects S,T with positive integers, got {args.draws!r}")
+    pcfg = None
+    if args.posterior_config is not None:
+        import json
+
+        try:
+            pcfg = json.loads(args.posterior_config)
+        except json.JSONDecodeError as exc:
+            raise UserInputError(f"--posterior-config is not JSON ({exc})") from None
+        if not isinstance(pcfg, dict):
+            raise UserInputError("--posterior-config must be a JSON object")
     study = load_study(
-        args.study, trials=args.trials, seed=args.seed, surrogate=args.surrogate, draws=draws
+        args.study,
+        trials=args.trials,
+        seed=args.seed,
+        surrogate=args.surrogate,
+        draws=draws,
+        posterior=args.posterior,
+        posterior_config=pcfg,
     )
     ds = study.run(
         executor=args.executor,

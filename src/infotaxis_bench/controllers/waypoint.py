@@ -19,6 +19,12 @@ information"; U is BALD, Houlsby et al. 2011, or a baseline), made a team rule:
   the study loop hands it `utilities` as a callable `utility(picked_nodes) -> (n,)` that does
   the conditioning (`posteriors.base.condition_on_readings`: importance resampling of the
   draws). Sites are then assigned to robots by least travel, as for a team field.
+* **Greedy joint information** (`batch="joint"`, BALD arms only): site i maximises the joint
+  mutual information of the readings at sites 0..i (`acquisitions/joint.py`: the entropy of
+  the Gaussian-mixture predictive of the batch by Monte Carlo, minus its entropy given the
+  source draw), the BatchBALD rule (Kirsch et al. 2019). The study loop hands it the callable
+  `utility(picked) -> (n,)`; the exclusion radius applies as a floor, as for fantasies. Cost
+  per batch: `R` evaluations of `O(n (ST)^2 (R + J))`, `J` = 16 noise draws per component.
 
 Robots jump to their sites (waypoints are reached within one iteration).
 """
@@ -41,7 +47,7 @@ from .base import (
 )
 
 DEFAULT_EXCLUSION = 0.1  # x domain diameter
-BATCH_RULES = ("exclusion", "fantasize")
+BATCH_RULES = ("exclusion", "fantasize", "joint")
 
 
 @dataclass(frozen=True)
@@ -98,12 +104,17 @@ class GlobalWaypoint(Controller):
         """True when the study loop should pass a conditioning utility callable to `move`."""
         return self.config.batch == "fantasize"
 
+    @property
+    def wants_joint(self) -> bool:
+        """True when the study loop should pass a joint-information utility callable."""
+        return self.config.batch == "joint"
+
     def targets(self, state: ControllerState, utilities: np.ndarray, domain) -> np.ndarray:
         """Next positions `(R, 2)` (mesh nodes) for the team."""
         radius = self.config.radius(domain)
         if callable(utilities):
-            if self.config.batch != "fantasize":
-                raise UserInputError("a utility callable needs batch='fantasize'")
+            if self.config.batch not in ("fantasize", "joint"):
+                raise UserInputError("a utility callable needs batch='fantasize' or 'joint'")
             team = True
             sites = greedy_sites(utilities, domain.points, radius, state.n_robots)
         else:

@@ -375,12 +375,17 @@ def load_study(
     seed: int | None = None,
     surrogate: str | None = None,
     draws: tuple[int, int] | None = None,
+    posterior: str | None = None,
+    posterior_config: dict | None = None,
 ) -> Study:
     """The study defined by a Python file: a module-level `study = Study(...)` or a function
     `make_study(trials=None)`. `trials` / `seed` override the file's values; `surrogate` puts
     every arm on that surrogate with its default posterior (and its name into the study's,
     `NAME-SURROGATE`), e.g. the paper studies on the shipped CNWF instead of the reference;
-    `draws = (S, T)` sets the posterior draws per update (`n_source`, `n_field`)."""
+    `draws = (S, T)` sets the posterior draws per update (`n_source`, `n_field`); `posterior`
+    puts every arm on that posterior (with `posterior_config`, default none) and its name into
+    the study's, e.g. the paper studies on `smc`. An unknown posterior fails listing the known
+    ones before anything runs."""
     import runpy
     from pathlib import Path
 
@@ -421,6 +426,18 @@ def load_study(
             for a in study.arms
         ]
         changes["name"] = f"{study.name}-{surrogate}"
+    if posterior is not None:
+        from ..posteriors import POSTERIORS
+
+        POSTERIORS.get(posterior)  # unknown: fails listing the known ones
+        cfg = dict(posterior_config or {})
+        changes["arms"] = [
+            replace(a, posterior=posterior, posterior_config=cfg)
+            for a in changes.get("arms", study.arms)
+        ]
+        changes["name"] = f"{changes.get('name', study.name)}-{posterior}"
+    elif posterior_config is not None:
+        raise UserInputError("posterior options need a posterior (--posterior NAME)")
     if draws is not None:
         changes["n_source"], changes["n_field"] = (int(v) for v in draws)
     return replace(study, **changes) if changes else study

@@ -171,6 +171,11 @@ def build_context(study: Study) -> Context:
                 f"arm {arm.label!r}: acquisition {arm.acquisition!r} needs a forward model and "
                 f"surrogate {arm.surrogate!r} has none"
             )
+        if getattr(controller, "wants_joint", False) and arm.acquisition != "bald":
+            raise UserInputError(
+                f"arm {arm.label!r}: batch='joint' maximises the joint information of the "
+                f"batch (BALD's), so it needs acquisition 'bald', got {arm.acquisition!r}"
+            )
         parts.append(ArmParts(arm, surrogate, posterior, acquisition, controller))
     cost = cost_matrix(domain.points) if domain.n <= MAX_CACHED_COST_NODES else None
     return Context(study, scenario, domain, sigma, cost, parts)
@@ -311,6 +316,20 @@ def _fantasy_utility(parts: ArmParts, samples, U0: np.ndarray, rng: np.random.Ge
     return utility
 
 
+JOINT_NOISE_DRAWS = 16
+
+
+def _joint_utility(samples, n_sites: int, rng: np.random.Generator):
+    """`utility(picked_nodes) -> (n,)` for the joint batch rule: the joint information of the
+    readings at the picked nodes plus each candidate (`acquisitions.joint`), with one set of
+    noise draws for the whole batch."""
+    from ..acquisitions.joint import joint_information, noise_draws
+
+    S, T, _ = samples.field.shape
+    eps = noise_draws(S * T, n_sites, JOINT_NOISE_DRAWS, rng)
+    return lambda picked: joint_information(samples.field, samples.sigma, picked, eps)
+
+
 def run_arm(
     ctx: Context,
     parts: ArmParts,
@@ -357,6 +376,8 @@ def run_arm(
                 out["utility"] = U
             if getattr(ctl, "wants_fantasies", False) and len(samples) == 1:
                 U = _fantasy_utility(parts, samples[0][1], U, rng)
+            elif getattr(ctl, "wants_joint", False) and len(samples) == 1:
+                U = _joint_utility(samples[0][1], study.n_robots, rng)
             state = ctl.move(state, U, domain, rng)
             x = np.asarray(state.positions, dtype=float)
             d = instance.sense(x, rng)

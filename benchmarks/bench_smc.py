@@ -1,0 +1,279 @@
+"""`exact@smc`: speed, memory, particle and angle-grid convergence, calibration and SBC.
+
+Parts (`--part`, comma list; default all):
+
+* `speed`: one thread, default mesh. The once-per-process precomputation (LU of every
+  tabulated flow, the lattice bumps), a posterior from scratch with 100 readings, an
+  incremental update with 5 new readings on top of 100, a 64-draw nodal field, the
+  tables' memory and the peak RSS.
+* `interp`: the tabulated readings against the exact FEM solve (max error / sigma) at the
+  default lattice and angle grid, over random instances and sensors.
+* `particles`: W2^2 of the posterior mean at N and 2N particles (and the angle grid halved)
+  on the same instances and sensor sets; the relative change is the convergence figure.
+* `calibration`: coverage of the 90 % credible sets of n (highest-probability set) and of the
+  flow (the circle's angle: the shortest arc holding 90 %; the hallway's outlet set: the
+  highest-probability sets) over prior instances with m readings.
+* `sbc`: simulation-based calibration ranks (Talts et al. 2018) of n, the flow and a centre
+  coordinate, chi-square p-values.
+
+Usage: python benchmarks/bench_smc.py --scenario circle [--part speed,particles] [--n 20]
+Results are printed as markdown rows for `reports/benchmarks.md`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import resource
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+from scipy import stats  # noqa: E402
+
+
+def _setup(scenario):
+    from infotaxis_bench.metrics import cost_matrix
+    from infotaxis_bench.models import load_surrogate
+    from infotaxis_bench.scenarios import get_scenario
+
+    sc = get_scenario(scenario)
+    return sc, load_surrogate("exact", sc), cost_matrix(sc.domain.points)
+
+
+def _sensors(sc, inst, m, rng):
+    from infotaxis_bench.sensing import Observations
+
+    d = sc.domain
+    x = rng.uniform(d.points.min(0), d.points.max(0), (8 * m + 50, 2))
+    x = x[d.contains(x)][:m]
+    return Observations(x, inst.sense(x, rng), sc.sigma)
+
+
+def _flow_value(sc, inst):
+    if sc.flow_param == "theta":
+        return inst.flow.params["theta"]
+    mask = inst.flow.params["open_outlets"]
+    return float(sum(int(b) << i for i, b in enumerate(mask)) - 1)
+
+
+def speed(sc, ex, args):
+    from infotaxis_bench.posteriors import get_posterior
+    from infotaxis_bench.sensing import Observations
+
+    post = get_posterior("smc")
+    eng = post.engine(sc)
+    t = time.perf_counter()
+    for j in range(eng.responses.n_flows):
+        eng.responses.factor(j)
+    _ = eng.responses._unit_bumps, eng.model.region._raster, eng.model.region.area
+    pre = time.perf_counter() - t
+    rows = [
+        f"| precomputation (LU of {eng.responses.n_flows} flows, lattice, raster) | {pre:.2f} s |"
+    ]
+    scratch, inc, field, table, restarts = [], [], [], [], []
+    for seed in range(args.n):
+        rng = np.random.default_rng(seed)
+        inst = sc.sample(rng)
+        obs = _sensors(sc, inst, 105, rng)
+        first = Observations(obs.x[:100], obs.d[:100], obs.sigma)
+        t = time.perf_counter()
+        eng.responses.table(first.x)
+        table.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        post.sample(ex, first, 1, 1, np.random.default_rng(seed))
+        scratch.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        s = post.sample(ex, obs, 1, 1, np.random.default_rng(seed + 1))
+        inc.append(time.perf_counter() - t)
+        restarts.append(s.info["restarts"])
+        state = s.info["posterior"]
+        t = time.perf_counter()
+        _, flow, c, b = state.draw(64, np.random.default_rng(0))
+        eng.responses.fields(eng.responses.sources(c, b), flow)
+        field.append(time.perf_counter() - t)
+    F, L = eng.responses.n_flows, len(eng.responses.lattice)
+    rows += [
+        f"| posterior from scratch, 100 readings (median of {args.n}) | {np.median(scratch):.2f} s "
+        f"(of which the response table {np.median(table):.2f} s) |",
+        f"| incremental update, +5 readings on 100 | {np.median(inc):.2f} s "
+        f"({sum(restarts)} restarts in {args.n}) |",
+        f"| 64-draw nodal field | {1e3 * np.median(field):.0f} ms |",
+        f"| response table memory, 100 readings | {F * L * 100 * 4 / 2**20:.0f} MiB (float32, {F} flows x {L} lattice centres) |",
+        f"| peak RSS of the process | {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB |",
+    ]
+    return rows
+
+
+def interp(sc, ex, args):
+    from infotaxis_bench.models.responses import ResponseMap
+
+    rm = ResponseMap(sc)
+    worst = []
+    for seed in range(args.n):
+        rng = np.random.default_rng(seed)
+        inst = sc.sample(rng)
+        obs = _sensors(sc, inst, 50, rng)
+        T = rm.table(obs.x)
+        Z = rm.mass(inst.source_xy)
+        beta = inst.amplitudes * Z / np.sum(inst.amplitudes * Z)
+        flow = np.full(len(beta), _flow_value(sc, inst))
+        pred = beta @ rm.responses(T, flow, inst.source_xy)
+        worst.append(np.abs(pred - sc.domain.interpolate(inst.u, obs.x)).max() / sc.sigma)
+    return [
+        f"| tabulated readings vs FEM solve, max error / sigma over {args.n} instances x 50 "
+        f"sensors | median {np.median(worst):.3f}, max {np.max(worst):.3f} |"
+    ]
+
+
+def particles(sc, ex, args):
+    from infotaxis_bench.metrics import cost_matrix, w2_squared
+    from infotaxis_bench.posteriors import get_posterior
+
+    d = sc.domain
+    C = cost_matrix(d.points)
+    configs = {
+        "N=256": {"n_particles": 256},
+        "N=512 (default)": {},
+        "N=1024": {"n_particles": 1024},
+    }
+    if sc.flow_param == "theta":
+        configs["N=512, 288 angles"] = {"n_angles": 288}
+    rows = []
+    for m in args.m:
+        res = {k: [] for k in configs}
+        for seed in range(args.n):
+            rng = np.random.default_rng([seed, m])
+            inst = sc.sample(rng)
+            obs = _sensors(sc, inst, m, rng)
+            for k, cfg in configs.items():
+                s = get_posterior("smc", **cfg).sample(ex, obs, 1, 1, np.random.default_rng(seed))
+                mean = s.info["posterior"].mean_source()
+                res[k].append(w2_squared(mean, inst.f, d.points, d.weights, C, 1e-6))
+        base = np.mean(res["N=512 (default)"])
+        cells = " | ".join(
+            f"{k}: {np.mean(v):.4f} ({np.mean(v) / base - 1:+.0%})" for k, v in res.items()
+        )
+        rows.append(f"| m = {m}, {args.n} instances | {cells} |")
+    return rows
+
+
+def _hpd_count(p, true_n, level=0.9):
+    order = np.argsort(p)[::-1]
+    keep = order[: int(np.searchsorted(np.cumsum(p[order]), level) + 1)]
+    return (true_n - 1) in keep
+
+
+def _arc_covers(theta_draws, theta, level=0.9):
+    """The shortest arc holding `level` of the draws covers `theta`."""
+    t = np.sort(np.mod(theta_draws, 2 * np.pi))
+    N = len(t)
+    k = int(np.ceil(level * N))
+    ext = np.concatenate([t, t + 2 * np.pi])
+    widths = ext[k - 1 : k - 1 + N] - ext[:N]
+    i = int(np.argmin(widths))
+    lo = ext[i]
+    return np.mod(theta - lo, 2 * np.pi) <= widths[i]
+
+
+def calibration(sc, ex, args):
+    from infotaxis_bench.posteriors import get_posterior
+
+    post = get_posterior("smc", cache=1)
+    rows = []
+    for m in args.m:
+        cov_n, cov_f = [], []
+        for seed in range(args.n):
+            rng = np.random.default_rng([seed, m, 7])
+            inst = sc.sample(rng)
+            obs = _sensors(sc, inst, m, rng)
+            s = post.sample(ex, obs, 1, 1, rng)
+            state = s.info["posterior"]
+            cov_n.append(_hpd_count(state.p_n, len(inst.amplitudes)))
+            if sc.flow_param == "theta":
+                _, flow, _, _ = state.draw(2000, rng)
+                cov_f.append(_arc_covers(flow, inst.flow.params["theta"]))
+            else:
+                p = state.flow_probs()
+                cov_f.append(_hpd_count(p, int(_flow_value(sc, inst)) + 1))
+        se = lambda v: np.sqrt(np.mean(v) * (1 - np.mean(v)) / len(v))  # noqa: E731
+        rows.append(
+            f"| m = {m}, {args.n} prior instances | n: {np.mean(cov_n):.2f} ± {se(cov_n):.2f} | "
+            f"flow: {np.mean(cov_f):.2f} ± {se(cov_f):.2f} |"
+        )
+    return rows
+
+
+def sbc(sc, ex, args):
+    from infotaxis_bench.posteriors import get_posterior
+
+    post = get_posterior("smc", cache=1)
+    L = 19
+    ranks = {"n": [], "flow": [], "x": []}
+    ref = np.array([0.3, 0.2]) if sc.flow_param == "theta" else sc.domain.points.mean(0)
+    rng = np.random.default_rng(2027)
+    m = args.m[0]
+    for _ in range(args.n):
+        inst = sc.sample(rng)
+        obs = _sensors(sc, inst, m, rng)
+        s = post.sample(ex, obs, 1, 1, rng)
+        n_draws, flow, c, b = s.info["posterior"].draw(L, rng)
+
+        def rank(true, draws):
+            return np.sum(draws < true) + rng.integers(0, np.sum(draws == true) + 1)
+
+        ranks["n"].append(rank(len(inst.amplitudes), n_draws))
+        if sc.flow_param == "theta":
+            ranks["flow"].append(
+                rank(np.pi, np.mod(flow - inst.flow.params["theta"] + np.pi, 2 * np.pi))
+            )
+        else:
+            ranks["flow"].append(rank(_flow_value(sc, inst), flow))
+        near = lambda cs: cs[np.argmin(np.sum((cs - ref) ** 2, 1))][0]  # noqa: E731
+        xs = np.array([near(c[k][b[k] > 0]) for k in range(L)])
+        ranks["x"].append(rank(near(inst.source_xy), xs))
+    cells = []
+    for key, r in ranks.items():
+        counts = np.bincount(np.asarray(r) // 4, minlength=5)[:5]  # 20 ranks in 5 bins
+        cells.append(f"{key}: p = {stats.chisquare(counts).pvalue:.2f} (bins {counts.tolist()})")
+    return [f"| SBC, {args.n} replications, m = {m}, L = {L} | " + "; ".join(cells) + " |"]
+
+
+PARTS = {
+    "speed": speed,
+    "interp": interp,
+    "particles": particles,
+    "calibration": calibration,
+    "sbc": sbc,
+}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scenario", default="circle")
+    ap.add_argument("--part", default=",".join(PARTS))
+    ap.add_argument("--n", type=int, default=10, help="instances (replications) per part and m")
+    ap.add_argument("--m", default="20,100", help="sensor counts (sbc: the first)")
+    args = ap.parse_args()
+    args.m = [int(v) for v in args.m.split(",")]
+    import torch
+
+    torch.set_num_threads(1)
+    sc, ex, _ = _setup(args.scenario)
+    print(
+        f"# bench_smc {args.scenario}: {platform.node()} ({platform.machine()}), "
+        f"{time.strftime('%Y-%m-%d')}, `python benchmarks/bench_smc.py --scenario {args.scenario} "
+        f"--part {args.part} --n {args.n} --m {','.join(map(str, args.m))}`"
+    )
+    for part in args.part.split(","):
+        t = time.perf_counter()
+        for row in PARTS[part](sc, ex, args):
+            print(row, flush=True)
+        print(f"<!-- {part}: {time.perf_counter() - t:.0f} s -->", flush=True)
+
+
+if __name__ == "__main__":
+    main()
