@@ -30,9 +30,7 @@ def noise_draws(K: int, q_max: int, n_noise: int, rng: np.random.Generator) -> n
     return rng.standard_normal((K, int(n_noise), int(q_max)))
 
 
-def joint_information(
-    field: np.ndarray, sigma: float, picked, eps: np.ndarray
-) -> np.ndarray:
+def joint_information(field: np.ndarray, sigma: float, picked, eps: np.ndarray) -> np.ndarray:
     """`(n,)`: `I(y_{picked + [c]}; f | D)` for every node c (nats).
 
     `field (S, T, n)` posterior field draws, `picked` node indices already in the batch,

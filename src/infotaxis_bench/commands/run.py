@@ -33,7 +33,7 @@ def add_parser(sub):
         "--posterior-config",
         default=None,
         metavar="JSON",
-        help='options of that posterior, e.g. \'{"n_particles": 256}\'',
+        help="options of that posterior, e.g. '{\"n_particles\": 256}'",
     )
     p.add_argument(
         "--draws",

@@ -171,14 +171,20 @@ class ResponseMap:
         I = solver.interior
         HI = sp.csc_matrix(Hm[:, I].T).toarray()  # (nI, k)
         MI = solver._M_I  # (nI, n)
-        for j in range(self.n_flows):
-            fac = self.factor(j)
-            rhs = HI if fac.perm is None else HI[fac.perm]
-            z = fac.lu.solve(rhs, trans="T")
-            if fac.perm is not None:
-                z[fac.perm] = z.copy()
-            y = (MI.T @ z).astype(np.float32)  # (n, k)
-            out[j, self._active] = self._unit_bumps @ y
+        # flows in chunks of about 2048 columns: one large matrix product per chunk
+        per = max(1, 2048 // k)
+        for j0 in range(0, self.n_flows, per):
+            js = range(j0, min(self.n_flows, j0 + per))
+            Y = np.empty((self.domain.n, len(js) * k), dtype=np.float32)
+            for q, j in enumerate(js):
+                fac = self.factor(j)
+                rhs = HI if fac.perm is None else HI[fac.perm]
+                z = fac.lu.solve(rhs, trans="T")
+                if fac.perm is not None:
+                    z[fac.perm] = z.copy()
+                Y[:, q * k : (q + 1) * k] = MI.T @ z  # (n, k)
+            R = self._unit_bumps @ Y  # (L_active, chunk k)
+            out[j0 : j0 + len(js), self._active] = R.reshape(-1, len(js), k).transpose(1, 0, 2)
         return out
 
     def responses(self, table: np.ndarray, flow: np.ndarray, centres: np.ndarray) -> np.ndarray:

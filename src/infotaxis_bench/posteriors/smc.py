@@ -362,12 +362,6 @@ P_WALK, P_KDE = 0.6, 0.3
 _KDE_POINTS = 64
 
 
-def _lse_rows(a: np.ndarray) -> np.ndarray:
-    """`log sum exp` over the last axis (plain numpy: scipy's is slow for small rows)."""
-    mx = a.max(axis=-1)
-    return mx + np.log(np.exp(a - mx[..., None]).sum(axis=-1))
-
-
 def _lse3(a, b, c) -> np.ndarray:
     mx = np.maximum(np.maximum(a, b), c)
     return mx + np.log(np.exp(a - mx) + np.exp(b - mx) + np.exp(c - mx))
@@ -387,8 +381,13 @@ class _CentreProposal:
         self.log_u = -np.log(region.area)
 
     def log_kde(self, c):
-        d2 = np.sum((c[:, None, :] - self.pts[None]) ** 2, -1) / self.h**2
-        return _lse_rows(-0.5 * d2) - np.log(len(self.pts) * 2 * np.pi * self.h**2)
+        """Log kernel density `(P,)` at `c (P, 2)` (-inf where every kernel underflows: the
+        mixture's other terms carry those points)."""
+        p = self.pts
+        d2 = (c * c).sum(1)[:, None] + (p * p).sum(1)[None] - 2.0 * (c @ p.T)
+        with np.errstate(divide="ignore"):
+            s = np.log(np.exp(np.maximum(d2, 0.0) * (-0.5 / self.h**2)).sum(1))
+        return s - np.log(len(p) * 2 * np.pi * self.h**2)
 
     def _log_q(self, kde, walk):
         """log of the mixture density at a point of kernel density `kde`; `walk` the random
@@ -438,7 +437,10 @@ class _FlowProposal:
     def _log_q(self, to, walk):
         h = self.step
         d = self._wrap(to[:, None] - self.pts[None]) / h
-        kde = _lse_rows(-0.5 * d * d) - np.log(len(self.pts) * np.sqrt(2 * np.pi) * h)
+        with np.errstate(divide="ignore"):
+            kde = np.log(np.exp(-0.5 * d * d).sum(1)) - np.log(
+                len(self.pts) * np.sqrt(2 * np.pi) * h
+            )
         return _lse3(
             np.log(P_WALK) + walk,
             np.log(P_KDE) + kde,
