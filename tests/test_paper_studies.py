@@ -6,6 +6,7 @@ trials, 1-2 iterations, a coarse mesh, S = 4 source and T = 2 field draws.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -69,3 +70,17 @@ def test_distributed():
     k = gossip["knowledge"]
     assert np.all((k >= 0) & (k <= 1))
     assert np.all(k.isel(lag=-1) >= k.isel(lag=0) - 1e-12)  # older readings spread further
+
+
+def test_bald_vs_variance_on_smc():
+    study = load_study(STUDIES / "bald_vs_variance_smc.py")
+    assert study.name == "bald_vs_variance_smc"
+    assert (study.n_trials, study.n_iterations, study.n_robots) == (128, 8, 5)
+    assert {a.posterior for a in study.arms} == {"smc"}
+    small = shrink(study).replace(
+        n_field=1,
+        arms=[replace(a, posterior_config={"n_particles": 32, "n_moves": 1}) for a in study.arms],
+    )
+    ds = small.run(progress=False)
+    assert list(ds["label"].values) == ["bald", "variance", "random", "bald-joint"]
+    assert np.all(np.isfinite(ds["w2"]))
