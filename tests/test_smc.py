@@ -376,3 +376,19 @@ def test_a_study_on_smc_gives_one_dataset_on_every_executor_and_after_a_kill(tmp
     _smc_study().run(out=out, progress=False)
     with xr.open_dataset(out) as ds:
         xr.testing.assert_identical(strip(ds.load()), strip(serial))
+
+
+def test_evaluate_scores_the_smc_posterior_mean_single_draws_and_barycenter():
+    from infotaxis_bench.evaluation import evaluate
+
+    kw = dict(n_test=2, m_values=(6,), h=0.2, progress=False)
+    cfg = {"smc": {"n_particles": 32, "n_moves": 1}}
+    ds = evaluate(
+        "circle", models=("exact", "smc=exact@smc"), draws=(6, 1), posterior_configs=cfg, **kw
+    )
+    smc = ds.sel(model="smc")
+    assert np.all(np.isfinite(smc.w2_sq)) and np.all(np.isfinite(smc.bary_w2_sq))
+    assert np.all(np.isnan(ds.sel(model="exact").bary_w2_sq))  # only for exact@POSTERIOR
+    # the point estimate is the posterior's mean, the same without draws
+    alone = evaluate("circle", models=("smc=exact@smc",), posterior_configs=cfg, **kw)
+    np.testing.assert_allclose(alone.w2_sq.values[0], smc.w2_sq.values)
