@@ -52,6 +52,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
+        from .plugins import load_entry_points
+
+        load_entry_points()  # installed packages' plug-ins (docs/plugins.md), before any name
         return int(args._run(args) or 0)
     except UserInputError as exc:
         _error(args.command, exc)

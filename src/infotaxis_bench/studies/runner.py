@@ -6,7 +6,10 @@ when `out` is given, runs the remaining trials on the chosen executor, shows a p
 
 Workers receive the study as its JSON config and build the scenario, surrogates and other
 components once per process (`_CONTEXTS`, a per-process cache keyed by the config; building
-is deterministic, so caching changes no result).
+is deterministic, so caching changes no result). Before that they install the study's
+plug-ins (`plugins.Plugins`: installed packages' entry points, the modules and the text of the
+study files that registered the components the arms name), so components a study file
+defines work under every executor.
 
 Every executor runs a trial with one BLAS and one torch thread (`one_thread`), so serial,
 process-pool and dask results are bit-identical (threaded BLAS rounds differently with a
@@ -28,6 +31,7 @@ import numpy as np
 import xarray as xr
 
 from ..errors import UserInputError
+from ..plugins import Plugins, load_entry_points
 from .results import build_dataset, trial_arrays
 from .spec import Study
 from .storage import TrialStore
@@ -110,11 +114,15 @@ def one_thread():
             torch.set_num_threads(torch_threads)
 
 
-def _trial_task(config_json: str, trial: int) -> tuple[int, dict[str, np.ndarray]]:
-    """Run one trial in a worker; the context is built on the worker's first trial."""
+def _trial_task(
+    config_json: str, trial: int, plugins: Plugins | None = None
+) -> tuple[int, dict[str, np.ndarray]]:
+    """Run one trial in a worker; plug-ins are installed and the context is built on the
+    worker's first trial."""
     _single_thread()
     ctx = _CONTEXTS.get(config_json)
     if ctx is None:
+        (plugins or Plugins()).install()  # before the study's names are looked up
         ctx = build_context(Study.from_config(config_json))
         _CONTEXTS.clear()
         _CONTEXTS[config_json] = ctx
@@ -200,7 +208,11 @@ def run_study(
 ) -> xr.Dataset:
     """Run `study` and return its result dataset (schema in `studies.results`)."""
     _check_args(executor, workers, address)
+    load_entry_points()
     ctx = study.validate()
+    # what the workers import to know the components the study names (refused up front if
+    # one cannot be shipped)
+    plugins = Plugins() if executor == "serial" else Plugins.needed(study)
     config_json = study.to_json()
     store = None
     results: dict[int, dict] = {}
@@ -253,9 +265,9 @@ def run_study(
                     result = run_trial(ctx, i)
                 done(i, result)
         elif todo and executor == "processes":
-            _run_processes(config_json, todo, workers, done)
+            _run_processes(config_json, plugins, todo, workers, done)
         elif todo:
-            _run_dask(config_json, todo, workers, address, done)
+            _run_dask(config_json, plugins, todo, workers, address, done)
     finally:
         bar.close()
     ds = build_dataset(study, ctx.domain, [results[i] for i in range(study.n_trials)])
@@ -279,13 +291,15 @@ def _single_threaded_children():
                 os.environ[k] = v
 
 
-def _run_processes(config_json: str, todo: list[int], workers: int | None, done) -> None:
+def _run_processes(
+    config_json: str, plugins: Plugins, todo: list[int], workers: int | None, done
+) -> None:
     n = min(len(todo), workers or os.cpu_count() or 1)
     ctx = multiprocessing.get_context("spawn")  # fork is unsafe once torch has threads
     pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_single_thread)
     try:
         with _single_threaded_children():  # spawn-context workers start on the first submit
-            pending = {pool.submit(_trial_task, config_json, i) for i in todo}
+            pending = {pool.submit(_trial_task, config_json, i, plugins) for i in todo}
         while pending:
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in finished:
@@ -295,8 +309,14 @@ def _run_processes(config_json: str, todo: list[int], workers: int | None, done)
 
 
 def _run_dask(
-    config_json: str, todo: list[int], workers: int | None, address: str | None, done
+    config_json: str,
+    plugins: Plugins,
+    todo: list[int],
+    workers: int | None,
+    address: str | None,
+    done,
 ) -> None:
+    """Trials as dask tasks; each carries the plug-ins' text (small), not paths."""
     try:
         from dask.distributed import Client, LocalCluster, as_completed
     except ImportError as exc:  # pragma: no cover - dask[distributed] is a dependency
@@ -321,7 +341,7 @@ def _run_dask(
             ) from None
     futures = []
     try:
-        futures = [client.submit(_trial_task, config_json, i, pure=False) for i in todo]
+        futures = [client.submit(_trial_task, config_json, i, plugins, pure=False) for i in todo]
         for fut in as_completed(futures):
             trial, result = fut.result()
             done(trial, result)

@@ -385,17 +385,21 @@ def load_study(
     `draws = (S, T)` sets the posterior draws per update (`n_source`, `n_field`); `posterior`
     puts every arm on that posterior (with `posterior_config`, default none) and its name into
     the study's, e.g. the paper studies on `smc`. An unknown posterior fails listing the known
-    ones before anything runs."""
-    import runpy
+    ones before anything runs. Components the file registers (plug-ins) reach the workers of
+    every executor: the runner ships the file's text (`plugins`, docs/plugins.md)."""
     from pathlib import Path
 
+    from ..plugins import PluginSource, load_entry_points, run_source
+
+    load_entry_points()  # installed plug-ins first: the file may use their names
     path = Path(path)
     if not path.is_file():
         raise UserInputError(f"study file {path} does not exist")
     if path.suffix != ".py":
         raise UserInputError(f"study file must be a Python file (.py), got {path}")
+    source = PluginSource.read(path)
     try:
-        namespace = runpy.run_path(str(path), run_name="__study__")
+        namespace = run_source(source)  # as module `__study__`; workers get the same text
     except UserInputError as exc:
         raise UserInputError(f"{path}: {exc}") from None
     except Exception as exc:  # a broken study file is the user's to fix: say where, briefly
