@@ -493,6 +493,13 @@ def test_source_coupling_scales_only_the_field_gradient_into_the_source_head(tra
         TrainConfig(source_coupling=2.0).validate()
 
 
+def w2_spread_of(f, dom):
+    """Mean squared distance of the density `f` to its own mean (a W2^2 scale)."""
+    w = f * dom.weights / np.sum(f * dom.weights)
+    c = w @ dom.points
+    return float(w @ np.sum((dom.points - c) ** 2, 1))
+
+
 def test_posterior_scores_of_an_oracle_posterior_are_the_noise_alone(tiny_circle):
     """A posterior whose every draw is the true source and field: W2 to the truth and spread
     vanish, and the log score is exactly the Gaussian noise log density of the held-out
@@ -514,10 +521,12 @@ def test_posterior_scores_of_an_oracle_posterior_are_the_noise_alone(tiny_circle
     rng = np.random.default_rng(0)
     _, cells, bary = ObservationSampler(dom).points(rng, 200)
     noise = rng.standard_normal(200)
-    w2t, w2m, spread, score, cover = _posterior_metrics(
-        Oracle(), None, None, f, u, sc, cost_matrix(dom.points), (4, 3), (cells, bary, noise), rng
-    )
-    assert w2t < 1e-10 and w2m < 1e-10 and spread < 1e-10
+    args = (Oracle(), None, None, f, u, sc, cost_matrix(dom.points), (4, 3), (cells, bary, noise))
+    w2t, w2m, spread, score, cover, no_bary = _posterior_metrics(*args, rng)
+    assert w2t < 1e-10 and w2m < 1e-10 and spread < 1e-10 and np.isnan(no_bary)
+    # the barycenter of identical draws is a 100-point quantisation of the truth
+    *_, bary_w2 = _posterior_metrics(*args, np.random.default_rng(1), barycenter=True)
+    assert 0 <= bary_w2 < 0.01 * w2_spread_of(f, dom)
     expect = np.mean(-0.5 * noise**2 - 0.5 * np.log(2 * np.pi * sc.sigma**2))
     assert score == pytest.approx(expect, rel=1e-10)
     assert 0.75 < cover <= 1.0  # 12 noisy draws per point: a coarse 90 % interval
