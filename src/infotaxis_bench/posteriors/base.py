@@ -69,6 +69,16 @@ class Posterior(ABC):
 
 POSTERIORS: Registry[type[Posterior]] = Registry("posterior")
 
+
+def check_draw_counts(n_source, n_field) -> None:
+    """Refuse draw counts that are not positive integers (every posterior's `sample`)."""
+    from ..errors import UserInputError
+
+    for what, v in (("n_source", n_source), ("n_field", n_field)):
+        if not (isinstance(v, int | np.integer) and v >= 1):
+            raise UserInputError(f"{what} must be a positive integer, got {v!r}")
+
+
 # Learned posteriors touch process-global state: torch's default RNG (seeded per call inside
 # `fork_rng`), the surrogate's train/eval mode, dropout switches and Pyro's global param store.
 # Calls within one process are serialised by this lock, so a dask worker with several threads

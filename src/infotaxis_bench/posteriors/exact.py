@@ -16,7 +16,7 @@ import numpy as np
 from ..errors import UserInputError
 from ..models.exact import ExactPhysicsModel
 from ..sensing import Observations
-from .base import POSTERIORS, Posterior, PosteriorSamples
+from .base import POSTERIORS, Posterior, PosteriorSamples, check_draw_counts
 
 
 @POSTERIORS.register("exact")
@@ -43,9 +43,7 @@ class ExactPhysicsPosterior(Posterior):
                 f"posterior 'exact' needs the exact-physics reference surrogate ('exact'), "
                 f"got {name!r}; use posterior 'mc_dropout' or 'variational' for learned surrogates"
             )
-        for what, v in (("n_source", n_source), ("n_field", n_field)):
-            if not (isinstance(v, int | np.integer) and v >= 1):
-                raise UserInputError(f"{what} must be a positive integer, got {v!r}")
+        check_draw_counts(n_source, n_field)
         post = surrogate.posterior(obs)
         h, a = post.sample_coefficients(int(n_source), rng)
         source = surrogate.source(a)

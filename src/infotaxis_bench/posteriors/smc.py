@@ -48,7 +48,7 @@ from scipy.special import logsumexp
 
 from ..errors import UserInputError
 from ..sensing import Observations
-from .base import POSTERIORS, Posterior, PosteriorSamples, _systematic
+from .base import POSTERIORS, Posterior, PosteriorSamples, _systematic, check_draw_counts
 
 TARGET_ACCEPT = 0.3
 P_INDEPENDENT = 0.1  # share of centre / flow proposals drawn afresh from the prior
@@ -581,9 +581,7 @@ class SMCPosterior(Posterior):
         self.check(surrogate)
         if not isinstance(obs, Observations):
             raise UserInputError(f"expected an Observations instance, got {type(obs).__name__}")
-        for what, v in (("n_source", n_source), ("n_field", n_field)):
-            if not (isinstance(v, int | np.integer) and v >= 1):
-                raise UserInputError(f"{what} must be a positive integer, got {v!r}")
+        check_draw_counts(n_source, n_field)
         state = self.update(surrogate.scenario, obs, rng)
         eng = state.engine
         ns, flow, c, b = state.draw(int(n_source), rng)
