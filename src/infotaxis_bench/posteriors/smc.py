@@ -13,11 +13,13 @@ combined by their evidence estimates (`p(n | D) ∝ Z_n`, the prior on n uniform
   `phi` found by bisection so that the ESS of the incremental weights is `ess * N`, ending at
   exactly `phi = 1`; `log Z += log mean_j w_j` at every stage;
 * systematic resampling, then `n_moves` sweeps of Metropolis-Hastings kernels invariant for
-  `pi_phi`: per-source centre moves (a Gaussian random walk, or with probability
-  `P_INDEPENDENT` a fresh draw from the uniform prior on A: both symmetric), a joint
-  amplitude random walk, and a flow move (circle: random walk on the angle or a uniform
-  angle; hallway: flip one outlet or a uniform outlet set). Step sizes adapt between stages
-  towards an acceptance rate of `TARGET_ACCEPT`;
+  `pi_phi`: per-source centre moves from a mixture (`P_WALK` a Gaussian random walk,
+  `P_KDE` a kernel density on all particles' centres fixed for the stage, the rest the
+  uniform prior on A; the Hastings ratio uses the whole mixture density), a joint amplitude
+  random walk, and a flow move (circle: random walk, wrapped kernel density or uniform angle;
+  hallway: flip one outlet, or the particles' smoothed empirical law of outlet sets). The
+  walks' steps adapt after each sweep towards an acceptance rate of `TARGET_ACCEPT`, from
+  the population's acceptance of the walk proposals (population-level adaptation);
 * sequential use: new readings are assimilated by tempering from the current population on
   the new readings only (a bridge from `p(theta | D_old)` to `p(theta | D_old, D_new)`), so a
   closed-loop trial never restarts from the prior. If a bridge needs more than
@@ -51,7 +53,6 @@ from ..sensing import Observations
 from .base import POSTERIORS, Posterior, PosteriorSamples, _systematic, check_draw_counts
 
 TARGET_ACCEPT = 0.3
-P_INDEPENDENT = 0.1  # share of centre / flow proposals drawn afresh from the prior
 _MOVES = ("centre", "amplitude", "flow")
 
 
