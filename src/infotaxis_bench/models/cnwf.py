@@ -1,6 +1,6 @@
 """Conditional Neural Whitney Forms (CNWF): a learned, conservative coarse finite-element model.
 
-Construction (design note ../shared/design/CNWF.md; Kinch et al. 2025, arXiv 2508.06981;
+Construction (Kinch et al. 2025, arXiv 2508.06981;
 Shaffer et al., paper section "Structure Preserving Reduced Order Model"):
 
 * Partition of unity: `W (B, P+1, n)`, rows 0..P-1 = softmax over P of node logits (zero on

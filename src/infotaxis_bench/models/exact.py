@@ -1,7 +1,7 @@
 """Exact-physics reference: Gaussian source prior, linear forward map per flow, conjugate update.
 
 Not a model from the paper but the anchor the learned surrogates are measured against
-(`shared/design/CNWF.md`, "Exact-physics reference"). For a known flow `h` the discrete
+(see `docs/smc.md` for the exact posterior of the scenario's own prior). For a known flow `h` the discrete
 forward map is linear, `u = A_h^{-1} M f` (`physics/advection_diffusion.py`, g = 0), so with
 
 * a low-rank Gaussian prior on the nodal source, `f = mu0 + Phi a`, `a ~ N(0, I_r)`, and
