@@ -89,7 +89,7 @@ def _exact(model, scenario, obs_list, f_true):
     fs, us, fw = [], [], []
     for obs, ft in zip(obs_list, f_true, strict=False):
         post = model.posterior(obs)
-        flow = model.hypotheses[post.map_hypothesis()]
+        flow = post.map_flow()
         f = post.source_estimate()
         fs.append(f)
         us.append(scenario.solve(f, flow))
@@ -113,11 +113,7 @@ def _via_posterior(post, model, scenario, obs_list, f_true, seed, draws, keep, k
         rng = np.random.default_rng([test_seed, i, m, 2])
         ps = post.sample(model, obs, S, T, rng)
         f = posterior_mean(ps)
-        probs = ps.info.get("flow_probs")
-        if probs is not None:
-            flow = post.engine(scenario).responses.flows[int(np.argmax(probs))]
-        else:
-            flow = model.hypotheses[model.posterior(obs).map_hypothesis()]
+        flow = ps.info["posterior"].map_flow()  # exact and smc both carry their state
         fs.append(f)
         us.append(scenario.solve(f, flow))
         fw.append(scenario.solve(ft, flow))

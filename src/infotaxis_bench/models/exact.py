@@ -129,6 +129,10 @@ class ExactPosterior:
     def map_hypothesis(self) -> int:
         return int(np.argmax(self.weights))
 
+    def map_flow(self):
+        """The most probable flow hypothesis (a scenario `Flow`)."""
+        return self.model.hypotheses[self.map_hypothesis()]
+
     def predictive(self, min_weight: float = MIN_WEIGHT) -> NodalPredictive:
         """Per-hypothesis Gaussian predictive of `u` at every node (negligible weights dropped)."""
         keep = self.kept(min_weight)

@@ -161,6 +161,10 @@ class SMCState:
             np.add.at(out, fi.ravel(), (w / len(p.flow)) * fw.ravel())
         return out
 
+    def map_flow(self):
+        """The tabulated flow holding the most posterior mass (a scenario `Flow`)."""
+        return self.engine.responses.flows[int(np.argmax(self.flow_probs()))]
+
     def draw(self, S: int, rng: np.random.Generator):
         """`S` joint draws: counts `(S,)`, flows `(S,)`, centres `(S, 5, 2)`, beta `(S, 5)`."""
         K = self.engine.K
