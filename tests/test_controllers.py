@@ -139,6 +139,19 @@ def test_failed_robots_stop_sensing_communicating_and_moving(domain):
     assert 0 < alive[-1].sum() < 10
 
 
+def test_a_robot_failing_at_round_k_keeps_what_it_had_and_adds_nothing(domain):
+    ctrl = get_controller("gossip", r_c=np.inf, failed=(1,), fail_at=2)
+    x0 = _start(domain, 4)
+    states = _run(ctrl, domain, x0, 4)
+    assert [bool(s.alive[1]) for s in states] == [True, True, False, False]
+    # its own readings of rounds 0 and 1 (and the team's, all-to-all) stay, frozen
+    assert len(states[-1].histories[1]) == len(states[1].histories[1]) == 2 * 4
+    assert np.sum(states[-1].log_id[:, 1] == 1) == 2  # it sensed twice, then never again
+    assert all(len(states[-1].histories[i]) == 2 * 4 + 2 * 3 for i in (0, 2, 3))
+    with pytest.raises(UserInputError, match="fail_at"):
+        get_controller("gossip", failed=(1,), fail_at=-1)
+
+
 def test_share_and_move_do_not_modify_the_state_passed_in(domain):
     ctrl = get_controller("gossip", r_c=0.5)
     rng = np.random.default_rng(0)

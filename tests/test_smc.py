@@ -259,8 +259,9 @@ def _summary(s, dom):
 
 
 def test_sequential_updates_and_reading_order_give_the_same_posterior(smooth, exact):
-    """Within Monte Carlo error: all at once, in two batches (continuing, no restart), and in
-    reverse order."""
+    """Within Monte Carlo error: all at once, in two batches (continuing, no restart), from a
+    kept history whose readings are interleaved with the new ones (a gossip robot that hears
+    older readings), and in reverse order."""
     dom = smooth.domain
     rng = np.random.default_rng(21)
     inst, obs = readings(smooth, 12, rng, smooth.sample(np.random.default_rng(8), n_sources=1))
@@ -273,11 +274,19 @@ def test_sequential_updates_and_reading_order_give_the_same_posterior(smooth, ex
     seq.sample(exact, first, 4, 1, np.random.default_rng(1))
     s2 = seq.sample(exact, obs, 4, 1, np.random.default_rng(2))
     assert s2.info["restarts"] == 0 and len(seq._kept) == 2
+    inter = get_posterior("smc", **kw)
+    odd = Observations(obs.x[1::2], obs.d[1::2], obs.sigma)
+    inter.sample(exact, odd, 4, 1, np.random.default_rng(4))
+    kept, order = inter._base(obs)
+    assert len(kept.obs) == 6 and sorted(order) == list(range(12))
+    np.testing.assert_array_equal(order[:6], np.arange(1, 12, 2))
+    s3 = inter.sample(exact, obs, 4, 1, np.random.default_rng(5))
+    assert s3.info["restarts"] == 0 and s3.info["posterior"].m == 12
     rev = Observations(obs.x[::-1], obs.d[::-1], obs.sigma)
     back = _summary(
         get_posterior("smc", **kw).sample(exact, rev, 4, 1, np.random.default_rng(3)), dom
     )
-    for other in (_summary(s2, dom), back):
+    for other in (_summary(s2, dom), _summary(s3, dom), back):
         assert np.abs(other[1] - once[1]).max() < 0.2  # p(n | D): its MC sd is ~0.07 here
         assert np.linalg.norm(other[2] - once[2]) < 0.03  # centre of mass of the mean source
         assert np.abs(other[0] - once[0]).max() < 0.1 * once[0].max()

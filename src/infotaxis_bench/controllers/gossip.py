@@ -13,7 +13,8 @@ maximiser of its own field; it cannot see the others' choices). Histories only g
 
 Options (robustness studies): `drop_prob` loses each directed message j -> i independently;
 `failure_prob` makes each working robot fail at the start of a round with that probability,
-`failed` lists robots failed from the start. A failed robot stops sensing, sending, receiving
+`failed` lists robots that fail at the start of round `fail_at` (default 0: failed from the
+start; `fail_at = 3` gives readings at k = 0, 1, 2 and none from k = 3 on). A failed robot stops sensing, sending, receiving
 and moving; its history is frozen. With both probabilities 0 the controller draws no random
 numbers, so a run with `r_c = inf` reproduces the centralised one draw for draw.
 
@@ -48,7 +49,8 @@ POLICIES = ("gradient_ascent", "global_waypoint")
 class GossipConfig:
     """`r_c` communication radius (None: 0.35 x diameter; `inf`: all-to-all; 0: nobody);
     `policy` the local control policy; `dt` its step for gradient ascent (None: 0.1 x
-    diameter); `drop_prob`, `failure_prob` in [0, 1]; `failed` robot indices failed at start."""
+    diameter); `drop_prob`, `failure_prob` in [0, 1]; `failed` robot indices that fail at the
+    start of round `fail_at` (0: from the start)."""
 
     r_c: float | None = None
     policy: str = "gradient_ascent"
@@ -56,6 +58,7 @@ class GossipConfig:
     drop_prob: float = 0.0
     failure_prob: float = 0.0
     failed: tuple[int, ...] = ()
+    fail_at: int = 0
 
     def __post_init__(self) -> None:
         if self.r_c is not None:
@@ -74,6 +77,15 @@ class GossipConfig:
         ):
             raise UserInputError(f"failed must list robot indices >= 0, got {self.failed!r}")
         object.__setattr__(self, "failed", tuple(int(i) for i in failed))
+        if not (
+            isinstance(self.fail_at, int | np.integer)
+            and not isinstance(self.fail_at, bool)
+            and self.fail_at >= 0
+        ):
+            raise UserInputError(
+                f"fail_at must be an iteration index >= 0, got {self.fail_at!r}"
+            )
+        object.__setattr__(self, "fail_at", int(self.fail_at))
 
     def radius(self, domain) -> float:
         return DEFAULT_RC * domain.diameter if self.r_c is None else float(self.r_c)
@@ -106,7 +118,8 @@ class Gossip(Controller):
                 f"failed lists robot(s) {bad} but the team has {n_robots} robots "
                 f"(indices 0..{n_robots - 1})"
             )
-        alive[list(self.config.failed)] = False
+        if self.config.fail_at == 0:
+            alive[list(self.config.failed)] = False
         return alive
 
     def init(self, positions, domain, rng):
@@ -117,6 +130,8 @@ class Gossip(Controller):
 
     def _update_alive(self, state: ControllerState, rng: np.random.Generator) -> np.ndarray:
         alive = state.alive.copy()
+        if self.config.fail_at and state.iteration == self.config.fail_at:
+            alive[list(self.config.failed)] = False
         if self.config.failure_prob > 0:
             alive &= rng.random(len(alive)) >= self.config.failure_prob
         return alive

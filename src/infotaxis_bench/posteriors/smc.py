@@ -533,21 +533,46 @@ class SMCPosterior(Posterior):
     def __getstate__(self):  # kept histories are a per-process cache, never shipped
         return {"cfg": self.cfg, "_engines": {}, "_kept": OrderedDict()}
 
-    def _prefix(self, obs: Observations) -> _Kept | None:
-        best = None
-        for kept in self._kept.values():
+    def _base(self, obs: Observations) -> tuple[_Kept | None, np.ndarray]:
+        """The kept history with the most readings that are all in `obs`, and the order of
+        `obs` that puts them first (in the kept order; the rest keep their order). The
+        likelihood is a product over readings, so the order is free: a centralised history
+        continues from its prefix, and a gossip robot whose history gained older readings
+        from a neighbour continues from its own last posterior (or a neighbour's)."""
+        rows: dict[bytes, list[int]] = {}
+        xd = np.column_stack([obs.x, obs.d])
+        for i, r in enumerate(xd):
+            rows.setdefault(r.tobytes(), []).append(i)
+        best, best_idx = None, None
+        for kept in reversed(self._kept.values()):  # the most recent first among equals
             o, m = kept.obs, len(kept.obs)
-            # an empty history is a prefix of every history: never continue from it, so a
-            # call's result never depends on calls for other trials made in this process
-            if 1 <= m <= len(obs) and o.sigma == obs.sigma and (best is None or m > len(best.obs)):
-                if np.array_equal(o.x, obs.x[:m]) and np.array_equal(o.d, obs.d[:m]):
-                    best = kept
-        return best
+            # an empty history is in every history: never continue from it, so a call's
+            # result never depends on calls for other trials made in this process
+            if not (1 <= m <= len(obs) and o.sigma == obs.sigma):
+                continue
+            if best is not None and m <= len(best.obs):
+                continue
+            free = {k: list(v) for k, v in rows.items()}
+            idx = []
+            for r in np.column_stack([o.x, o.d]):
+                got = free.get(r.tobytes())
+                if not got:
+                    break
+                idx.append(got.pop(0))
+            else:
+                best, best_idx = kept, idx
+        if best is None:
+            return None, np.arange(len(obs))
+        used = np.zeros(len(obs), dtype=bool)
+        used[best_idx] = True
+        return best, np.concatenate([np.asarray(best_idx, int), np.flatnonzero(~used)])
 
     def update(self, scenario, obs: Observations, rng: np.random.Generator) -> SMCState:
-        """The posterior given `obs`, continuing from the longest kept prefix of it."""
+        """The posterior given `obs`, continuing from the largest kept history within it."""
         eng = self.engine(scenario)
-        base = self._prefix(obs)
+        base, order = self._base(obs)
+        if base is not None and not np.array_equal(order, np.arange(len(obs))):
+            obs = Observations(obs.x[order], obs.d[order], obs.sigma)
         m0 = 0 if base is None else len(base.obs)
         new = eng.responses.table(obs.x[m0:])  # raises for sensors outside Omega: nothing kept
         table = new if base is None else np.concatenate([base.table, new], axis=2)
