@@ -271,13 +271,16 @@ def test_demo_end_to_end(tmp_path):
     )
     ds = xr.load_dataset(tmp_path / "results.nc")
     assert ds.attrs["study_type"] == "active_sensing"
-    assert [str(v) for v in ds["label"].values] == ["bald", "variance", "random"]
+    # no CNWF checkpoint for this mesh: the exact-posterior arms only
+    assert [str(v) for v in ds["label"].values] == ["smc-bald", "smc-variance", "smc-random"]
+    assert set(ds["posterior"].values.tolist()) == {"smc"}
     assert ds.sizes["iteration"] == 2 and ds.sizes["robot"] == 2
     assert np.all(np.isfinite(ds["w2"].values))
     assert (tmp_path / "report.md").exists() and (tmp_path / "report.html").exists()
     assert len(res.report.figures) >= 3
     assert_self_contained(res.report)
-    assert "Winner:" in res.summary and res.surrogate in res.summary
+    assert "On the exact posterior (exact@smc): winner smc-" in res.summary
+    assert res.surrogate == "none" and "did not load" in res.summary
     # the same call again reuses the stored results
     again = demo.run_demo(
         trials=1,
@@ -296,7 +299,8 @@ def test_demo_end_to_end(tmp_path):
 
 @pytest.mark.slow
 def test_demo_runs_on_the_shipped_cnwf(tmp_path):
-    """On the default mesh the demo takes the shipped CNWF with MC dropout (the main job)."""
+    """On the default mesh the demo runs the shipped CNWF with MC dropout (the paper's method)
+    next to the exact posterior, and says how far the one is from the other."""
     from infotaxis_bench.commands import demo
 
     res = demo.run_demo(
@@ -311,8 +315,12 @@ def test_demo_runs_on_the_shipped_cnwf(tmp_path):
     )
     assert res.surrogate == "cnwf"
     ds = res.dataset
-    assert set(ds["surrogate"].values.tolist()) == {"cnwf"}
-    assert set(ds["posterior"].values.tolist()) == {"mc_dropout"}
+    assert [str(v) for v in ds["label"].values] == [
+        "cnwf-bald", "cnwf-random", "smc-bald", "smc-variance", "smc-random"
+    ]
+    assert set(ds["surrogate"].values.tolist()) == {"cnwf", "exact"}
+    assert set(ds["posterior"].values.tolist()) == {"mc_dropout", "smc"}
     assert np.all(np.isfinite(ds["w2"].values)) and bool(ds["converged"].all())
-    assert "cnwf" in res.summary
+    assert "On cnwf + mc_dropout: winner cnwf-" in res.summary
+    assert "The paper's method (cnwf-bald) ends at" in res.summary
     assert_self_contained(res.report)

@@ -1,11 +1,18 @@
-"""`infotaxis-bench demo`: the main job — a small but real BALD vs variance vs random study.
+"""`infotaxis-bench demo`: the main job — the paper's method next to the limit, in one study.
 
-With no arguments: the circle scenario, 5 robots under the global waypoint controller, BALD vs
-variance vs random, a handful of trials; the shipped CNWF surrogate (MC-dropout posterior) if
-it is registered and its default checkpoint loads for the scenario's mesh, else the
-exact-physics reference posterior (which needs no training). Writes `results.nc` and the
-report (`report.md`, `report.html`, PNG figures) into `--out` (default `reports/demo/`) and
-prints a one-paragraph summary naming the winner.
+With no arguments: the circle scenario, 5 robots under the global waypoint controller, a
+handful of trials, and two groups of arms on the same trials:
+
+- the paper's CNWF-BALD (the shipped CNWF surrogate, MC-dropout posterior) and the same
+  surrogate with random placement, if the CNWF is registered and its default checkpoint
+  loads for the scenario's mesh;
+- BALD, variance and random on the exact posterior (`exact@smc`: the scenario's true
+  generative model inferred by sequential Monte Carlo; no training), which shows what the
+  readings allow.
+
+Writes `results.nc` and the report (`report.md`, `report.html`, PNG figures) into `--out`
+(default `reports/demo/`) and prints a summary naming the winner within each posterior and
+how far the paper's method is from BALD on the exact posterior.
 
 `run_demo(...)` is the same as a function with every size exposed, so the test suite runs it
 end to end in a tiny configuration.
@@ -18,13 +25,19 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-# Default size: 3 min 38 s measured on 2 shared cores with the exact reference (see README).
-DEFAULT_TRIALS = 12
+import numpy as np
+
+# Default size: its wall time on 2 cores is in README.md and reports/benchmarks.md.
+DEFAULT_TRIALS = 8
 DEFAULT_ITERATIONS = 6
 DEFAULT_ROBOTS = 5
 DEFAULT_OUT = "reports/demo"
-LEARNED_DRAWS = (8, 4)  # (S, T) posterior draws per robot update with a learned surrogate
-ACQUISITIONS = ("bald", "variance", "random")
+# (S, T) posterior draws per update: a learned surrogate's MC-dropout draws cost ~0.05 s each
+# (the study default of 16 x 8 would make the demo ~4x slower); the SMC's T is always 1
+DRAWS = (8, 4)
+LEARNED_ACQUISITIONS = ("bald", "random")  # the paper's method and its placement baseline
+REFERENCE_ACQUISITIONS = ("bald", "variance", "random")
+REFERENCE = ("exact", "smc")  # surrogate, posterior of the limit arms
 RESULTS_NAME = "results.nc"
 
 
@@ -42,9 +55,10 @@ class DemoResult:
     reused: bool
 
 
-def choose_surrogate(scenario: str, scenario_kwargs: dict) -> tuple[str, str, str]:
+def choose_surrogate(scenario: str, scenario_kwargs: dict) -> tuple[str | None, str | None, str]:
     """`(surrogate, posterior, note)`: CNWF with MC dropout if its shipped checkpoint loads for
-    this scenario and mesh, else the exact reference posterior (the note says why)."""
+    this scenario and mesh, else `(None, None, why)`: the demo then runs the exact-posterior
+    arms only."""
     from ..models.base import SURROGATES
     from ..scenarios import get_scenario
     from ..studies.trial import load_surrogate_by_name
@@ -54,13 +68,13 @@ def choose_surrogate(scenario: str, scenario_kwargs: dict) -> tuple[str, str, st
     except ImportError:
         pass
     if "cnwf" not in SURROGATES:
-        return "exact", "exact", "no CNWF surrogate is registered in this install"
+        return None, None, "no CNWF surrogate is registered in this install"
     try:
         load_surrogate_by_name("cnwf", get_scenario(scenario, **scenario_kwargs))
     except Exception as exc:  # a missing or mismatched checkpoint: fall back, say why
         reason = " ".join(str(exc).split()).split("; ")[0] or type(exc).__name__
         reason = re.sub(r"(?:[A-Za-z]:)?[\\/]\S*[\\/]([^\\/\s()]+)", r"\1", reason)  # basenames
-        return "exact", "exact", f"the shipped CNWF checkpoint did not load ({reason})"
+        return None, None, f"the shipped CNWF checkpoint did not load ({reason})"
     return "cnwf", "mc_dropout", "the shipped CNWF checkpoint"
 
 
@@ -73,24 +87,28 @@ def demo_study(
     n_robots: int = DEFAULT_ROBOTS,
     n_source: int | None = None,
     n_field: int | None = None,
-    surrogate: str = "exact",
-    posterior: str = "exact",
+    surrogate: str | None = "cnwf",
+    posterior: str | None = "mc_dropout",
 ):
-    """The demo's `Study`: BALD vs variance vs random under the global waypoint controller."""
+    """The demo's `Study`: `surrogate`+`posterior` with BALD and random (none if `surrogate`
+    is None), and BALD, variance and random on `exact@smc`, under the global waypoint
+    controller. Arm labels are `<surrogate>-<acquisition>` and `smc-<acquisition>`."""
     from ..studies import Arm, Study
 
     kwargs = {} if h is None else {"h": float(h)}
-    extra = {}
-    if n_source is not None:
-        extra["n_source"] = n_source
-    if n_field is not None:
-        extra["n_field"] = n_field
-    arms = Arm.product(
-        acquisition=list(ACQUISITIONS),
-        surrogate=surrogate,
-        posterior=posterior,
-        controller="global_waypoint",
-    )
+    arms = []
+    if surrogate is not None:
+        arms += [
+            Arm(f"{surrogate}-{a}", surrogate=surrogate, posterior=posterior, acquisition=a,
+                controller="global_waypoint")
+            for a in LEARNED_ACQUISITIONS
+        ]
+    ref_s, ref_p = REFERENCE
+    arms += [
+        Arm(f"{ref_p}-{a}", surrogate=ref_s, posterior=ref_p, acquisition=a,
+            controller="global_waypoint")
+        for a in REFERENCE_ACQUISITIONS
+    ]
     return Study(
         name="demo",
         arms=arms,
@@ -100,7 +118,8 @@ def demo_study(
         n_iterations=iterations,
         n_trials=trials,
         seed=seed,
-        **extra,
+        n_source=DRAWS[0] if n_source is None else n_source,
+        n_field=DRAWS[1] if n_field is None else n_field,
     )
 
 
@@ -134,13 +153,15 @@ def run_demo(
 ) -> DemoResult:
     """Run the demo study, write `out/results.nc` and the report into `out/`.
 
-    `surrogate=None` picks CNWF if its shipped checkpoint loads, else "exact". Results already
-    in `out/` from the same configuration are reused unless `rerun`; results of another
-    configuration are replaced (the demo's folder is its own).
+    `surrogate=None` picks CNWF (MC dropout) for the learned arms if its shipped checkpoint
+    loads, else runs the exact-posterior arms only; `surrogate="none"` asks for those only;
+    another name uses that surrogate with its default posterior. Results already in `out/`
+    from the same configuration are reused unless `rerun`; results of another configuration
+    are replaced (the demo's folder is its own).
     """
     from ..errors import UserInputError
     from ..reports import write_report
-    from ..reports.tables import Entry, summary_paragraph
+    from ..reports.tables import Entry
 
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -148,15 +169,12 @@ def run_demo(
     kwargs = {} if h is None else {"h": float(h)}
     if surrogate is None:
         surrogate, posterior, note = choose_surrogate(scenario, kwargs)
+    elif surrogate == "none":
+        surrogate, posterior, note = None, None, "no learned arms, as requested"
     else:
         from ..studies.spec import default_posterior
 
         posterior, note = default_posterior(surrogate), f"surrogate {surrogate!r} as requested"
-    if surrogate != "exact":
-        # learned posteriors cost ~0.4 s for 8 x 4 draws on one core (reports/benchmarks.md);
-        # the study default of 16 x 8 would make the demo ~5x slower
-        n_source = LEARNED_DRAWS[0] if n_source is None else n_source
-        n_field = LEARNED_DRAWS[1] if n_field is None else n_field
     study = demo_study(
         trials, iterations, scenario, seed, h, n_robots, n_source, n_field, surrogate, posterior
     )
@@ -164,16 +182,12 @@ def run_demo(
     stored = _stored_config(results) if results.exists() else (None, None)
     reused = stored == (study.to_json(), study.trial_hash()) and not rerun
     overwrite = results.exists() and not reused
+    learned = "no learned arms" if surrogate is None else f"{surrogate} + {posterior}"
     if not quiet:
-        what = (
-            "the exact reference posterior"
-            if surrogate == "exact"
-            else f"{surrogate} + {posterior}"
-        )
         print(
-            f"demo: {scenario}, {n_robots} robots, global waypoint, "
-            f"{' vs '.join(ACQUISITIONS)}, {trials} trials x {iterations} iterations, "
-            f"{what} ({note}); executor {executor}"
+            f"demo: {scenario}, {n_robots} robots, global waypoint, {trials} trials x "
+            f"{iterations} iterations; arms {', '.join(a.label for a in study.arms)} "
+            f"({learned}: {note}); executor {executor}"
         )
     t0 = time.perf_counter()
     ds = study.run(
@@ -183,48 +197,79 @@ def run_demo(
     entry = Entry(name="demo", ds=ds, path=str(results))
     header = (
         f"Written by `infotaxis-bench demo` ({trials} trials x {iterations} iterations, seed "
-        f"{seed}, {surrogate} surrogate: {note}). Running the same command again re-creates "
+        f"{seed}; learned arms: {learned} ({note}); reference arms: BALD, variance and random "
+        f"on the exact posterior `exact@smc`). Running the same command again re-creates "
         f"`{RESULTS_NAME}` if it is not there."
     )
-    files = write_report([entry], out, title="Demo: BALD vs variance vs random", notes=[header])
+    files = write_report(
+        [entry], out, title="Demo: the paper's CNWF-BALD next to the exact posterior",
+        notes=[header],
+    )
     summary = _summary(
-        summary_paragraph([entry], surrogate=False),
+        _verdicts(ds, surrogate, posterior),
         scenario,
         n_robots,
         trials,
         iterations,
-        surrogate,
-        posterior,
+        learned,
         note,
         seconds,
         reused,
         files.html,
     )
-    return DemoResult(ds, files, summary, surrogate, note, seconds, results, reused)
+    return DemoResult(ds, files, summary, surrogate or "none", note, seconds, results, reused)
+
+
+def _verdicts(ds, surrogate, posterior) -> str:
+    """The winner within each posterior's arms, and the paper's method against BALD on the
+    exact posterior, paired over the trials."""
+    from ..reports.tables import Entry, final_errors, fmt_interval, paired_difference
+
+    labels = [str(v) for v in ds["label"].values]
+    groups = []
+    if surrogate is not None:
+        groups.append((f"{surrogate} + {posterior}", f"{surrogate}-"))
+    groups.append(("the exact posterior (exact@smc)", f"{REFERENCE[1]}-"))
+    parts, finals = [], {}
+    for name, prefix in groups:
+        arms = [i for i, lab in enumerate(labels) if lab.startswith(prefix)]
+        rows = final_errors([Entry(name="demo", ds=ds.isel(arm=arms))])
+        ok = sorted(
+            (r for r in rows if np.isfinite(r["final"][0])), key=lambda r: r["final"][0]
+        )
+        finals.update({r["label"]: r for r in rows})
+        if not ok:
+            parts.append(f"On {name}: no arm has a finite final error.")
+            continue
+        win = ok[0]
+        text = f"On {name}: winner {win['label']}, final W2 {fmt_interval(*win['final'])}"
+        if len(ok) > 1:
+            d = paired_difference(ok[1], win)
+            if d is not None and np.isfinite(d[1]):
+                text += (
+                    f"; runner-up {ok[1]['label']} worse by {fmt_interval(*d)} paired"
+                    + ("" if d[1] > 0 else " (the interval includes 0: not separated)")
+                )
+        parts.append(text + ".")
+    ours, limit = f"{surrogate}-bald", f"{REFERENCE[1]}-bald"
+    if surrogate is not None and ours in finals and limit in finals:
+        a, b = finals[ours], finals[limit]
+        if np.isfinite(a["final"][0]) and np.isfinite(b["final"][0]) and b["final"][0] > 0:
+            parts.append(
+                f"The paper's method ({ours}) ends at {a['final'][0] / b['final'][0]:.1f}x "
+                f"the error of BALD on the exact posterior ({a['final'][0]:.3f} vs "
+                f"{b['final'][0]:.3f})."
+            )
+    return " ".join(parts)
 
 
 def _summary(
-    core,
-    scenario,
-    n_robots,
-    trials,
-    iterations,
-    surrogate,
-    posterior,
-    note,
-    seconds,
-    reused,
-    html_path,
+    core, scenario, n_robots, trials, iterations, learned, note, seconds, reused, html_path
 ) -> str:
-    used = (
-        "the exact-physics reference posterior"
-        if surrogate == "exact"
-        else f"the {surrogate} surrogate with the {posterior} posterior"
-    )
     when = "reused from an earlier run" if reused else f"ran in {_duration(seconds)}"
     return (
         f"Demo ({scenario}, {n_robots} robots, global waypoint, {trials} trials x {iterations} "
-        f"iterations, {used}: {note}) {when}. {core} Report: {html_path}"
+        f"iterations; learned arms: {learned}, {note}) {when}. {core} Report: {html_path}"
     )
 
 
@@ -237,13 +282,14 @@ def _duration(s: float) -> str:
 def add_parser(sub):
     p = sub.add_parser(
         "demo",
-        help="run a small BALD vs variance vs random study and write its report",
+        help="run the paper's CNWF-BALD next to the exact posterior and write the report",
         description=(
-            "Run the demo study (circle, 5 robots, global waypoint, BALD vs variance vs random; "
-            "the shipped CNWF surrogate if it loads, else the exact reference posterior), write "
-            "results.nc and a report into --out and print a summary naming the winner. The "
-            f"default size ({DEFAULT_TRIALS} trials x {DEFAULT_ITERATIONS} iterations) takes a "
-            "few minutes on 2 cores."
+            "Run the demo study (circle, 5 robots, global waypoint): the paper's CNWF-BALD and "
+            "CNWF with random placement (if the shipped CNWF loads), and BALD, variance and "
+            "random on the exact posterior exact@smc, on the same trials. Writes results.nc "
+            "and a report into --out and prints the winner within each posterior and the "
+            f"paper's method against the limit. The default size ({DEFAULT_TRIALS} trials x "
+            f"{DEFAULT_ITERATIONS} iterations) takes about two minutes on 2 cores."
         ),
     )
     p.add_argument(
@@ -279,7 +325,8 @@ def add_parser(sub):
     p.add_argument(
         "--surrogate",
         default=None,
-        help="surrogate name (default: cnwf if its shipped checkpoint loads, else exact)",
+        help="surrogate of the learned arms (default: cnwf if its shipped checkpoint loads; "
+        "'none': the exact-posterior arms only)",
     )
     p.add_argument("--h", type=float, default=None, help="mesh size (default: the scenario's)")
     p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
