@@ -487,6 +487,11 @@ class _FlowProposal:
         return new, np.where(valid, np.log(q_bwd) - np.log(q_fwd), 0.0)
 
 
+#: engines of this process by (mesh, scenario, configuration); the oldest is dropped first
+_ENGINES: dict[tuple, SMCEngine] = {}
+_MAX_ENGINES = 4
+
+
 def _key(obs: Observations) -> bytes:
     return obs.x.tobytes() + obs.d.tobytes() + np.float64(obs.sigma).tobytes()
 
@@ -525,10 +530,18 @@ class SMCPosterior(Posterior):
             )
 
     def engine(self, scenario) -> SMCEngine:
-        key = scenario.domain.hash + repr(scenario.describe())
-        if key not in self._engines:
-            self._engines[key] = SMCEngine(scenario, self.cfg)
-        return self._engines[key]
+        """The engine for `scenario` under this configuration, shared by every SMC posterior
+        of the process with the same configuration (its factorisations and tables are the
+        bulk of the memory: a study with three SMC arms holds them once)."""
+        key = (scenario.domain.hash, repr(scenario.describe()), repr(asdict(self.cfg)))
+        eng = self._engines.get(key) or _ENGINES.get(key)
+        if eng is None:
+            eng = SMCEngine(scenario, self.cfg)
+            _ENGINES[key] = eng
+            while len(_ENGINES) > _MAX_ENGINES:
+                _ENGINES.pop(next(iter(_ENGINES)))
+        self._engines[key] = eng
+        return eng
 
     def __getstate__(self):  # kept histories are a per-process cache, never shipped
         return {"cfg": self.cfg, "_engines": {}, "_kept": OrderedDict()}
