@@ -4,6 +4,21 @@
 when `out` is given, runs the remaining trials on the chosen executor, shows a progress bar
 (trials done, running mean final W2 per arm) and assembles the result dataset.
 
+With `out`, nothing stored is destroyed without `overwrite=True` (docs/faults.md):
+
+- `out` is locked while the run writes it (`PATH.nc.lock`): a second run into the same output
+  fails at once; the lock of a killed run (its PID is gone) is taken over.
+- A finished output of the same trials holding M >= N = `n_trials` trials is left untouched;
+  the run returns its first N trials (the dataset an N-trial run gives) and warns that it
+  holds M. One holding fewer trials is extended: only the new trials run.
+- Stored parts of trials >= N (an interrupted run with more trials) are never deleted.
+- A damaged part is skipped with a warning and its trial runs again; a run that stores no
+  trial leaves no parts folder.
+
+On a `processes` or `dask` run, SIGTERM (as `timeout`, a scheduler or `docker stop` send)
+raises `Terminated` in the parent, which stops the workers before it exits; pool workers also
+die with their parent on kill -9 (Linux: `PR_SET_PDEATHSIG`).
+
 Workers receive the study as its JSON config and build the scenario, surrogates and other
 components once per process (`_CONTEXTS`, a per-process cache keyed by the config; building
 is deterministic, so caching changes no result). Before that they install the study's
@@ -23,6 +38,10 @@ import contextlib
 import logging
 import multiprocessing
 import os
+import signal
+import sys
+import threading
+import warnings
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
@@ -34,7 +53,7 @@ from ..errors import UserInputError
 from ..plugins import Plugins, load_entry_points
 from .results import build_dataset, trial_arrays
 from .spec import Study
-from .storage import TrialStore
+from .storage import OutputLock, StorageWarning, TrialStore
 from .trial import Context, build_context, run_trial
 
 EXECUTORS = ("serial", "processes", "dask")
@@ -43,6 +62,15 @@ EXECUTORS = ("serial", "processes", "dask")
 SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
 
 _CONTEXTS: dict[str, Context] = {}
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM arrived while trials ran in worker processes; the workers were stopped.
+
+    A `KeyboardInterrupt` so that code catching `Exception` does not swallow it; the CLI
+    exits with `exit_code` (128 + SIGTERM)."""
+
+    exit_code = 128 + signal.SIGTERM
 
 
 def _single_thread() -> None:
@@ -156,16 +184,19 @@ def _postfix(study: Study, results: dict[int, dict]) -> dict[str, str]:
 
 def _existing_output(
     out: Path, study: Study, config_json: str, overwrite: bool
-) -> tuple[xr.Dataset | None, dict[int, dict[str, np.ndarray]]]:
-    """What a finished output at `out` gives this run.
+) -> tuple[xr.Dataset | None, dict[int, dict[str, np.ndarray]], bool]:
+    """What a finished output at `out` gives this run: `(dataset, reused trials, keep)`;
+    `keep`: the file already holds every trial asked for and is not written again.
 
     The same study (config and trial hash, which includes the package version) -> the stored
-    dataset, returned as is. The same trials under another trial count or name -> its trials,
-    reused (a study re-run with more trials computes only the new ones). Anything else -> a
+    dataset, returned as is. The same trials (trial hash) under another name, or M >= N =
+    `study.n_trials` of them -> its first N trials, rebuilt as this study's dataset; the file
+    is left untouched (a warning says it holds M when M > N). The same trials, M < N of them
+    -> those M, reused (only the new trials run; the file then holds N). Anything else -> a
     clear refusal (nothing is overwritten without `overwrite=True`).
     """
     if not out.exists() or overwrite:
-        return None, {}
+        return None, {}, False
     try:
         with xr.open_dataset(out, engine="netcdf4") as ds:
             stored_hash = ds.attrs.get("config_hash")
@@ -191,9 +222,19 @@ def _existing_output(
             "output path"
         )
     if same:
-        return loaded, {}
-    n = min(loaded.sizes["trial"], study.n_trials)
-    return None, {i: trial_arrays(loaded, i) for i in range(n)}
+        return loaded, {}, True
+    held = int(loaded.sizes["trial"])
+    n = min(held, study.n_trials)
+    trials = {i: trial_arrays(loaded, i) for i in range(n)}
+    if held > study.n_trials:
+        warnings.warn(
+            f"{out} holds {held} trials of this study; it is left as is and the first "
+            f"{study.n_trials} are returned (ask for {held} trials to get them all, or pass "
+            "--overwrite to rewrite the file)",
+            StorageWarning,
+            stacklevel=3,
+        )
+    return None, trials, held >= study.n_trials
 
 
 def run_study(
@@ -206,7 +247,14 @@ def run_study(
     overwrite: bool = False,
     on_trial: Callable[[int, dict], None] | None = None,
 ) -> xr.Dataset:
-    """Run `study` and return its result dataset (schema in `studies.results`)."""
+    """Run `study` and return its result dataset (schema in `studies.results`).
+
+    With `out=PATH.nc`: trials are stored as they finish and an interrupted run resumes; the
+    output is locked while this run writes it; nothing stored is destroyed without
+    `overwrite=True`: a finished output holding more trials than asked is left untouched and
+    its first `n_trials` are returned (with a `StorageWarning` saying how many it holds), and
+    stored parts of trials beyond `n_trials` are kept (the module docstring, docs/faults.md).
+    """
     _check_args(executor, workers, address)
     load_entry_points()
     ctx = study.validate()
@@ -214,16 +262,17 @@ def run_study(
     # one cannot be shipped)
     plugins = Plugins() if executor == "serial" else Plugins.needed(study)
     config_json = study.to_json()
-    store = None
-    results: dict[int, dict] = {}
-    if out is not None:
-        out = Path(out)
-        if out.suffix != ".nc":
-            raise UserInputError(f"output path must end in .nc, got {out}")
-        existing, reused = _existing_output(out, study, config_json, overwrite)
+    if out is None:
+        return _run(study, ctx, executor, workers, address, plugins, None, {}, progress, on_trial)
+    out = Path(out)
+    if out.suffix != ".nc":
+        raise UserInputError(f"output path must end in .nc, got {out}")
+    with OutputLock(out):
+        existing, reused, keep = _existing_output(out, study, config_json, overwrite)
         if existing is not None:
             return existing
-        results.update(reused)
+        if keep:  # the file holds all N trials asked for (and maybe more): left untouched
+            return build_dataset(study, ctx.domain, [reused[i] for i in range(study.n_trials)])
         store = TrialStore(out, study.trial_hash(), config_json)
         try:
             store.check()
@@ -233,10 +282,32 @@ def run_study(
             import shutil
 
             shutil.rmtree(store.parts)
+        results = dict(reused)
         results.update(
             {k: v for k, v in store.finished(study.n_trials).items() if k not in results}
         )
         store.start()
+        try:
+            return _run(
+                study, ctx, executor, workers, address, plugins, store, results, progress, on_trial
+            )
+        finally:
+            store.cleanup()  # a run that stored no trial leaves no parts folder
+
+
+def _run(
+    study: Study,
+    ctx: Context,
+    executor: str,
+    workers: int | None,
+    address: str | None,
+    plugins: Plugins,
+    store: TrialStore | None,
+    results: dict[int, dict],
+    progress: bool,
+    on_trial: Callable[[int, dict], None] | None,
+) -> xr.Dataset:
+    """Run the trials not in `results`, storing each in `store`; assemble the dataset."""
     todo = [i for i in range(study.n_trials) if i not in results]
 
     from tqdm.auto import tqdm
@@ -265,15 +336,55 @@ def run_study(
                     result = run_trial(ctx, i)
                 done(i, result)
         elif todo and executor == "processes":
-            _run_processes(config_json, plugins, todo, workers, done)
+            with _sigterm_raises():
+                _run_processes(study.to_json(), plugins, todo, workers, done)
         elif todo:
-            _run_dask(config_json, plugins, todo, workers, address, done)
+            with _sigterm_raises():
+                _run_dask(study.to_json(), plugins, todo, workers, address, done)
     finally:
         bar.close()
     ds = build_dataset(study, ctx.domain, [results[i] for i in range(study.n_trials)])
     if store is not None:
         store.finish(ds)
     return ds
+
+
+@contextlib.contextmanager
+def _sigterm_raises():
+    """While workers run: SIGTERM raises `Terminated` in the main thread, so the executor's
+    clean-up stops the workers (by default SIGTERM would kill this process and orphan them)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise Terminated(f"terminated by signal {signum}")
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old if old is not None else signal.SIG_DFL)
+
+
+def _die_with_parent(parent: int) -> None:
+    """In a pool worker: be killed when the parent process dies, even by kill -9 (Linux
+    `prctl(PR_SET_PDEATHSIG, SIGKILL)`); exit at once if it is already gone."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):  # pragma: no cover - not glibc
+            pass
+    if os.getppid() != parent:  # the parent died before the death signal was set
+        os._exit(1)
+
+
+def _worker_init(parent: int) -> None:
+    _die_with_parent(parent)
+    _single_thread()
 
 
 @contextlib.contextmanager
@@ -296,7 +407,9 @@ def _run_processes(
 ) -> None:
     n = min(len(todo), workers or os.cpu_count() or 1)
     ctx = multiprocessing.get_context("spawn")  # fork is unsafe once torch has threads
-    pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_single_thread)
+    pool = ProcessPoolExecutor(
+        max_workers=n, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),)
+    )
     try:
         with _single_threaded_children():  # spawn-context workers start on the first submit
             pending = {pool.submit(_trial_task, config_json, i, plugins) for i in todo}
@@ -304,8 +417,31 @@ def _run_processes(
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in finished:
                 done(*fut.result())  # re-raises a worker's exception
+    except BaseException:
+        # interrupted, terminated or failed: the running trials' results would be dropped,
+        # so stop the workers now instead of waiting for them
+        _stop_workers(pool)
+        raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """Cancel what has not started and terminate the workers (what `terminate_workers` does
+    in Python 3.14)."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    if hasattr(signal, "SIGPIPE") and threading.current_thread() is threading.main_thread():
+        # the pool's feeder may still write to the dead workers' pipe: a native library (gmsh)
+        # can leave SIGPIPE at its default, which would kill this process (exit 141) instead
+        # of the write failing; Python's own setting is to ignore it
+        signal.signal(signal.SIGPIPE, signal.SIG_IGN)
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        with contextlib.suppress(Exception):
+            proc.terminate()
+    for proc in procs:
+        with contextlib.suppress(Exception):
+            proc.join(timeout=10)
 
 
 def _run_dask(

@@ -1,19 +1,31 @@
 """Trials stored as they finish, so an interrupted study resumes where it stopped.
 
 With `out=PATH.nc`, trial i is written atomically to `PATH.nc.parts/trial-0000i.npz` with the
-study's `trial_hash()`; `PATH.nc.parts/study.json` holds the config. A re-run of the same study
-loads the finished trials and runs only the rest; parts of a different configuration are
-refused. When every trial is there the dataset is written atomically to PATH.nc and the parts
-are removed. Parts are plain `.npz` arrays, so a resumed dataset is bit-identical to an
-uninterrupted one (the final dataset is always assembled from the stored arrays).
+study's `trial_hash()`; `PATH.nc.parts/study.json` holds the config (written with the first
+part, so a run that stored no trial leaves nothing). A re-run of the same study loads the
+finished trials and runs only the rest; parts of a different configuration are refused; a
+damaged part (truncated, empty, not an `.npz`) is skipped with a `StorageWarning` naming it and
+its trial runs again. When every trial is there the dataset is written atomically to PATH.nc
+and the parts it holds are removed; parts of trials beyond it (left by an interrupted run with
+more trials) are kept for a later run. Parts are plain `.npz` arrays, so a resumed dataset is
+bit-identical to an uninterrupted one (the final dataset is always assembled from the stored
+arrays).
+
+`OutputLock` marks `PATH.nc` as being written (`PATH.nc.lock`, holding the writer's host and
+PID), so a second run into the same output fails at once; the lock of a run that died (its PID
+is gone on this host) is taken over.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
 import shutil
+import socket
+import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +35,10 @@ from ..paths import atomic_write
 from .results import TRIAL_KEYS
 
 _PART = re.compile(r"^trial-(\d{5,})\.npz$")
+
+
+class StorageWarning(UserWarning):
+    """Something stored next to an output was damaged or kept; the message names the file."""
 
 
 class TrialStore:
@@ -36,18 +52,22 @@ class TrialStore:
 
     # ---- checks (nothing is written) -----------------------------------------------------------
     def check(self) -> None:
-        """Refuse parts left by a study of another configuration."""
-        meta = self.parts / "study.json"
-        if not self.parts.exists():
+        """Refuse parts left by a study of another configuration.
+
+        Only stored trials count: a `study.json` without any part (a run that stored nothing)
+        does not tie the folder to its study."""
+        files = self._files()
+        if not files:
             return
         stored = None
+        meta = self.parts / "study.json"
         if meta.exists():
             try:
                 stored = json.loads(meta.read_text())["config_hash"]
-            except (OSError, ValueError, KeyError):
+            except (OSError, ValueError, KeyError, TypeError):
                 stored = None
-        if stored is None and self._files():
-            stored = self._hash_of(next(iter(self._files().values())))
+        if stored is None:
+            stored = next((h for h in map(self._hash_of, files.values()) if h is not None), None)
         if stored is not None and stored != self.config_hash:
             raise UserInputError(
                 f"{self.parts} holds trials of a different study configuration (hash {stored}, "
@@ -73,7 +93,7 @@ class TrialStore:
         try:
             with np.load(path, allow_pickle=False) as z:
                 return str(z["config_hash"])
-        except (OSError, ValueError, KeyError):
+        except Exception:  # a damaged part: `finished` warns about it
             return None
 
     def finished(self, n_trials: int) -> dict[int, dict[str, np.ndarray]]:
@@ -86,8 +106,14 @@ class TrialStore:
                 with np.load(path, allow_pickle=False) as z:
                     stored = str(z["config_hash"])
                     arrays = {k: z[k] for k in TRIAL_KEYS}
-            except (OSError, ValueError, KeyError):
-                continue  # an unreadable part: the trial runs again
+            except Exception as exc:  # truncated, empty, not a zip (BadZipFile, EOFError, ...)
+                why = " ".join(str(exc).split()) or type(exc).__name__
+                warnings.warn(
+                    f"skipping the damaged part {path} ({why}); trial {trial} runs again",
+                    StorageWarning,
+                    stacklevel=2,
+                )
+                continue
             if stored != self.config_hash:
                 raise UserInputError(
                     f"{path} comes from a different study configuration; remove "
@@ -97,6 +123,22 @@ class TrialStore:
         return done
 
     def start(self) -> None:
+        """Before the run: drop a `study.json` that no part backs (left by a run that stored
+        nothing); this run writes its own with its first part."""
+        self._meta_written = False
+        self.cleanup()
+
+    def cleanup(self) -> None:
+        """Remove the parts folder if it holds no trial (a run that stored nothing)."""
+        if not self.parts.is_dir() or self._files():
+            return
+        meta = self.parts / "study.json"
+        if meta.exists():
+            meta.unlink()
+        with contextlib.suppress(OSError):
+            self.parts.rmdir()  # only if empty: foreign files stay
+
+    def _write_meta(self) -> None:
         self.parts.mkdir(parents=True, exist_ok=True)
         blob = json.dumps(
             {"config_hash": self.config_hash, "config": json.loads(self.config_json)},
@@ -106,6 +148,10 @@ class TrialStore:
         atomic_write(self.parts / "study.json", lambda tmp: Path(tmp).write_text(blob))
 
     def write(self, trial: int, result: dict[str, np.ndarray]) -> None:
+        if not getattr(self, "_meta_written", False):
+            self._write_meta()
+            self._meta_written = True
+
         def save(tmp):
             with open(tmp, "wb") as fh:  # a file object: np.savez would append ".npz" to a name
                 np.savez(
@@ -119,6 +165,121 @@ class TrialStore:
 
     # ---- the end -------------------------------------------------------------------------------
     def finish(self, ds) -> None:
-        """Write the full dataset atomically to `out`, then remove the parts."""
+        """Write the full dataset atomically to `out`, then remove the parts it holds.
+
+        Parts of trials beyond the dataset (an interrupted run with more trials) are kept,
+        with `study.json`, for a later run with more trials."""
         atomic_write(self.out, lambda tmp: ds.to_netcdf(tmp, engine="netcdf4"))
-        shutil.rmtree(self.parts, ignore_errors=True)
+        n = int(ds.sizes["trial"])
+        beyond = {t: p for t, p in self._files().items() if t >= n}
+        if not beyond:
+            shutil.rmtree(self.parts, ignore_errors=True)
+            return
+        for t, p in self._files().items():
+            if t < n:
+                p.unlink()
+        warnings.warn(
+            f"kept {len(beyond)} stored trial(s) beyond the {n} written to {self.out} in "
+            f"{self.parts} (trials {', '.join(map(str, sorted(beyond)))}) for a run with more "
+            "trials",
+            StorageWarning,
+            stacklevel=2,
+        )
+
+
+class OutputLock:
+    """An exclusive lock on one output path: `PATH.lock` holding `host pid time`.
+
+    `acquire()` fails at once with a `UserInputError` when another live run holds it; a lock
+    whose PID no longer runs on this host (a killed run) is taken over. A lock from another
+    host cannot be checked: the message says to remove it if no run is going there."""
+
+    def __init__(self, out: str | os.PathLike) -> None:
+        self.out = Path(out)
+        self.path = self.out.with_name(self.out.name + ".lock")
+        self.held = False
+        self._made: list[Path] = []  # folders this lock created (removed again if left empty)
+
+    def acquire(self) -> OutputLock:
+        missing = [d for d in (self.path.parent, *self.path.parent.parents) if not d.exists()]
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._made = missing
+        blob = f"{socket.gethostname()} {os.getpid()} {time.time():.0f}\n"
+        for _ in range(3):
+            try:
+                fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            except FileExistsError:
+                if not self._stale():
+                    raise UserInputError(self._busy_message()) from None
+                with contextlib.suppress(OSError):
+                    os.unlink(self.path)  # a dead run's lock: take it over
+                continue
+            with os.fdopen(fd, "w") as fh:
+                fh.write(blob)
+            self.held = True
+            return self
+        raise UserInputError(self._busy_message())
+
+    def release(self) -> None:
+        if self.held:
+            with contextlib.suppress(OSError):
+                os.unlink(self.path)
+            self.held = False
+        for d in self._made:  # innermost first; a folder the run wrote into stays
+            with contextlib.suppress(OSError):
+                d.rmdir()
+        self._made = []
+
+    def __enter__(self) -> OutputLock:
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+    def _owner(self) -> tuple[str, int, float] | None:
+        try:
+            host, pid, since = self.path.read_text().split()
+            return host, int(pid), float(since)
+        except (OSError, ValueError):
+            return None
+
+    def _stale(self) -> bool:
+        owner = self._owner()
+        if owner is None:  # unreadable or half-written: stale if it is old (not being written)
+            try:
+                return time.time() - self.path.stat().st_mtime > 10
+            except OSError:
+                return True
+        host, pid, _ = owner
+        if host != socket.gethostname():
+            return False
+        return not _pid_alive(pid)
+
+    def _busy_message(self) -> str:
+        owner = self._owner()
+        if owner is None:
+            who = "another run"
+        else:
+            host, pid, since = owner
+            when = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(since))
+            who = f"another run (PID {pid} on {host}, since {when})"
+        return (
+            f"{self.out} is being written by {who}; wait for it to finish or choose another "
+            f"--out (if no such run is going, remove {self.path})"
+        )
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        return True
+    try:  # a killed process not yet reaped by its parent is a zombie: dead for us
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True

@@ -1,0 +1,298 @@
+"""Faults around a study's output: fewer trials, damaged parts, empty runs, locks, signals.
+
+What each case must do is in docs/faults.md. Everything runs on the tiny circle mesh.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+import warnings
+from pathlib import Path
+
+import pytest
+import xarray as xr
+
+from infotaxis_bench.errors import UserInputError
+from infotaxis_bench.studies import Arm, Study
+from infotaxis_bench.studies.storage import OutputLock, StorageWarning
+
+
+def tiny(**changes) -> Study:
+    base = dict(
+        name="tiny",
+        arms=[Arm("bald")],
+        scenario="circle",
+        scenario_kwargs={"h": 0.2},
+        n_robots=2,
+        n_iterations=1,
+        n_trials=2,
+        n_source=4,
+        n_field=2,
+        seed=3,
+    )
+    base.update(changes)
+    return Study(**base)
+
+
+def parts_of(out: Path) -> Path:
+    return out.with_name(out.name + ".parts")
+
+
+def same(a: xr.Dataset, b: xr.Dataset) -> None:
+    xr.testing.assert_identical(a.drop_vars("wall_time"), b.drop_vars("wall_time"))
+
+
+class Stop(Exception):
+    pass
+
+
+def stop_at(trial: int):
+    def on_trial(t, result):
+        if t == trial:
+            raise Stop
+
+    return on_trial
+
+
+@pytest.fixture(scope="module")
+def three() -> xr.Dataset:
+    return tiny(n_trials=3).run(progress=False)
+
+
+# ---- fewer trials: nothing is destroyed ------------------------------------------------------
+def test_fewer_trials_leave_a_finished_output_untouched(tmp_path, three):
+    out = tmp_path / "x.nc"
+    tiny(n_trials=3).run(out=out, progress=False)
+    before = out.read_bytes()
+    ran = []
+    with pytest.warns(StorageWarning, match="holds 3 trials.*left as is.*first 2"):
+        ds = tiny(n_trials=2).run(out=out, progress=False, on_trial=lambda t, r: ran.append(t))
+    assert ran == []
+    assert out.read_bytes() == before  # not rewritten
+    same(ds, tiny(n_trials=2).run(progress=False))  # what a 2-trial run gives
+    same(ds, three.isel(trial=[0, 1]).assign_attrs(ds.attrs))
+
+
+def test_fewer_trials_keep_the_parts_beyond(tmp_path, three):
+    out = tmp_path / "x.nc"
+    with pytest.raises(Stop):  # interrupted after trial 2 was stored: parts 0, 1, 2
+        tiny(n_trials=3).run(out=out, progress=False, on_trial=stop_at(2))
+    with pytest.warns(StorageWarning, match="kept 1 stored trial"):
+        two = tiny(n_trials=2).run(out=out, progress=False)
+    assert two.sizes["trial"] == 2
+    names = sorted(p.name for p in parts_of(out).iterdir())
+    assert names == ["study.json", "trial-00002.npz"]  # trial 2 is still there
+    ran = []
+    ds = tiny(n_trials=3).run(out=out, progress=False, on_trial=lambda t, r: ran.append(t))
+    assert ran == []  # trials 0-1 from the file, trial 2 from its part
+    same(ds, three)
+    assert not parts_of(out).exists()
+
+
+def test_overwrite_rewrites_with_fewer_trials(tmp_path):
+    out = tmp_path / "x.nc"
+    tiny(n_trials=3).run(out=out, progress=False)
+    tiny(n_trials=2).run(out=out, progress=False, overwrite=True)
+    with xr.open_dataset(out) as ds:
+        assert ds.sizes["trial"] == 2
+
+
+# ---- damaged parts ---------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "damage",
+    [
+        lambda p: p.write_bytes(p.read_bytes()[: len(p.read_bytes()) // 2]),  # truncated
+        lambda p: p.write_bytes(b""),  # empty
+        lambda p: p.write_bytes(b"not a zip file at all"),
+    ],
+    ids=["truncated", "empty", "garbage"],
+)
+def test_a_damaged_part_is_skipped_with_a_warning_and_recomputed(tmp_path, three, damage):
+    out = tmp_path / "x.nc"
+    with pytest.raises(Stop):
+        tiny(n_trials=3).run(out=out, progress=False, on_trial=stop_at(1))
+    part = parts_of(out) / "trial-00000.npz"
+    damage(part)
+    ran = []
+    with pytest.warns(StorageWarning, match=r"damaged part .*trial-00000\.npz"):
+        ds = tiny(n_trials=3).run(out=out, progress=False, on_trial=lambda t, r: ran.append(t))
+    assert sorted(ran) == [0, 2]
+    same(ds, three)
+
+
+def test_a_damaged_part_and_no_study_json_still_checks_the_others(tmp_path):
+    out = tmp_path / "x.nc"
+    with pytest.raises(Stop):
+        tiny(n_trials=3).run(out=out, progress=False, on_trial=stop_at(1))
+    (parts_of(out) / "study.json").unlink()
+    (parts_of(out) / "trial-00000.npz").write_bytes(b"")
+    with pytest.raises(UserInputError, match="different study configuration"):
+        tiny(n_trials=3, seed=4).run(out=out, progress=False)
+
+
+# ---- a run that stores nothing ---------------------------------------------------------------
+def test_a_run_that_stores_no_trial_leaves_no_parts(tmp_path, monkeypatch):
+    import infotaxis_bench.studies.runner as runner
+
+    def fail(ctx, trial):
+        raise Stop
+
+    out = tmp_path / "x.nc"
+    monkeypatch.setattr(runner, "run_trial", fail)
+    with pytest.raises(Stop):
+        tiny().run(out=out, progress=False)
+    assert list(tmp_path.iterdir()) == []  # no parts folder, no study.json, no lock
+    monkeypatch.undo()
+    tiny(seed=9).run(out=out, progress=False)  # another study at that --out is not refused
+
+
+def test_a_stale_study_json_without_parts_does_not_refuse_another_study(tmp_path):
+    out = tmp_path / "x.nc"
+    parts_of(out).mkdir()
+    (parts_of(out) / "study.json").write_text('{"config_hash": "0123456789abcdef"}')
+    tiny(n_trials=1).run(out=out, progress=False)
+    assert out.exists() and not parts_of(out).exists()
+
+
+# ---- the lock on --out -----------------------------------------------------------------------
+def test_a_second_run_into_the_same_output_fails_at_once(tmp_path):
+    out = tmp_path / "x.nc"
+    refused = []
+
+    def second(t, r):
+        try:
+            tiny(seed=5).run(out=out, progress=False)
+        except UserInputError as exc:
+            refused.append(str(exc))
+
+    tiny(n_trials=1).run(out=out, progress=False, on_trial=second)
+    assert len(refused) == 1 and "is being written by another run" in refused[0]
+    assert f"PID {os.getpid()}" in refused[0]
+    with xr.open_dataset(out) as ds:  # the first run's result, not mixed
+        assert ds.attrs["seed"] == 3 and ds.sizes["trial"] == 1
+    assert not Path(f"{out}.lock").exists()
+
+
+def test_a_live_lock_of_another_process_is_refused(tmp_path):
+    out = tmp_path / "x.nc"
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        Path(f"{out}.lock").write_text(f"{os.uname().nodename} {other.pid} {time.time():.0f}\n")
+        with pytest.raises(UserInputError, match=f"PID {other.pid}.*remove .*x.nc.lock"):
+            tiny(n_trials=1).run(out=out, progress=False)
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["x.nc.lock"]  # nothing written
+    finally:
+        other.kill()
+        other.wait()
+
+
+def test_a_stale_lock_of_a_killed_run_is_taken_over(tmp_path):
+    out = tmp_path / "x.nc"
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    Path(f"{out}.lock").write_text(f"{os.uname().nodename} {dead.pid} {time.time():.0f}\n")
+    tiny(n_trials=1).run(out=out, progress=False)
+    assert out.exists() and not Path(f"{out}.lock").exists()
+
+
+def test_a_lock_from_another_host_is_not_taken_over(tmp_path):
+    out = tmp_path / "x.nc"
+    Path(f"{out}.lock").write_text(f"some-other-host 1 {time.time():.0f}\n")
+    with pytest.raises(UserInputError, match="on some-other-host"):
+        OutputLock(out).acquire()
+
+
+# ---- signals: pool workers die with their parent ---------------------------------------------
+LONG_STUDY = """
+from infotaxis_bench.studies import Arm, Study
+
+study = Study(
+    name="long", arms=[Arm("bald")], scenario_kwargs={"h": 0.2},
+    n_robots=2, n_iterations=30, n_trials=40, n_source=4, n_field=2,
+)
+"""
+
+
+def _children(pid: int) -> set[int]:
+    found = set()
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue
+        fields = stat.rsplit(")", 1)[1].split()
+        if int(fields[1]) == pid and fields[0] != "Z":
+            found.add(int(entry.name))
+    return found
+
+
+def _alive(pids: set[int]) -> set[int]:
+    alive = set()
+    for pid in pids:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if state != "Z":
+            alive.add(pid)
+    return alive
+
+
+def _start_pool_run(tmp_path) -> tuple[subprocess.Popen, set[int]]:
+    study = tmp_path / "long.py"
+    study.write_text(textwrap.dedent(LONG_STUDY))
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, "-m", "infotaxis_bench.cli", "run", str(study), "--quiet"]
+    cmd += ["--executor", "processes", "--workers", "2", "--out", str(tmp_path / "long.nc")]
+    parent = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 240
+    workers: set[int] = set()
+    while time.time() < deadline and parent.poll() is None:
+        # the resource tracker and the two spawned workers
+        workers = _children(parent.pid)
+        if len(workers) >= 3 and (tmp_path / "long.nc.parts").exists():
+            break
+        time.sleep(0.5)
+    assert parent.poll() is None, parent.stderr.read()
+    assert len(workers) >= 3, workers
+    return parent, workers
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_sigterm_of_a_pool_run_leaves_no_worker(tmp_path):
+    parent, workers = _start_pool_run(tmp_path)
+    parent.send_signal(signal.SIGTERM)
+    rc = parent.wait(timeout=60)
+    err = parent.stderr.read()
+    assert rc == 143, err
+    assert "infotaxis-bench run: terminated" in err and "Traceback" not in err
+    deadline = time.time() + 10
+    while _alive(workers) and time.time() < deadline:
+        time.sleep(0.2)
+    assert not _alive(workers)
+    assert not (tmp_path / "long.nc.lock").exists()
+    assert list((tmp_path / "long.nc.parts").glob("trial-*.npz"))  # finished trials are kept
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG")
+def test_kill_9_of_a_pool_run_leaves_no_worker(tmp_path):
+    parent, workers = _start_pool_run(tmp_path)
+    parent.kill()
+    parent.wait(timeout=60)
+    deadline = time.time() + 10
+    while _alive(workers) and time.time() < deadline:
+        time.sleep(0.2)
+    assert not _alive(workers)
+    # the dead run's lock is stale: the next run takes it over (and resumes)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        lock = OutputLock(tmp_path / "long.nc")
+        lock.acquire()
+        lock.release()
