@@ -3,7 +3,12 @@
 Each subcommand lives in `infotaxis_bench.commands.<name>` with `add_parser(subparsers)` and
 `run(args) -> int`. Exit codes: 0 ok, 2 bad usage or input (one-line reason, no traceback;
 argparse's usage errors are 2 as well), 1 failure (a numerical failure is one line; anything
-else is a bug and keeps its traceback), 130 interrupted.
+else is a bug and keeps its traceback), 130 interrupted, 143 terminated (SIGTERM).
+
+Numeric and JSON options are checked for every command by one table
+(`commands.options.check_options`) before the command runs. The package's own warnings (a
+damaged part skipped, a finished output kept) are printed as one line each:
+`infotaxis-bench CMD: warning: ...`.
 """
 
 from __future__ import annotations
@@ -11,6 +16,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import warnings
 
 from . import __version__
 from .errors import SolverError, UserInputError
@@ -52,10 +58,13 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
+        from .commands.options import check_options
         from .plugins import load_entry_points
 
+        check_options(args)  # nothing runs, nothing is written, if an option is bad
         load_entry_points()  # installed packages' plug-ins (docs/plugins.md), before any name
-        return int(args._run(args) or 0)
+        with _one_line_warnings(args.command):
+            return int(args._run(args) or 0)
     except UserInputError as exc:
         _error(args.command, exc)
         return 2
@@ -65,9 +74,39 @@ def main(argv: list[str] | None = None) -> int:
     except SolverError as exc:
         _error(args.command, f"numerical failure: {exc}")
         return 1
-    except KeyboardInterrupt:
-        print(f"infotaxis-bench {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM during a pool run (`Terminated`)
+        code = getattr(exc, "exit_code", 130)
+        what = "interrupted" if code == 130 else "terminated"
+        print(f"infotaxis-bench {args.command}: {what}", file=sys.stderr)
+        return code
+
+
+class _one_line_warnings:
+    """The package's warnings as one stderr line each (others keep Python's format)."""
+
+    def __init__(self, command: str) -> None:
+        self.command = command
+        self._catch = warnings.catch_warnings()
+
+    def __enter__(self):
+        from .studies.storage import StorageWarning
+
+        self._catch.__enter__()
+        warnings.simplefilter("always", StorageWarning)  # each damaged part, every run
+        shown = warnings.showwarning
+
+        def show(message, category, filename, lineno, file=None, line=None):
+            if category.__module__.startswith("infotaxis_bench"):
+                text = " ".join(str(message).split())
+                print(f"infotaxis-bench {self.command}: warning: {text}", file=sys.stderr)
+            else:
+                shown(message, category, filename, lineno, file, line)
+
+        warnings.showwarning = show
+        return self
+
+    def __exit__(self, *exc):
+        return self._catch.__exit__(*exc)
 
 
 def _error(command: str, exc: BaseException | str) -> None:

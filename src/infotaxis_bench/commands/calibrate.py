@@ -32,7 +32,7 @@ def run(args) -> int:
     from ..errors import UserInputError
     from ..models.checkpoint import default_checkpoint
     from ..posteriors.calibration import calibrate, calibration_path, write_calibration
-    from . import int_list
+    from .options import draws, positive_ints
 
     ckpt = args.checkpoint or default_checkpoint(args.model, args.scenario)
     target = Path(args.out) if args.out else calibration_path(ckpt)
@@ -43,9 +43,9 @@ def run(args) -> int:
         args.scenario,
         args.checkpoint,
         args.n_val,
-        int_list(args.m, "--m"),
+        positive_ints("--m", args.m),
         args.seed,
-        int_list(args.draws, "--draws", 2),
+        draws("--draws", args.draws),
         args.heldout,
         h=args.h,
         progress=not args.quiet,

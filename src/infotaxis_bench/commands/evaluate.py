@@ -48,39 +48,38 @@ def add_parser(sub):
 
 
 def run(args) -> int:
-    import json
     from pathlib import Path
 
     from ..errors import UserInputError
     from ..evaluation import evaluate, summary_table
     from ..paths import atomic_write
-    from . import int_list
+    from .options import draws as parse_draws
+    from .options import labelled_json_objects, positive_ints
 
     if args.out and Path(args.out).exists() and not args.overwrite:
         raise UserInputError(f"{args.out} exists; pass --overwrite to replace it")
-    m_values = int_list(args.m, "--m")
+    # values were checked by `options.check_options` (--n-test, --m, --seed, --draws, ...)
+    m_values = positive_ints("--m", args.m)
+    models = tuple(s.strip() for s in args.models.split(",") if s.strip())
+    kinds = {}
+    for entry in models:
+        label, sep, name = entry.partition("=")
+        kinds[label.strip()] = (name if sep else label).partition("@")[0].strip()
     ckpt = {}
     for item in args.checkpoint:
-        if "=" not in item:
-            raise UserInputError(f"--checkpoint expects MODEL=PATH, got {item!r}")
-        k, v = item.split("=", 1)
-        ckpt[k] = v
-    pcfg = {}
-    for item in args.posterior_config:
         k, sep, v = item.partition("=")
-        try:
-            pcfg[k] = json.loads(v) if sep else None
-        except json.JSONDecodeError as e:
-            raise UserInputError(f"--posterior-config {k}: not JSON ({e}): {v!r}") from None
-        if not isinstance(pcfg[k], dict):
-            raise UserInputError(f"--posterior-config expects LABEL={{JSON object}}, got {item!r}")
-    draws = None
-    if args.draws:
-        try:
-            draws = tuple(int(v) for v in args.draws.split(","))
-        except ValueError:
-            raise UserInputError(f"--draws must be S,T (integers), got {args.draws!r}") from None
-    models = tuple(s.strip() for s in args.models.split(",") if s.strip())
+        if not sep or not k or not v:
+            raise UserInputError(f"--checkpoint expects LABEL=PATH, got {item!r}")
+        if kinds.get(k) == "exact":
+            raise UserInputError(
+                f"--checkpoint {item}: {k!r} is the exact reference, which has no checkpoint; "
+                "checkpoints are for cnwf and transformer entries"
+            )
+        if k in ckpt:
+            raise UserInputError(f"--checkpoint gives {k!r} twice")
+        ckpt[k] = v
+    pcfg = labelled_json_objects("--posterior-config", args.posterior_config)
+    draws = None if not args.draws else parse_draws("--draws", args.draws)
     ds = evaluate(
         args.scenario,
         models,

@@ -45,9 +45,38 @@ def run(args) -> int:
 
     from ..reports import write_report
 
+    for path in args.results:
+        _check_errors_finite(path)
     out = Path(args.out) if args.out else Path("reports") / Path(args.results[0]).stem
     files = write_report(args.results, out, trial=args.trial, title=args.title)
     if not args.quiet:
         print(files.report.summary or files.report.title)
         print(f"wrote {files.markdown} and {files.html} ({len(files.figures)} figures)")
     return 0
+
+
+def _check_errors_finite(path) -> None:
+    """Refuse an active-sensing file with no finite final W2 in any arm (nothing to rank: the
+    report would fail on an all-NaN slice). Unreadable files are left to `write_report`."""
+    import numpy as np
+    import xarray as xr
+
+    from ..errors import UserInputError
+
+    try:
+        with xr.open_dataset(path, engine="netcdf4") as ds:
+            if ds.attrs.get("study_type") != "active_sensing" or "w2" not in ds:
+                return
+            w2 = ds["w2"]
+            if "iteration" not in w2.dims or w2.sizes["iteration"] == 0:
+                return
+            final = np.asarray(w2.isel(iteration=-1).values, dtype=float)
+            every = np.asarray(w2.values, dtype=float)
+    except Exception:  # not readable here: write_report says what is wrong with it
+        return
+    if not np.isfinite(final).any():
+        which = "every W2 value" if not np.isfinite(every).any() else "every final-iteration W2"
+        raise UserInputError(
+            f"{path}: {which} is NaN (no trial of any arm has a finite final error), so "
+            "there is nothing to rank or report; re-run the study (--overwrite)"
+        )

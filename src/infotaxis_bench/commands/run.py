@@ -73,33 +73,15 @@ def run(args) -> int:
     for key, value in _SINGLE_THREAD_ENV.items():
         os.environ.setdefault(key, value)
 
-    from ..errors import UserInputError
     from ..studies import load_study
+    from .options import draws as parse_draws
+    from .options import json_object
 
-    if args.trials is not None and args.trials < 1:
-        raise UserInputError(f"--trials must be a positive integer, got {args.trials}")
-    if args.seed is not None and args.seed < 0:
-        raise UserInputError(f"--seed must be a non-negative integer, got {args.seed}")
-    if args.workers is not None and args.workers < 1:
-        raise UserInputError(f"--workers must be a positive integer, got {args.workers}")
-    draws = None
-    if args.draws is not None:
-        try:
-            draws = tuple(int(v) for v in args.draws.split(","))
-        except ValueError:
-            draws = ()
-        if len(draws) != 2 or min(draws) < 1:
-            raise UserInputError(f"--draws expects S,T with positive integers, got {args.draws!r}")
+    # values were checked by `options.check_options` (--trials, --seed, --workers, ...)
+    draws = None if args.draws is None else parse_draws("--draws", args.draws)
     pcfg = None
     if args.posterior_config is not None:
-        import json
-
-        try:
-            pcfg = json.loads(args.posterior_config)
-        except json.JSONDecodeError as exc:
-            raise UserInputError(f"--posterior-config is not JSON ({exc})") from None
-        if not isinstance(pcfg, dict):
-            raise UserInputError("--posterior-config must be a JSON object")
+        pcfg = json_object("--posterior-config", args.posterior_config)
     study = load_study(
         args.study,
         trials=args.trials,
@@ -122,8 +104,22 @@ def run(args) -> int:
         summary = ", ".join(
             f"{lab} {v:.3g}" for lab, v in zip(ds["label"].values, final.values, strict=True)
         )
+        held = _holds(args.out)
+        what = f"wrote {args.out}:"
+        if held is not None and held > ds.sizes["trial"]:  # a finished output, left as is
+            what = f"kept {args.out} (it holds {held} trials); the first"
         print(
-            f"wrote {args.out}: {ds.sizes['trial']} trials x {ds.sizes['arm']} arms; "
-            f"mean final W2: {summary}"
+            f"{what} {ds.sizes['trial']} trials x {ds.sizes['arm']} arms; mean final W2: {summary}"
         )
     return 0
+
+
+def _holds(path) -> int | None:
+    """Trials stored in a finished output (None if unreadable)."""
+    import xarray as xr
+
+    try:
+        with xr.open_dataset(path, engine="netcdf4") as ds:
+            return int(ds.sizes["trial"])
+    except (OSError, ValueError, KeyError):
+        return None

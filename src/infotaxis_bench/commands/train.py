@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-
 
 def add_parser(sub):
     p = sub.add_parser(
@@ -70,15 +68,22 @@ def add_parser(sub):
 
 
 def run(args) -> int:
+    import shutil
+    from pathlib import Path
+
     import torch
 
     from ..errors import UserInputError
     from ..training import TrainConfig, Trainer, export_default
+    from .options import model_config
 
-    try:
-        mc = json.loads(args.model_config)
-    except json.JSONDecodeError as exc:
-        raise UserInputError(f"--model-config is not valid JSON ({exc})") from None
+    # values were checked by `options.check_options` (seeds, rates, sizes, --model-config)
+    mc = model_config("--model-config", args.model_config)
+    out = Path(args.out or f"runs/{args.model}-{args.scenario}")
+    if out.exists() and not out.is_dir():
+        raise UserInputError(f"--out {out} exists and is not a folder (a run folder is)")
+    if args.dataset is not None and not Path(args.dataset).is_file():
+        raise UserInputError(f"--dataset {args.dataset}: no such file")
     if args.threads:
         torch.set_num_threads(args.threads)
     cfg = TrainConfig(
@@ -89,7 +94,7 @@ def run(args) -> int:
         n_train=args.n_train,
         data_seed=args.data_seed,
         seed=args.seed,
-        out=args.out or f"runs/{args.model}-{args.scenario}",
+        out=str(out),
         max_minutes=args.max_minutes,
         max_steps=args.max_steps,
         batch=args.batch,
@@ -105,7 +110,15 @@ def run(args) -> int:
         workers=args.workers,
         model_config=mc,
     )
-    trainer = Trainer(cfg, progress=not args.quiet)
+    # a run that fails while it is set up (bad names, a model config the model refuses)
+    # leaves no run folder and no generated data behind, where it made the folder itself
+    made = [d for d in (out, *out.parents) if not d.exists()]
+    try:
+        trainer = Trainer(cfg, progress=not args.quiet)
+    except BaseException:
+        if made:
+            shutil.rmtree(made[-1], ignore_errors=True)
+        raise
     result = trainer.run()
     last = result["last"]
     print(

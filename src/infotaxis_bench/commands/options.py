@@ -1,0 +1,169 @@
+"""One check of the numeric and JSON command-line options, shared by every command.
+
+`check_options(args)` runs before a command does anything (nothing is computed or written when
+it fails): each option is checked by the rule for its name in `RULES` (seeds are integers
+>= 0, counts, sizes, rates and thread counts positive and finite, comma lists of positive
+integers, JSON options objects with known keys). A failure is a one-line `UserInputError`
+naming the option, what it must be and what was given; the CLI turns it into exit code 2.
+Commands read the parsed values with the same functions (`draws`, `json_object`, ...).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import fields
+
+from ..errors import UserInputError
+
+
+def option_name(dest: str) -> str:
+    """`"lambda_ot"` -> `"--lambda-ot"` (every option's flag is its dest with dashes)."""
+    return "--" + dest.replace("_", "-")
+
+
+# ---- rules ---------------------------------------------------------------------------------------
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def nonneg_int(opt: str, v) -> None:
+    if not _is_int(v) or v < 0:
+        raise UserInputError(f"{opt} must be an integer >= 0, got {v!r}")
+
+
+def positive_int(opt: str, v) -> None:
+    if not _is_int(v) or v < 1:
+        raise UserInputError(f"{opt} must be a positive integer, got {v!r}")
+
+
+def positive_float(opt: str, v) -> None:
+    if not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
+        raise UserInputError(f"{opt} must be a finite positive number, got {v!r}")
+
+
+def nonneg_float(opt: str, v) -> None:
+    if not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+        raise UserInputError(f"{opt} must be a finite number >= 0, got {v!r}")
+
+
+def unit_interval(opt: str, v) -> None:
+    if not isinstance(v, int | float) or not 0.0 <= v <= 1.0:
+        raise UserInputError(f"{opt} must be a number in [0, 1], got {v!r}")
+
+
+def positive_ints(opt: str, text: str, n: int | None = None) -> tuple[int, ...]:
+    """`"5,10,20"` -> `(5, 10, 20)`: a comma list of positive integers (`n` of them if given)."""
+    try:
+        vals = tuple(int(v) for v in str(text).split(","))
+    except ValueError:
+        vals = ()
+    if not vals or min(vals) < 1 or (n is not None and len(vals) != n):
+        what = f"{n} positive integers" if n else "a comma list of positive integers"
+        raise UserInputError(f"{opt} expects {what}, got {text!r}")
+    return vals
+
+
+def draws(opt: str, text: str) -> tuple[int, int]:
+    """`"8,4"` -> `(8, 4)`: S source x T field draws, positive integers."""
+    try:
+        vals = tuple(int(v) for v in str(text).split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) != 2 or min(vals) < 1:
+        raise UserInputError(f"{opt} expects S,T with positive integers, got {text!r}")
+    return vals
+
+
+def json_object(opt: str, text: str, known: Iterable[str] | None = None) -> dict:
+    """A JSON object (with keys among `known`, if given)."""
+    try:
+        value = json.loads(text)
+    except (json.JSONDecodeError, TypeError) as exc:
+        raise UserInputError(f"{opt} is not valid JSON ({exc}): {text!r}") from None
+    if not isinstance(value, dict):
+        raise UserInputError(f'{opt} must be a JSON object ({{"key": value, ...}}), got {text!r}')
+    if known is not None:
+        known = sorted(known)
+        bad = sorted(set(value) - set(known))
+        if bad:
+            raise UserInputError(
+                f"{opt}: unknown key(s) {', '.join(bad)}; known: {', '.join(known)}"
+            )
+    return value
+
+
+def labelled_json_objects(opt: str, items: list[str]) -> dict[str, dict]:
+    """`["cal={...}", ...]` -> `{"cal": {...}}`: LABEL=JSON object, once per label."""
+    out: dict[str, dict] = {}
+    for item in items:
+        label, sep, text = str(item).partition("=")
+        if not sep or not label:
+            raise UserInputError(f"{opt} expects LABEL={{JSON object}}, got {item!r}")
+        if label in out:
+            raise UserInputError(f"{opt} gives {label!r} twice")
+        out[label] = json_object(f"{opt} {label}", text)
+    return out
+
+
+def _model_config_keys() -> list[str]:
+    from ..models.learned import SurrogateConfig
+
+    return [f.name for f in fields(SurrogateConfig)]
+
+
+def model_config(opt: str, text: str) -> dict:
+    """`train --model-config`: a JSON object of `SurrogateConfig` fields (`extra` an object)."""
+    value = json_object(opt, text, _model_config_keys())
+    if "extra" in value and not isinstance(value["extra"], dict):
+        raise UserInputError(f"{opt}: 'extra' must be a JSON object, got {value['extra']!r}")
+    return value
+
+
+def _posterior_config(opt: str, value) -> None:
+    if isinstance(value, list):  # evaluate: LABEL=JSON, repeatable
+        labelled_json_objects(opt, value)
+    else:  # run: one JSON object
+        json_object(opt, value)
+
+
+Rule = Callable[[str, object], object]
+
+# option dest -> rule; None values (an option not given) are not checked
+RULES: dict[str, Rule] = {
+    **dict.fromkeys(("seed", "data_seed", "trial", "iterations"), nonneg_int),
+    **dict.fromkeys(
+        (
+            "n",
+            "n_train",
+            "n_test",
+            "n_val",
+            "trials",
+            "robots",
+            "workers",
+            "threads",
+            "batch",
+            "max_steps",
+            "eval_every",
+            "patience",
+            "heldout",
+        ),
+        positive_int,
+    ),
+    **dict.fromkeys(("h", "lr", "max_minutes"), positive_float),
+    **dict.fromkeys(("lambda_ot", "teacher", "velocity_weight"), nonneg_float),
+    "source_coupling": unit_interval,
+    "m": positive_ints,
+    "draws": draws,
+    "model_config": model_config,
+    "posterior_config": _posterior_config,
+}
+
+
+def check_options(args) -> None:
+    """Check every option of the parsed `args` that has a rule (see `RULES`)."""
+    for dest, rule in RULES.items():
+        value = getattr(args, dest, None)
+        if value is not None:
+            rule(option_name(dest), value)
