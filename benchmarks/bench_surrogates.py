@@ -188,10 +188,8 @@ def main() -> None:
         if args.checkpoint_dir:
             path = Path(args.checkpoint_dir) / f"{name}-circle.pt"
             model, _ = load_checkpoint(path, sc)
-            model._checkpoint_path = path  # as load_surrogate sets it (calibration files)
         else:
             model = build_model(name, sc)
-        model._domain = dom
         if name == "cnwf":
             rows += operator_rows(model)
         t1 = timeit(lambda: post.sample(model, obs, 1, 1, np.random.default_rng(0)))

@@ -70,7 +70,7 @@ def test_resolve_refuses_bad_specs_and_files_for_other_weights(tmp_path):
     ckpt.write_bytes(b"weights v1")
 
     class Sur:
-        _checkpoint_path = ckpt
+        checkpoint_path = ckpt
 
     with pytest.raises(UserInputError, match="no calibration"):
         resolve("auto", Sur())

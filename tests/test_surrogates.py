@@ -167,7 +167,6 @@ def test_mc_dropout_mask_modes(trained):
 
     tr, _, _ = trained
     model = tr.model
-    model._domain = tr.scenario.domain
     obs = Observations(tr.scenario.domain.points[:8], np.linspace(0.1, 0.5, 8))
     a = get_posterior("mc_dropout", masks="independent").sample(
         model, obs, 3, 2, np.random.default_rng(0)
@@ -187,7 +186,6 @@ def test_posterior_draws_from_threads_equal_serial_draws(trained):
 
     tr, _, _ = trained
     model = tr.model
-    model._domain = tr.scenario.domain
     obs = Observations(tr.scenario.domain.points[:8], np.linspace(0.1, 0.5, 8))
     post = get_posterior("mc_dropout")
 
@@ -209,7 +207,6 @@ def test_mc_dropout_applies_the_calibration_for_the_number_of_readings(trained):
 
     tr, _, _ = trained
     model, dom = tr.model, tr.scenario.domain
-    model._domain = dom
     obs = Observations(dom.points[:8], np.linspace(0.1, 0.5, 8), 0.02)
     raw = get_posterior("mc_dropout").sample(model, obs, 3, 2, np.random.default_rng(0))
     table = CalibrationTable((4, 8, 16), (1.0, 3.0, 5.0), (0.0, 0.1, 0.2))
@@ -239,7 +236,6 @@ def test_posteriors_shapes_and_spread(trained, name):
 
     tr, _, _ = trained
     model = tr.model
-    model._domain = tr.scenario.domain
     rng = np.random.default_rng(1)
     inst = tr.scenario.sample(rng)
     x = tr.scenario.domain.project_inside(rng.uniform(-0.7, 0.7, (10, 2)))
@@ -263,7 +259,6 @@ def test_refined_posterior_fits_the_readings_through_the_forward_model(trained):
 
     tr, _, _ = trained
     model, sc = tr.model, tr.scenario
-    model._domain = sc.domain
     rng = np.random.default_rng(3)
     inst = sc.sample(rng)
     x = sc.domain.project_inside(rng.uniform(-0.8, 0.8, (20, 2)))
@@ -281,7 +276,7 @@ def test_refined_posterior_fits_the_readings_through_the_forward_model(trained):
         ctx = model.context(*model.tensors([obs] * 2))
         f0 = model.source(ctx)
         op = model.operator(ctx)
-    nodes, bary = _interp_weights(model, obs.x)
+    nodes, bary = _interp_weights(model.domain, obs.x)
     d = torch.as_tensor(obs.d, dtype=f0.dtype)
 
     def misfit(f):

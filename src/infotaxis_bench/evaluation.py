@@ -302,7 +302,7 @@ def evaluate(
                         kept_samples,
                         (name, j),
                     )
-                elif not hasattr(model, "context"):
+                elif not model.learned:
                     f, u, fwd, cv = _exact(model, sc, obs[m][sl], F[sl])
                 else:
                     f, u, fwd, cv = _learned(model, obs[m][sl], F[sl])

@@ -118,6 +118,11 @@ class Registry(Generic[T]):
 
         return deco
 
+    def unregister(self, name: str) -> None:
+        """Remove `name` (fails listing the known names if it is not registered)."""
+        self.get(name)
+        del self._items[name], self._origins[name]
+
     def get(self, name: str) -> T:
         try:
             return self._items[name]

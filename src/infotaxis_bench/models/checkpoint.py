@@ -33,7 +33,9 @@ def build_model(
         raise unknown_name("model", name, list(MODEL_CLASSES))
     if isinstance(config, dict):
         config = SurrogateConfig(**config)
-    return MODEL_CLASSES[name](FineMesh(scenario.domain), config or SurrogateConfig())
+    return MODEL_CLASSES[name](
+        FineMesh(scenario.domain), config or SurrogateConfig(), domain=scenario.domain
+    )
 
 
 def save_checkpoint(path: str | os.PathLike, model: LearnedSurrogate, scenario, **extra) -> None:
@@ -84,6 +86,7 @@ def load_checkpoint(
     # the fine-mesh buffers are rebuilt from the scenario's mesh, never read from a file
     model.load_state_dict({k: v for k, v in blob["state"].items() if not k.startswith("mesh.")})
     model.eval()
+    model.checkpoint_path = Path(path)
     return model, blob
 
 

@@ -67,8 +67,8 @@ class CNWF(LearnedSurrogate):
     name = "cnwf"
     has_forward_model = True
 
-    def __init__(self, mesh: FineMesh, config: SurrogateConfig) -> None:
-        super().__init__(mesh, config)
+    def __init__(self, mesh: FineMesh, config: SurrogateConfig, domain=None) -> None:
+        super().__init__(mesh, config, domain)
         c = config
         ex = {"n_coarse": 32, "eta": 0.1, "nonlinear": True, "gamma_frac": 0.5, "basis_depth": 2}
         ex.update(c.extra)

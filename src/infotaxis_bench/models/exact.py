@@ -189,6 +189,7 @@ class ExactPhysicsModel:
 
     name = "exact"
     has_forward_model = True
+    learned = False
 
     def __init__(
         self,

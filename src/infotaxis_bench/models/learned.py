@@ -77,13 +77,20 @@ class Context:
 
 
 class LearnedSurrogate(nn.Module):
+    """A learned surrogate (the `Surrogate` contract of `models/base.py`, `learned = True`):
+    `domain` the mesh geometry it serves, `checkpoint_path` the file its weights came from
+    (None for a model built in memory; calibration files are tied to that file's content)."""
+
     name = ""
     has_forward_model = False
+    learned = True
 
-    def __init__(self, mesh: FineMesh, config: SurrogateConfig) -> None:
+    def __init__(self, mesh: FineMesh, config: SurrogateConfig, domain=None) -> None:
         super().__init__()
         self.mesh = mesh
         self.config = config
+        self.domain = domain
+        self.checkpoint_path = None
         c = config
         self.encoder = Encoder(
             c.d_model, c.heads, c.enc_depth, c.dropout, c.n_fourier, c.fourier_scale, c.d_scale

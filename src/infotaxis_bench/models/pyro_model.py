@@ -20,6 +20,7 @@ import pyro.distributions as dist
 import torch
 from pyro.nn import PyroModule, PyroSample
 
+from ..errors import UserInputError
 from ..sensing import Observations
 
 SOURCE_SITE = "source"
@@ -27,13 +28,10 @@ FIELD_SITE = "field"
 OBS_SITE = "d"
 
 
-def _interp_weights(surrogate, x) -> tuple[torch.Tensor, torch.Tensor]:
-    """Nodes `(k, 3)` and barycentric weights `(k, 3)` of points `x (k, 2)`."""
+def _interp_weights(dom, x) -> tuple[torch.Tensor, torch.Tensor]:
+    """Nodes `(k, 3)` and barycentric weights `(k, 3)` of points `x (k, 2)` on domain `dom`."""
     import numpy as np
 
-    from ..geometry import Domain  # noqa: F401  (type only)
-
-    dom = surrogate._domain
     cells, bary = dom._located(np.asarray(x))
     return torch.as_tensor(dom.triangles[cells]), torch.as_tensor(bary, dtype=torch.float32)
 
@@ -43,8 +41,10 @@ class SurrogateModel(PyroModule):
 
     def __init__(self, surrogate, domain, sigma: float = 0.02) -> None:
         super().__init__()
+        if surrogate.domain is not None and surrogate.domain.hash != domain.hash:
+            raise UserInputError("the surrogate serves another mesh than the readings' domain")
         self.surrogate = surrogate
-        self.surrogate._domain = domain
+        self.domain = domain
         self.sigma = float(sigma)
 
     def forward(self, obs: Observations):
@@ -54,12 +54,12 @@ class SurrogateModel(PyroModule):
         u, conv = s.field_from_context(ctx, f[None])
         u = pyro.deterministic(FIELD_SITE, u[0])
         if len(obs):
-            nodes, bary = _interp_weights(s, obs.x)
+            nodes, bary = _interp_weights(self.domain, obs.x)
             ux = (u[nodes] * bary).sum(-1)
             pyro.sample(
                 OBS_SITE,
                 dist.Normal(ux, self.sigma).to_event(1),
-                obs=torch.as_tensor(obs.d, dtype=ux.dtype),
+                obs=torch.tensor(obs.d.tolist(), dtype=ux.dtype),
             )
         return f, u, conv
 

@@ -20,8 +20,8 @@ class TransformerBaseline(LearnedSurrogate):
     name = "transformer"
     has_forward_model = False
 
-    def __init__(self, mesh: FineMesh, config: SurrogateConfig) -> None:
-        super().__init__(mesh, config)
+    def __init__(self, mesh: FineMesh, config: SurrogateConfig, domain=None) -> None:
+        super().__init__(mesh, config, domain)
         d = config.d_model
         self.field_head = mlp(2 * d, d, 1, depth=3, dropout=config.dropout)
         self._set_dropout_masks()

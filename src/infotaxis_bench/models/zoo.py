@@ -7,8 +7,6 @@ A checkpoint trained on another mesh is refused with a clear error.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from ..errors import UserInputError
 from .base import SURROGATES
 from .checkpoint import default_checkpoint, load_checkpoint
@@ -24,8 +22,6 @@ def _loader(model_name: str):
                 "and pass checkpoint=PATH, or use surrogate 'exact'"
             )
         model, _blob = load_checkpoint(path, scenario, expect=model_name)
-        model._domain = scenario.domain
-        model._checkpoint_path = Path(path)  # calibration files are tied to its content
         return model
 
     return load

@@ -56,6 +56,11 @@ class Posterior(ABC):
 
     name: str = ""
 
+    def check(self, surrogate) -> None:
+        """Refuse, with a `UserInputError` saying what is needed, a surrogate this posterior
+        cannot serve (called before a study runs, so a mismatch fails before any trial). The
+        default serves every surrogate."""
+
     @abstractmethod
     def sample(
         self,
@@ -75,8 +80,20 @@ def check_draw_counts(n_source, n_field) -> None:
     from ..errors import UserInputError
 
     for what, v in (("n_source", n_source), ("n_field", n_field)):
-        if not (isinstance(v, int | np.integer) and v >= 1):
+        if not (isinstance(v, int | np.integer) and not isinstance(v, bool) and v >= 1):
             raise UserInputError(f"{what} must be a positive integer, got {v!r}")
+
+
+def check_request(surrogate, obs, n_source, n_field) -> None:
+    """The checks every posterior's `sample` makes before any work: observations of the right
+    type, draw counts positive integers, every reading inside the surrogate's domain."""
+    from ..errors import UserInputError
+
+    if not isinstance(obs, Observations):
+        raise UserInputError(f"expected an Observations instance, got {type(obs).__name__}")
+    check_draw_counts(n_source, n_field)
+    if len(obs) and surrogate.domain is not None:
+        surrogate.domain._located(obs.x)  # raises naming a point outside Omega
 
 
 # Learned posteriors touch process-global state: torch's default RNG (seeded per call inside

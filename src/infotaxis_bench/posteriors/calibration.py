@@ -117,7 +117,7 @@ def resolve(spec, surrogate) -> Calibration | CalibrationTable | None:
         raise UserInputError(
             f"calibration must be None, 'auto', a file path or a dict, got {type(spec).__name__}"
         )
-    ckpt = getattr(surrogate, "_checkpoint_path", None)
+    ckpt = getattr(surrogate, "checkpoint_path", None)
     if spec == "auto":
         if ckpt is None:
             raise UserInputError(
@@ -294,8 +294,8 @@ def calibrate(
     return {
         "model": model,
         "scenario": scenario,
-        "checkpoint": sur._checkpoint_path.name,  # the weights are identified by the digest
-        "checkpoint_digest": file_digest(sur._checkpoint_path),
+        "checkpoint": sur.checkpoint_path.name,  # the weights are identified by the digest
+        "checkpoint_digest": file_digest(sur.checkpoint_path),
         "posterior": "mc_dropout",
         "masks": masks,
         "inflation": cal.inflation,  # pooled over the sensor counts

@@ -16,7 +16,7 @@ import numpy as np
 from ..errors import UserInputError
 from ..models.exact import ExactPhysicsModel
 from ..sensing import Observations
-from .base import POSTERIORS, Posterior, PosteriorSamples, check_draw_counts
+from .base import POSTERIORS, Posterior, PosteriorSamples, check_request
 
 
 @POSTERIORS.register("exact")
@@ -24,6 +24,14 @@ class ExactPhysicsPosterior(Posterior):
     """`sample(model, obs, S, T, rng)` for an `ExactPhysicsModel` (surrogate name 'exact')."""
 
     name = "exact"
+
+    def check(self, surrogate) -> None:
+        if not isinstance(surrogate, ExactPhysicsModel):
+            name = getattr(surrogate, "name", type(surrogate).__name__)
+            raise UserInputError(
+                f"posterior 'exact' needs the exact-physics reference surrogate ('exact'), "
+                f"got {name!r}; use posterior 'mc_dropout' or 'variational' for learned surrogates"
+            )
 
     def sample(
         self,
@@ -37,13 +45,8 @@ class ExactPhysicsPosterior(Posterior):
 
         `info` holds `hypothesis (S,)` (the drawn flow index per source draw) and `weights (H,)`.
         """
-        if not isinstance(surrogate, ExactPhysicsModel):
-            name = getattr(surrogate, "name", type(surrogate).__name__)
-            raise UserInputError(
-                f"posterior 'exact' needs the exact-physics reference surrogate ('exact'), "
-                f"got {name!r}; use posterior 'mc_dropout' or 'variational' for learned surrogates"
-            )
-        check_draw_counts(n_source, n_field)
+        self.check(surrogate)
+        check_request(surrogate, obs, n_source, n_field)
         post = surrogate.posterior(obs)
         h, a = post.sample_coefficients(int(n_source), rng)
         source = surrogate.source(a)

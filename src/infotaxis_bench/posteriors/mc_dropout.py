@@ -31,18 +31,17 @@ from .base import (
     POSTERIORS,
     Posterior,
     PosteriorSamples,
+    check_request,
     replace_unconverged,
 )
 from .calibration import resolve
 
 
-def _check(surrogate, n_source: int, n_field: int) -> None:
-    if not hasattr(surrogate, "context"):
+def _check(surrogate) -> None:
+    if not surrogate.learned:
         raise UserInputError(
             f"posterior needs a learned surrogate (cnwf, transformer); got {getattr(surrogate, 'name', surrogate)!r}"
         )
-    if n_source < 1 or n_field < 1:
-        raise UserInputError(f"need n_source >= 1 and n_field >= 1, got {n_source}, {n_field}")
 
 
 @POSTERIORS.register("mc_dropout")
@@ -60,13 +59,14 @@ class MCDropoutPosterior(Posterior):
 
     def check(self, surrogate) -> None:
         """Refuse, before a study runs, a surrogate this posterior cannot serve."""
-        _check(surrogate, 1, 1)
+        _check(surrogate)
         resolve(self.calibration, surrogate)
 
     def sample(
         self, surrogate, obs: Observations, n_source: int, n_field: int, rng: np.random.Generator
     ) -> PosteriorSamples:
-        _check(surrogate, n_source, n_field)
+        _check(surrogate)
+        check_request(surrogate, obs, n_source, n_field)
         gen_seed = int(rng.integers(0, 2**62))
         with GLOBAL_STATE_LOCK:
             f, u, conv, extra = self._draw(surrogate, obs, n_source, n_field, gen_seed)

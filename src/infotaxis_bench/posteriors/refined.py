@@ -34,6 +34,7 @@ as is.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from ..errors import UserInputError
@@ -78,8 +79,8 @@ class RefinedPosterior(MCDropoutPosterior):
         from ..models.pyro_model import _interp_weights
 
         s2 = self._noise_var(surrogate, obs)
-        nodes, bary = _interp_weights(surrogate, obs.x)
-        d = torch.as_tensor(obs.d, dtype=f.dtype)
+        nodes, bary = _interp_weights(surrogate.domain, obs.x)
+        d = torch.tensor(np.array(obs.d), dtype=f.dtype)  # obs arrays are read-only
         fields = surrogate.field_modules()
         for mod in fields:
             mod.eval()  # the refinement's forward model: field heads deterministic

@@ -50,7 +50,7 @@ from scipy.special import logsumexp
 
 from ..errors import UserInputError
 from ..sensing import Observations
-from .base import POSTERIORS, Posterior, PosteriorSamples, _systematic, check_draw_counts
+from .base import POSTERIORS, Posterior, PosteriorSamples, _systematic, check_request
 
 TARGET_ACCEPT = 0.3
 _MOVES = ("centre", "amplitude", "flow")
@@ -622,9 +622,7 @@ class SMCPosterior(Posterior):
     ) -> PosteriorSamples:
         """`PosteriorSamples(source (S, n), field (S, 1, n))`: S exact joint draws."""
         self.check(surrogate)
-        if not isinstance(obs, Observations):
-            raise UserInputError(f"expected an Observations instance, got {type(obs).__name__}")
-        check_draw_counts(n_source, n_field)
+        check_request(surrogate, obs, n_source, n_field)
         state = self.update(surrogate.scenario, obs, rng)
         eng = state.engine
         ns, flow, c, b = state.draw(int(n_source), rng)

@@ -18,12 +18,14 @@ import torch
 from pyro.infer import SVI, Trace_ELBO, TraceMeanField_ELBO
 from pyro.infer.autoguide import AutoNormal, init_to_mean
 
+from ..errors import UserInputError
 from ..sensing import Observations
 from .base import (
     GLOBAL_STATE_LOCK,
     POSTERIORS,
     Posterior,
     PosteriorSamples,
+    check_request,
     replace_unconverged,
 )
 from .mc_dropout import _check
@@ -53,10 +55,14 @@ class VariationalPosterior(Posterior):
             )
         self.steps, self.lr, self.prior_scale, self.elbo = steps, lr, prior_scale, elbo
 
+    def check(self, surrogate) -> None:
+        _check(surrogate)
+
     def sample(
         self, surrogate, obs: Observations, n_source: int, n_field: int, rng: np.random.Generator
     ) -> PosteriorSamples:
-        _check(surrogate, n_source, n_field)
+        _check(surrogate)
+        check_request(surrogate, obs, n_source, n_field)
         seed = int(rng.integers(0, 2**62))
         with GLOBAL_STATE_LOCK:  # Pyro's param store and torch's RNG are process-global
             return self._fit_and_draw(surrogate, obs, n_source, n_field, seed)
@@ -66,9 +72,11 @@ class VariationalPosterior(Posterior):
 
         bayes, src_names, fld_names = bayesian_heads(surrogate, self.prior_scale)
         bayes.eval()
-        domain = getattr(surrogate, "_domain", None)
+        domain = surrogate.domain
         if domain is None:
-            raise ValueError("surrogate has no domain attached; load it with load_surrogate")
+            raise UserInputError(
+                "the surrogate serves no domain; build it with build_model or load_surrogate"
+            )
         model = SurrogateModel(bayes, domain, obs.sigma)
         pyro.clear_param_store()  # the guide's parameters live in Pyro's store for this call only
         with torch.random.fork_rng(devices=[]):

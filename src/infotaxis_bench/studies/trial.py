@@ -147,12 +147,10 @@ def build_context(study: Study) -> Context:
         posterior = _build(
             "posterior", get_posterior, arm.label, arm.posterior, arm.posterior_config
         )
-        check = getattr(posterior, "check", None)
-        if check is not None:  # e.g. a calibration file for other weights: refused up front
-            try:
-                check(surrogate)
-            except UserInputError as exc:
-                raise UserInputError(f"arm {arm.label!r}: {exc}") from None
+        try:  # e.g. a calibration file for other weights: refused up front
+            posterior.check(surrogate)
+        except UserInputError as exc:
+            raise UserInputError(f"arm {arm.label!r}: {exc}") from None
         acquisition = _build(
             "acquisition", get_acquisition, arm.label, arm.acquisition, arm.acquisition_config
         )

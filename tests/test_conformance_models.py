@@ -1,0 +1,149 @@
+"""Conformance: every registered surrogate and posterior through the same checks.
+
+Parametrised over the registries (`SURROGATES`, `POSTERIORS`), so a newly registered plug-in
+is checked without editing this file: the surrogate contract (`models.base.Surrogate`); for
+every posterior x surrogate pair, either a refusal up front (`Posterior.check`) that `sample`
+repeats, or draws of the documented shapes that are finite and deterministic for a seed;
+bad draw counts and readings outside the domain refused with `UserInputError`.
+
+Surrogates are built on the tiny circle mesh: a registered loader is tried first; a learned
+model whose shipped checkpoint is for another mesh is built untrained in memory (the
+contract does not depend on the weights). A plug-in surrogate that can be built neither way
+is reported as skipped, with the loader's message.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from infotaxis_bench.errors import UserInputError
+from infotaxis_bench.models.base import SURROGATES, Surrogate, check_surrogate, load_surrogate
+from infotaxis_bench.posteriors import POSTERIORS, get_posterior
+from infotaxis_bench.sensing import Observations
+
+# importing the learned models registers them
+import infotaxis_bench.models.zoo  # noqa: F401  isort: skip
+
+SURR = SURROGATES.names()
+POST = POSTERIORS.names()
+TINY_NET = {"d_model": 16, "heads": 2, "enc_depth": 1}
+#: small options so the suite runs fast; a plug-in posterior runs with its defaults
+FAST = {
+    "smc": {"n_particles": 64, "n_moves": 1, "n_angles": 8},
+    "variational": {"steps": 3},
+    "refined": {"steps": 3, "calibration": None},
+}
+
+
+@pytest.fixture(scope="module")
+def surrogates(tiny_circle):
+    from infotaxis_bench.models.checkpoint import MODEL_CLASSES, build_model
+
+    out = {}
+    for name in SURR:
+        try:
+            kw = {"n_angles": 6, "n_modes": 32} if name == "exact" else {}
+            out[name] = load_surrogate(name, tiny_circle, **kw)
+        except UserInputError as exc:
+            if name in MODEL_CLASSES:
+                extra = {"extra": {"n_coarse": 6}} if name == "cnwf" else {}
+                out[name] = build_model(name, tiny_circle, {**TINY_NET, **extra})
+            else:
+                out[name] = exc
+    return out
+
+
+def _surrogate(surrogates, name):
+    s = surrogates[name]
+    if isinstance(s, Exception):
+        pytest.skip(f"surrogate {name!r} cannot be built on the tiny mesh: {s}")
+    return s
+
+
+@pytest.fixture(scope="module")
+def obs(tiny_circle):
+    sc = tiny_circle
+    rng = np.random.default_rng(3)
+    inst = sc.sample(rng)
+    x = sc.domain.points[~sc.domain.boundary][::9][:8]
+    return Observations(x, inst.sense(x, rng), sc.sigma)
+
+
+# ---- surrogates -------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", SURR)
+def test_surrogate_meets_the_contract(name, surrogates, tiny_circle):
+    s = _surrogate(surrogates, name)
+    assert isinstance(s, Surrogate) and check_surrogate(s, name) is s
+    assert s.name == name
+    assert isinstance(s.has_forward_model, bool) and isinstance(s.learned, bool)
+    assert s.mesh_hash == tiny_circle.domain.hash
+    assert s.domain.hash == tiny_circle.domain.hash
+
+
+def test_a_loader_returning_something_else_is_refused(tiny_circle):
+    class NotASurrogate:
+        name = "half"
+
+    SURROGATES.register("half_surrogate_for_test")(lambda scenario: NotASurrogate())
+    try:
+        with pytest.raises(UserInputError, match="lacks has_forward_model, learned, mesh_hash"):
+            load_surrogate("half_surrogate_for_test", tiny_circle)
+    finally:
+        SURROGATES.unregister("half_surrogate_for_test")
+
+
+# ---- posteriors x surrogates ------------------------------------------------------------------
+def _posterior(name):
+    return get_posterior(name, **FAST.get(name, {}))
+
+
+@pytest.mark.parametrize("surrogate", SURR)
+@pytest.mark.parametrize("name", POST)
+def test_posterior_draws_or_refuses_up_front(name, surrogate, surrogates, obs, tiny_circle):
+    s = _surrogate(surrogates, surrogate)
+    post = _posterior(name)
+    try:
+        post.check(s)
+    except UserInputError:
+        # a refused pair is refused by sample too, never half-run
+        with pytest.raises(UserInputError):
+            post.sample(s, obs, 2, 2, np.random.default_rng(0))
+        return
+    n = tiny_circle.domain.n
+    ps = post.sample(s, obs, 3, 2, np.random.default_rng(7))
+    assert ps.source.shape == (3, n)
+    # T = n_field draws per source draw, or 1 where the field given the source is exact
+    assert ps.field.shape in ((3, 2, n), (3, 1, n))
+    assert np.all(np.isfinite(ps.source)) and np.all(np.isfinite(ps.field))
+    assert ps.sigma == obs.sigma
+    again = _posterior(name).sample(s, obs, 3, 2, np.random.default_rng(7))
+    np.testing.assert_array_equal(ps.source, again.source)  # deterministic for a seed
+    np.testing.assert_array_equal(ps.field, again.field)
+
+
+@pytest.mark.parametrize("surrogate", SURR)
+@pytest.mark.parametrize("name", POST)
+def test_posterior_refuses_bad_draw_counts_and_readings_outside_the_domain(
+    name, surrogate, surrogates, obs
+):
+    s = _surrogate(surrogates, surrogate)
+    post = _posterior(name)
+    try:
+        post.check(s)
+    except UserInputError:
+        pytest.skip(f"{name} does not serve {surrogate}")
+    for S, T in ((0, 1), (1, 0), (2.5, 1)):
+        with pytest.raises(UserInputError):
+            post.sample(s, obs, S, T, np.random.default_rng(0))
+    outside = Observations(np.array([[5.0, 5.0], [0.0, 0.0]]), np.array([0.1, 0.2]), obs.sigma)
+    with pytest.raises(UserInputError, match="outside"):
+        post.sample(s, outside, 2, 1, np.random.default_rng(0))
+
+
+def test_every_posterior_declares_check():
+    from infotaxis_bench.posteriors import Posterior
+
+    for name in POST:
+        cls = POSTERIORS.get(name)
+        assert issubclass(cls, Posterior) and callable(cls.check)
