@@ -86,6 +86,19 @@ def bald_vs_variance(ds) -> list[str]:
             f"- BALD({last}) − variance({last}), paired: "
             f"{_ci(_w2(ds, 'bald').isel(iteration=last).values - v.isel(iteration=last).values)}"
         )
+        out.append(
+            f"- BALD({last}) − random({last}), paired: "
+            f"{_ci(_w2(ds, 'bald').isel(iteration=last).values - r.isel(iteration=last).values)}"
+        )
+        for k in range(1, last):
+            d = _w2(ds, "bald").isel(iteration=k).values - r.isel(iteration=k).values
+            out.append(f"  - BALD({k}) − random({k}): {_ci(d)}")
+    if "bald-joint" in [str(x) for x in ds["label"].values]:
+        j = _w2(ds, "bald-joint")
+        last = ds.sizes["iteration"] - 1
+        for k in (1, 2, last):
+            d = j.isel(iteration=k).values - _w2(ds, "bald").isel(iteration=k).values
+            out.append(f"- joint batch rule − BALD at k = {k}, paired: {_ci(d)}")
     out.append(
         f"- first iteration at which the variance mean reaches BALD's one-iteration mean "
         f"({target:.3f}): {reach if reach is not None else 'never within the run'}"
@@ -114,21 +127,37 @@ def gradient_ascent(ds) -> list[str]:
     return out
 
 
+def _working(ds, arm: int) -> np.ndarray:
+    """`(robot,)` bool: robots that still sense at the last iteration in every trial of `arm`
+    (a failed robot's readings are NaN from its failure on)."""
+    meas = ds["measurement"].isel(arm=arm, iteration=-1).values  # (trial, robot)
+    return np.all(np.isfinite(meas), axis=0)
+
+
 def distributed(ds) -> list[str]:
     labels = [str(v) for v in ds["label"].values]
-    g = labels.index("gossip")
     c = labels.index("centralised")
     out = [f"Setup: {_setup(ds)}.", ""]
-    out += ["| iteration | centralised W2 | gossip per-robot W2 | gossip − centralised (paired) |"]
-    out += ["|---|---|---|---|"]
-    for k in range(ds.sizes["iteration"]):
-        cen = ds["w2"].isel(arm=c, iteration=k).values
-        rob = ds["w2_robot"].isel(arm=g, iteration=k).values  # (trial, robot)
-        out.append(f"| {k} | {_ci(cen)} | {_ci(rob.ravel())} | {_ci(rob.mean(1) - cen)} |")
-    kn = ds["knowledge"].isel(arm=g)  # (trial, robot, lag)
-    out += ["", "| lag | knowledge fraction (mean over trials and robots) |", "|---|---|"]
-    for j in range(ds.sizes["lag"]):
-        out.append(f"| {j} | {_ci(kn.isel(lag=j).values.ravel())} |")
+    for lab in [x for x in labels if x.startswith("gossip")]:
+        g = labels.index(lab)
+        alive = _working(ds, g)
+        out += [f"**{lab}** (per-robot W2 over the robots still working at the end: "
+                f"{', '.join(str(i) for i in np.flatnonzero(alive))}):", ""]
+        out += ["| iteration | centralised W2 | per-robot W2 | per-robot − centralised (paired) |"]
+        out += ["|---|---|---|---|"]
+        for k in range(ds.sizes["iteration"]):
+            cen = ds["w2"].isel(arm=c, iteration=k).values
+            rob = ds["w2_robot"].isel(arm=g, iteration=k).values[:, alive]  # (trial, robot)
+            out.append(f"| {k} | {_ci(cen)} | {_ci(rob.ravel())} | {_ci(rob.mean(1) - cen)} |")
+        if not alive.all():
+            dead = ds["w2_robot"].isel(arm=g, iteration=-1).values[:, ~alive]
+            out.append(f"| failed robot(s), last iteration | | {_ci(dead.ravel())} | |")
+        kn = ds["knowledge"].isel(arm=g)  # (trial, robot, lag)
+        out += ["", "| lag | knowledge fraction (mean over trials and working robots) |",
+                "|---|---|"]
+        for j in range(ds.sizes["lag"]):
+            out.append(f"| {j} | {_ci(kn.isel(lag=j).values[:, alive].ravel())} |")
+        out.append("")
     return out
 
 
@@ -143,6 +172,11 @@ def hallway_global(ds) -> list[str]:
         f"- BALD − variance at k = {last}, paired: {_ci(b.isel(iteration=last).values - v.isel(iteration=last).values)}",
         f"- BALD error reduction 1 − W2[{last}]/W2[0]: {_ci(1 - b.isel(iteration=last).values / b.isel(iteration=0).values)}",
     ]
+    if "random" in [str(x) for x in ds["label"].values]:
+        r = _w2(ds, "random")
+        for k in (1, 3, last):
+            d = b.isel(iteration=k).values - r.isel(iteration=k).values
+            out.append(f"- BALD − random at k = {k}, paired: {_ci(d)}")
     return out
 
 
