@@ -1,0 +1,100 @@
+"""The error metric against closed forms, and a stored trial's error recomputed from the file."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from infotaxis_bench.metrics import w2_barycenter_to, w2_squared
+
+
+def _grid(n=24, step=0.1):
+    g = step * np.arange(n)
+    pts = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
+    return pts, np.full(len(pts), step * step)  # uniform node weights
+
+
+def _point_mass(pts, w, i):
+    f = np.zeros(len(pts))
+    f[i] = 1.0 / w[i]
+    return f
+
+
+def test_two_point_masses_are_their_squared_distance():
+    pts, w = _grid()
+    i, j = 30, 400
+    assert w2_squared(_point_mass(pts, w, i), _point_mass(pts, w, j), pts, w) == pytest.approx(
+        np.sum((pts[i] - pts[j]) ** 2), rel=1e-12
+    )
+
+
+def test_a_point_mass_against_two_halves_is_the_mean_squared_distance():
+    pts, w = _grid()
+    a, b, c = 100, 7, 555
+    half = 0.5 * (_point_mass(pts, w, b) + _point_mass(pts, w, c))
+    expect = 0.5 * (np.sum((pts[a] - pts[b]) ** 2) + np.sum((pts[a] - pts[c]) ** 2))
+    assert w2_squared(_point_mass(pts, w, a), half, pts, w) == pytest.approx(expect, rel=1e-12)
+
+
+@pytest.mark.parametrize("shift", [(3, 0), (2, -4), (0, 5)])
+def test_a_translated_density_is_the_squared_shift(shift):
+    """Translation is the optimal map for the quadratic cost: W2^2 = |shift|^2, exactly,
+    for a density and its copy moved by whole grid steps (both inside the grid)."""
+    pts, w = _grid()
+    n, step = 24, 0.1
+    ij = np.stack(np.meshgrid(np.arange(n), np.arange(n), indexing="ij"), -1).reshape(-1, 2)
+    rng = np.random.default_rng(0)
+    f = np.zeros(len(pts))
+    inner = np.flatnonzero(np.all((ij >= 6) & (ij < 17), axis=1))
+    f[inner] = rng.random(len(inner))  # an arbitrary density on an inner block
+    g = np.zeros(len(pts))
+    moved = (ij[inner] + np.array(shift)) @ np.array([n, 1])
+    g[moved] = f[inner]
+    s = step * np.array(shift, float)
+    assert w2_squared(f, g, pts, w) == pytest.approx(np.sum(s**2), rel=1e-9)
+    assert w2_squared(f, f, pts, w) == pytest.approx(0.0, abs=1e-14)
+    assert w2_squared(g, f, pts, w) == pytest.approx(w2_squared(f, g, pts, w), rel=1e-12)
+
+
+def test_support_tolerance_only_drops_negligible_mass():
+    pts, w = _grid()
+    f = _point_mass(pts, w, 50) + 1e-12 * _point_mass(pts, w, 500)
+    g = _point_mass(pts, w, 60)
+    exact = w2_squared(f, g, pts, w)
+    assert w2_squared(f, g, pts, w, support_tol=1e-6) == pytest.approx(exact, rel=1e-9)
+
+
+def test_the_barycenter_of_copies_of_a_density_is_that_density():
+    pts, w = _grid()
+    ij = np.stack(np.meshgrid(np.arange(24), np.arange(24), indexing="ij"), -1).reshape(-1, 2)
+    f = np.exp(-0.5 * np.sum((ij - 11.5) ** 2, 1) / 2.0**2)
+    d = w2_barycenter_to(np.stack([f] * 4), f, pts, w, np.random.default_rng(0))
+    spread = w2_squared(f, _point_mass(pts, w, int(np.argmax(f))), pts, w)
+    assert d < 0.05 * spread  # 100 quantisation points of a density with W2^2 spread `spread`
+
+
+def test_a_stored_trials_error_is_the_w2_of_its_stored_estimate():
+    """The dataset's final `w2` is W2 (not squared) between the stored final estimate
+    (clipped at 0) and the stored true source, on the stored mesh."""
+    from infotaxis_bench.reports.figures import domain_of
+    from infotaxis_bench.studies import Arm, Study
+
+    ds = Study(
+        name="tiny",
+        arms=[Arm("bald", acquisition="bald"), Arm("random", acquisition="random")],
+        scenario="circle",
+        scenario_kwargs={"h": 0.2},
+        n_robots=2,
+        n_iterations=1,
+        n_trials=2,
+        n_source=4,
+        n_field=2,
+        seed=5,
+    ).run(progress=False)
+    dom = domain_of(ds)
+    for a in range(ds.sizes["arm"]):
+        for t in range(ds.sizes["trial"]):
+            est = np.clip(ds["source_estimate"].values[a, t], 0.0, None)
+            true = ds["true_source"].values[t]
+            w2 = np.sqrt(w2_squared(est, true, dom.points, dom.weights))
+            assert ds["w2"].values[a, t, -1] == pytest.approx(w2, rel=1e-4, abs=1e-6)
