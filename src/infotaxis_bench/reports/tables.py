@@ -106,10 +106,11 @@ def mean_interval(
 def ratio_interval(
     num: np.ndarray, den: np.ndarray, level: float = LEVEL, seed: int = BOOTSTRAP_SEED
 ) -> tuple[float, float, float]:
-    """Ratio of means `mean(num) / mean(den)` of paired samples, with a bootstrap interval.
+    """Ratio of means `mean(num) / mean(den)` of paired samples, with a percentile bootstrap
+    interval (`scipy.stats.bootstrap`, `paired=True`: resampling is over pairs, since the
+    same test instances or trials were scored by both sides).
 
-    Pairs with a NaN on either side are dropped; resampling is over pairs (the same test
-    instances were scored by both models).
+    Pairs with a NaN on either side are dropped.
     """
     num, den = np.asarray(num, float), np.asarray(den, float)
     ok = np.isfinite(num) & np.isfinite(den)
@@ -119,13 +120,23 @@ def ratio_interval(
     r = float(num.mean() / den.mean())
     if len(num) < 2:
         return r, np.nan, np.nan
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, len(num), size=(BOOTSTRAP_DRAWS, len(num)))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        boot = num[idx].mean(1) / den[idx].mean(1)
-    boot = boot[np.isfinite(boot)]
-    lo, hi = np.quantile(boot, [0.5 - level / 2, 0.5 + level / 2])
-    return r, float(lo), float(hi)
+
+    def ratio(a, b, axis=-1):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return a.mean(axis=axis) / b.mean(axis=axis)
+
+    res = stats.bootstrap(
+        (num, den),
+        ratio,
+        paired=True,
+        vectorized=True,
+        n_resamples=BOOTSTRAP_DRAWS,
+        confidence_level=level,
+        method="percentile",
+        rng=np.random.default_rng(seed),
+    )
+    ci = res.confidence_interval
+    return r, float(ci.low), float(ci.high)
 
 
 def fmt(x: float) -> str:
