@@ -3,15 +3,28 @@
 `Observations` holds one variable-size set; `pad` stacks several into tensors with a padding
 mask for batched encoders. Units: `x` in the domain's length units, `d` in field units,
 `sigma` the (absolute) sensor noise standard deviation in field units.
+
+An `Observations` is immutable: `x` and `d` are read-only copies of what it was given (so a
+NaN written into the caller's arrays later never reaches a posterior), every value is finite
+and `sigma` is a finite positive number.
+
+torch warns when a tensor is made from a read-only array (`torch.as_tensor(obs.d, ...)` in the
+learned posteriors, which only read it); that warning is silenced for this module's arrays'
+sake, once, on import.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import UserInputError
+
+warnings.filterwarnings(
+    "ignore", message="The given NumPy array is not writable", category=UserWarning
+)
 
 
 @dataclass(frozen=True)
@@ -21,18 +34,36 @@ class Observations:
     sigma: float = 0.02
 
     def __post_init__(self) -> None:
-        x = np.asarray(self.x, dtype=float).reshape(-1, 2) if np.size(self.x) else np.zeros((0, 2))
-        d = np.asarray(self.d, dtype=float).reshape(-1)
+        try:
+            x = (
+                np.array(self.x, dtype=float).reshape(-1, 2)
+                if np.size(self.x)
+                else np.zeros((0, 2))
+            )
+            d = np.array(self.d, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise UserInputError(
+                f"observations need points x (k, 2) and readings d (k,) as numbers ({exc})"
+            ) from None
         if len(x) != len(d):
             raise UserInputError(
                 f"observations need one reading per point: {len(x)} points, {len(d)} readings"
             )
         if not np.all(np.isfinite(x)) or not np.all(np.isfinite(d)):
             raise UserInputError("observations contain NaN or infinite values")
-        if not self.sigma > 0:
-            raise UserInputError(f"sensor noise sigma must be positive, got {self.sigma}")
+        try:
+            sigma = float(self.sigma)
+        except (TypeError, ValueError):
+            sigma = float("nan")
+        if not (np.isfinite(sigma) and sigma > 0):
+            raise UserInputError(
+                f"sensor noise sigma must be positive and finite, got {self.sigma!r}"
+            )
+        x.setflags(write=False)  # copies (np.array), made read-only: nothing aliases them
+        d.setflags(write=False)
         object.__setattr__(self, "x", x)
         object.__setattr__(self, "d", d)
+        object.__setattr__(self, "sigma", sigma)
 
     def __len__(self) -> int:
         return len(self.d)

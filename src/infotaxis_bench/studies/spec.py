@@ -224,6 +224,17 @@ class Study:
                 )
         if not isinstance(self.scenario, str):
             raise UserInputError(f"scenario must be a name, got {self.scenario!r}")
+        for key in ("h", "pe", "width"):  # a string here would fail deep in the mesher
+            v = self.scenario_kwargs.get(key)
+            if v is not None and (
+                not isinstance(v, int | float | np.number)
+                or isinstance(v, bool)
+                or not np.isfinite(v)
+                or not v > 0
+            ):
+                raise UserInputError(
+                    f"scenario_kwargs[{key!r}] must be a finite positive number, got {v!r}"
+                )
         if not self.arms:
             raise UserInputError("a study needs at least one arm")
         labels = [a.label for a in self.arms]
@@ -402,9 +413,21 @@ def load_study(
         namespace = run_source(source)  # as module `__study__`; workers get the same text
     except UserInputError as exc:
         raise UserInputError(f"{path}: {exc}") from None
+    except SystemExit as exc:  # sys.exit() in the file: say so instead of exiting silently
+        code = exc.code if exc.code is not None else 0
+        raise UserInputError(
+            f"study file {path} exited with code {code} while loading (sys.exit); a study "
+            "file defines `study = Study(...)` or `make_study(trials=None)`"
+        ) from None
     except Exception as exc:  # a broken study file is the user's to fix: say where, briefly
         raise UserInputError(f"{path} failed to load: {type(exc).__name__}: {exc}") from None
-    if "make_study" in namespace and callable(namespace["make_study"]):
+    has_make = "make_study" in namespace and callable(namespace["make_study"])
+    if has_make and "study" in namespace:
+        raise UserInputError(
+            f"{path} defines both `study` and `make_study`; keep one of them (which one is "
+            "run would otherwise be a guess)"
+        )
+    if has_make:
         try:
             study = namespace["make_study"](trials=trials)
         except UserInputError as exc:
@@ -414,8 +437,16 @@ def load_study(
     elif "study" in namespace:
         study = namespace["study"]
     else:
+        found = sorted(
+            k for k, v in namespace.items() if isinstance(v, Study) and not k.startswith("__")
+        )
+        what = (
+            f"; it defines Study object(s) named {', '.join(found)}: name the one to run `study`"
+            if found
+            else ""
+        )
         raise UserInputError(
-            f"{path} defines neither `study = Study(...)` nor `make_study(trials=None)`"
+            f"{path} defines neither `study = Study(...)` nor `make_study(trials=None)`{what}"
         )
     if not isinstance(study, Study):
         raise UserInputError(f"{path}: `study` is a {type(study).__name__}, expected a Study")

@@ -1,0 +1,301 @@
+"""Bad input to every command: exit code 2, one line saying what was wrong, nothing written or lost.
+
+One table, each row a command line run in-process (`cli.main`) in an empty working folder that
+a row may first fill with files. After the run the folder must hold exactly what it held
+before (same names, same bytes): no output, no run folder, no parts, no lock, no `.tmp`.
+Rows marked `usage` are argparse's own errors (usage line + error line, exit 2).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from infotaxis_bench import cli
+
+FIXTURES = Path(__file__).parent / "fixtures"
+ACTIVE = FIXTURES / "active_small.nc"
+
+STUDY = """
+from infotaxis_bench.studies import Arm, Study
+
+study = Study(
+    name="bad-input",
+    arms=[Arm("bald")],
+    scenario_kwargs={H},
+    n_robots=2, n_iterations=1, n_trials=1, n_source=4, n_field=2,
+)
+"""
+GOOD = STUDY.replace("{H}", '{"h": 0.2}')
+MAKE = "def make_study(trials=None):\n    return study\n"
+
+
+def _nan_w2(path: Path) -> None:
+    ds = xr.load_dataset(ACTIVE)
+    ds["w2"][:] = np.nan
+    ds.to_netcdf(path)
+
+
+def _copy_active(path: Path) -> None:
+    path.write_bytes(ACTIVE.read_bytes())
+
+
+def _live_lock(path: Path) -> None:  # held by this test process: alive
+    path.write_text(f"{os.uname().nodename} {os.getpid()} {time.time():.0f}\n")
+
+
+@dataclass
+class Case:
+    id: str
+    argv: list[str]
+    needles: tuple[str, ...]
+    files: dict[str, object] = field(default_factory=dict)  # name -> text, bytes or writer
+    usage: bool = False  # an argparse usage error (two lines)
+
+
+def case(id, argv, *needles, files=None, usage=False) -> Case:
+    return Case(id, argv.split(), needles, files or {}, usage)
+
+
+S = {"s.py": GOOD}  # a valid study file
+CASES = [
+    # ---- generate
+    case(
+        "generate-seed", "generate --seed -1 --out d.nc", "--seed must be an integer >= 0, got -1"
+    ),
+    case("generate-n", "generate --n 0 --out d.nc", "--n must be a positive integer"),
+    case("generate-workers", "generate --workers 0 --out d.nc", "--workers must be a positive"),
+    case("generate-h-negative", "generate --h -0.1 --out d.nc", "--h must be a finite positive"),
+    case("generate-h-nan", "generate --h nan --out d.nc", "--h must be a finite positive", "nan"),
+    case(
+        "generate-scenario", "generate --scenario disk --n 1 --out d.nc", "unknown scenario 'disk'"
+    ),
+    case(
+        "generate-out-exists",
+        "generate --n 1 --out d.nc",
+        "d.nc exists; pass --overwrite",
+        files={"d.nc": b"precious"},
+    ),
+    # ---- train
+    case("train-seed", "train --seed -1 --out r", "--seed must be an integer >= 0"),
+    case("train-data-seed", "train --data-seed -1 --out r", "--data-seed must be an integer >= 0"),
+    case("train-lr", "train --lr -1 --out r", "--lr must be a finite positive number, got -1.0"),
+    case("train-lr-inf", "train --lr inf --out r", "--lr must be a finite positive number"),
+    case("train-threads", "train --threads -2 --out r", "--threads must be a positive integer"),
+    case("train-batch", "train --batch 0 --out r", "--batch must be a positive integer"),
+    case("train-minutes", "train --max-minutes 0 --out r", "--max-minutes must be a finite"),
+    case("train-ot", "train --lambda-ot -1 --out r", "--lambda-ot must be a finite number >= 0"),
+    case("train-coupling", "train --source-coupling 2 --out r", "--source-coupling", "[0, 1]"),
+    case(
+        "train-model-config-key",
+        'train --model-config {"bogus":1} --out r',
+        "--model-config: unknown key(s) bogus; known: d_model",
+    ),
+    case(
+        "train-model-config-list",
+        "train --model-config [1,2] --out r",
+        "--model-config must be a JSON object",
+    ),
+    case("train-model-config-json", "train --model-config {oops --out r", "not valid JSON"),
+    case(
+        "train-model-config-extra",
+        'train --model-config {"extra":3} --out r',
+        "'extra' must be a JSON object",
+    ),
+    case(
+        "train-out-is-a-file",
+        "train --out r",
+        "--out r exists and is not a folder",
+        files={"r": "a file"},
+    ),
+    case("train-model", "train --model mlp --out r", "unknown model 'mlp'; known: cnwf"),
+    case("train-dataset", "train --dataset nope.nc --out r", "--dataset nope.nc: no such file"),
+    # builds the run folder, then the scenario fails: the folder it made is removed again
+    case("train-scenario", "train --scenario disk --out r", "unknown scenario 'disk'"),
+    # ---- evaluate
+    case("evaluate-seed", "evaluate --seed -1", "--seed must be an integer >= 0"),
+    case("evaluate-n-test", "evaluate --n-test 0", "--n-test must be a positive integer"),
+    case("evaluate-m", "evaluate --m 5,-1", "--m expects a comma list of positive integers"),
+    case("evaluate-m-text", "evaluate --m five", "--m expects", "'five'"),
+    case("evaluate-draws", "evaluate --draws 8", "--draws expects S,T with positive integers"),
+    case("evaluate-heldout", "evaluate --heldout 0 --draws 8,4", "--heldout must be a positive"),
+    case(
+        "evaluate-checkpoint-exact",
+        "evaluate --models exact --checkpoint exact=w.pt",
+        "'exact' is the exact reference, which has no checkpoint",
+    ),
+    case("evaluate-checkpoint-form", "evaluate --checkpoint cnwf", "expects LABEL=PATH"),
+    case(
+        "evaluate-posterior-config",
+        "evaluate --posterior-config cal=[1]",
+        "--posterior-config cal must be a JSON object",
+    ),
+    case("evaluate-posterior-config-label", "evaluate --posterior-config {}", "expects LABEL="),
+    case(
+        "evaluate-out-exists",
+        "evaluate --out e.nc",
+        "e.nc exists; pass --overwrite",
+        files={"e.nc": b"precious"},
+    ),
+    # ---- calibrate
+    case("calibrate-seed", "calibrate --model cnwf --seed -1", "--seed must be an integer >= 0"),
+    case("calibrate-n-val", "calibrate --model cnwf --n-val 0", "--n-val must be a positive"),
+    case("calibrate-draws", "calibrate --model cnwf --draws 0,4", "--draws expects S,T"),
+    case("calibrate-model", "calibrate --model mlp", "invalid choice: 'mlp'", usage=True),
+    # ---- run
+    case("run-seed", "run s.py --seed -1 --out r.nc", "--seed must be an integer >= 0", files=S),
+    case("run-trials", "run s.py --trials 0 --out r.nc", "--trials must be a positive", files=S),
+    case("run-workers", "run s.py --workers 0 --out r.nc", "--workers must be a positive", files=S),
+    case("run-draws", "run s.py --draws 8 --out r.nc", "--draws expects S,T", files=S),
+    case(
+        "run-posterior-config",
+        "run s.py --posterior smc --posterior-config [1] --out r.nc",
+        "--posterior-config must be a JSON object",
+        files=S,
+    ),
+    case(
+        "run-posterior-unknown",
+        "run s.py --posterior smcc --out r.nc",
+        "unknown posterior 'smcc'; known: exact",
+        files=S,
+    ),
+    case("run-executor", "run s.py --executor cloud --out r.nc", "invalid choice", usage=True),
+    case(
+        "run-address-serial",
+        "run s.py --address tcp://127.0.0.1:8786 --out r.nc",
+        "needs executor='dask'",
+        files=S,
+    ),
+    case("run-missing-file", "run nope.py --out r.nc", "study file nope.py does not exist"),
+    case("run-not-python", "run s.txt --out r.nc", "must be a Python file", files={"s.txt": GOOD}),
+    case(
+        "run-study-and-make-study",
+        "run s.py --out r.nc",
+        "defines both `study` and `make_study`",
+        files={"s.py": GOOD + MAKE},
+    ),
+    case(
+        "run-other-names",
+        "run s.py --out r.nc",
+        "defines neither",
+        "Study object(s) named a, b",
+        files={"s.py": GOOD.replace("study = Study(", "a = b = Study(")},
+    ),
+    case(
+        "run-sys-exit",
+        "run s.py --out r.nc",
+        "study file s.py exited with code 3",
+        files={"s.py": "import sys\nsys.exit(3)\n"},
+    ),
+    case(
+        "run-raises",
+        "run s.py --out r.nc",
+        "failed to load: RuntimeError: boom",
+        files={"s.py": "raise RuntimeError('boom')\n"},
+    ),
+    case(
+        "run-scenario-kwargs",
+        "run s.py --out r.nc",
+        "scenario_kwargs['h'] must be a finite positive number, got 'fine'",
+        files={"s.py": STUDY.replace("{H}", '{"h": "fine"}')},
+    ),
+    case("run-out-suffix", "run s.py --out r.zarr", "output path must end in .nc", files=S),
+    case(
+        "run-out-other-study",
+        "run s.py --out r.nc",
+        "r.nc exists and holds a different study",
+        "--overwrite",
+        files={**S, "r.nc": _copy_active},
+    ),
+    case(
+        "run-out-locked",
+        "run s.py --out r.nc",
+        "r.nc is being written by another run",
+        "r.nc.lock",
+        files={**S, "r.nc.lock": _live_lock},
+    ),
+    # ---- report
+    case("report-missing", "report nope.nc --out rep", "no such file", "nope.nc"),
+    case(
+        "report-text",
+        "report notes.txt --out rep",
+        "is not a netCDF file",
+        files={"notes.txt": "text\n"},
+    ),
+    case("report-trial", "report a.nc --trial -1 --out rep", "--trial must be an integer >= 0"),
+    case(
+        "report-all-nan",
+        "report a.nc --out rep",
+        "every W2 value is NaN",
+        files={"a.nc": _nan_w2},
+    ),
+    case(
+        "report-out-is-a-file",
+        "report a.nc --out rep",
+        "not a folder",
+        files={"a.nc": _copy_active, "rep": "a file"},
+    ),
+    # ---- demo
+    case("demo-seed", "demo --seed -3 --out d --quiet", "--seed must be an integer >= 0"),
+    case("demo-trials", "demo --trials 0 --out d --quiet", "--trials must be a positive"),
+    case("demo-iterations", "demo --iterations -1 --out d --quiet", "--iterations must be"),
+    case("demo-robots", "demo --robots 0 --out d --quiet", "--robots must be a positive"),
+    case("demo-h", "demo --h 0 --out d --quiet", "--h must be a finite positive number"),
+    case("demo-workers", "demo --workers 0 --out d --quiet", "--workers must be a positive"),
+    case("demo-trials-text", "demo --trials many", "invalid int value", usage=True),
+]
+
+
+def snapshot(root: Path) -> dict[str, str]:
+    """Every path under `root` with a digest of its bytes (folders as 'dir')."""
+    out = {}
+    for p in sorted(root.rglob("*")):
+        rel = str(p.relative_to(root))
+        out[rel] = "dir" if p.is_dir() else hashlib.sha256(p.read_bytes()).hexdigest()
+    return out
+
+
+def test_the_table_is_large_and_ids_are_unique():
+    ids = [c.id for c in CASES]
+    assert len(ids) == len(set(ids))
+    assert len(CASES) >= 40
+    assert {c.argv[0] for c in CASES} == set(cli.COMMANDS)  # every command has rows
+
+
+@pytest.mark.parametrize("c", CASES, ids=[c.id for c in CASES])
+def test_bad_input(c: Case, tmp_path, monkeypatch, capsys):
+    work = tmp_path / "work"
+    work.mkdir()
+    for name, content in c.files.items():
+        target = work / name
+        if callable(content):
+            content(target)
+        elif isinstance(content, bytes):
+            target.write_bytes(content)
+        else:
+            target.write_text(content)
+    monkeypatch.chdir(work)  # relative paths, and any default output, land in `work`
+    before = snapshot(work)
+    try:
+        rc = cli.main(c.argv)
+    except SystemExit as exc:  # argparse
+        rc = exc.code
+    _, err = capsys.readouterr()
+    assert rc == 2, err
+    assert "Traceback" not in err
+    lines = [line for line in err.splitlines() if line.strip()]
+    if c.usage:
+        assert lines[0].startswith("usage: infotaxis-bench"), err
+    else:
+        assert len(lines) == 1, err
+        assert lines[0].startswith(f"infotaxis-bench {c.argv[0]}: error: "), err
+    for needle in c.needles:
+        assert needle in err, (needle, err)
+    assert snapshot(work) == before  # nothing written, nothing lost
