@@ -92,7 +92,7 @@ def test_accurate_tracks_the_exact_mixture_over_flows(tiny_circle):
     x = dom.points[~dom.boundary][::15]
     obs = Observations(x, np.full(len(x), 0.2), SIGMA)
     ps = get_posterior("exact").sample(m, obs, 4000, 1, np.random.default_rng(3))
-    assert np.sort(ps.exact.weights)[-2] > 0.05  # really a mixture
+    assert np.sort(ps.predictive.weights)[-2] > 0.05  # really a mixture
     rng = np.random.default_rng(0)
     U_exact = get_acquisition("bald", estimator="exact")(ps, rng)
     U_acc = get_acquisition("bald", estimator="accurate")(ps, rng)
@@ -152,7 +152,7 @@ def test_exact_bald_zero_where_the_predictive_is_certain():
     var = np.zeros((2, 6))
     var[:, 4:] = 0.01
     pred = NodalPredictive(np.array([0.5, 0.5]), mean, var, SIGMA, np.arange(2))
-    ps = PosteriorSamples(np.zeros((2, 6)), np.zeros((2, 1, 6)), SIGMA, exact=pred)
+    ps = PosteriorSamples(np.zeros((2, 6)), np.zeros((2, 1, 6)), SIGMA, predictive=pred)
     U = get_acquisition("bald", estimator="exact")(ps, np.random.default_rng(0))
     assert np.all(U[:3] == 0.0)
     # two well-separated equal-weight point hypotheses: one bit, log 2 nats

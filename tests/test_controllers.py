@@ -234,10 +234,10 @@ def test_conditioning_on_a_fantasised_reading_is_gaussian_conditioning():
     S, T, n, sigma, v = 4000, 1, 3, 0.5, 1.0
     field = rng.normal(0.0, np.sqrt(v), (S, T, n))
     exact = object()
-    ps = PosteriorSamples(rng.random((S, n)), field, sigma, exact=exact)
+    ps = PosteriorSamples(rng.random((S, n)), field, sigma, predictive=exact)
     assert condition_on_readings(ps, [], rng) is ps
     cond = condition_on_readings(ps, [1], rng)
-    assert cond.field.shape == (S, T, n) and cond.source.shape == (S, n) and cond.exact is None
+    assert cond.field.shape == (S, T, n) and cond.source.shape == (S, n) and cond.predictive is None
     y = field[:, :, 1].mean()
     assert abs(cond.field[:, :, 1].mean() - y) < 0.05
     want = v * sigma**2 / (v + sigma**2)  # 0.2

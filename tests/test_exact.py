@@ -167,7 +167,7 @@ def test_exact_posterior_samples(model, interior, tiny_circle):
     for s in (0, 17):
         ref = tiny_circle.solve(ps.source[s], model.hypotheses[h[s]])
         np.testing.assert_allclose(ps.field[s, 0], ref, atol=1e-9)
-    pred = ps.exact
+    pred = ps.predictive
     assert pred.mean.shape == pred.var.shape == (len(pred.weights), dom.n)
     assert pred.weights.sum() == pytest.approx(1.0)
     assert np.all(pred.var >= 0)
@@ -179,7 +179,7 @@ def test_sample_moments_match_the_closed_form(model, interior):
     """Many draws: the empirical mean and variance of the field match the predictive mixture."""
     obs = Observations(interior[::3], np.full(len(interior[::3]), 0.3), 0.02)
     ps = get_posterior("exact").sample(model, obs, 4000, 1, np.random.default_rng(1))
-    pr = ps.exact
+    pr = ps.predictive
     mean = pr.weights @ pr.mean
     var = pr.weights @ (pr.var + pr.mean**2) - mean**2
     emp = ps.field[:, 0]

@@ -10,12 +10,12 @@ from .base import (
     ACQUISITIONS,
     ERR_NEEDS_FORWARD_MODEL,
     Acquisition,
-    ExactPredictive,
     available_acquisitions,
     check_compatible,
     get_acquisition,
     register_acquisition,
 )
+from ..posteriors.base import Predictive
 from .random import Random
 from .variance import Variance, VarianceConfig
 
@@ -25,7 +25,7 @@ __all__ = [
     "ERR_NEEDS_FORWARD_MODEL",
     "Acquisition",
     "BALDConfig",
-    "ExactPredictive",
+    "Predictive",
     "Random",
     "Variance",
     "VarianceConfig",

@@ -18,7 +18,7 @@ and Gaussian sensor noise `sigma`: a reading at node `i` is predicted by the mix
 * `fast`: moment-matched Gaussians, `0.5 log(var_total + sigma^2) - mean_s 0.5 log(var_s +
   sigma^2)` (variances over all draws and over `t` within `s`); exact when every mixture is
   Gaussian, a lower-cost surrogate otherwise. Cost: `O(n S T)`.
-* `exact`: the closed-form predictive in `samples.exact` (`ExactPredictive`: a Gaussian mixture
+* `exact`: the closed-form predictive in `samples.predictive` (`Predictive`: a Gaussian mixture
   over flow hypotheses with their own variances), quadrature of its entropy on a grid fine
   enough for the narrowest component, minus the noise entropy `0.5 log(2 pi e sigma^2)`.
 * `auto` (default): `exact` when the samples carry a closed-form predictive, else `accurate`.
@@ -183,9 +183,9 @@ class BALD(Acquisition):
         cfg, sigma, field = self.config, float(samples.sigma), samples.field
         est = cfg.estimator
         if est == "auto":
-            est = "exact" if samples.exact is not None else "accurate"
+            est = "exact" if samples.predictive is not None else "accurate"
         if est == "exact":
-            ex = samples.exact
+            ex = samples.predictive
             if ex is None:
                 raise UserInputError(
                     "BALD estimator 'exact' needs a closed-form predictive (posterior 'exact'); "

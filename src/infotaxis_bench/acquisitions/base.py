@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 from abc import ABC, abstractmethod
-from typing import Any, ClassVar, Protocol
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -23,18 +23,6 @@ ERR_NEEDS_FORWARD_MODEL = (
     "acquisition {acq!r} needs a forward model G(f); surrogate {sur!r} has none — use {alts}, "
     "or a surrogate with a forward model"
 )
-
-
-class ExactPredictive(Protocol):
-    """What a closed-form predictive carried in `PosteriorSamples.exact` provides.
-
-    `weights (H,)`, `mean (H, n)`, `var (H, n)`: a Gaussian mixture over hypotheses of the
-    noise-free field at each node; a reading adds the sensor noise `sigma`.
-    """
-
-    weights: np.ndarray
-    mean: np.ndarray
-    var: np.ndarray
 
 
 def build_config(config_cls: type, options: dict[str, Any], kind: str, name: str):

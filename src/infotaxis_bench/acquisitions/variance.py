@@ -43,7 +43,7 @@ class Variance(Acquisition):
     Config = VarianceConfig
 
     def utility(self, samples: PosteriorSamples, rng: np.random.Generator) -> np.ndarray:
-        pred = samples.exact
+        pred = samples.predictive
         if pred is not None and hasattr(pred, "weights") and hasattr(pred, "var"):
             # closed-form predictive (exact reference): the mixture's variance, so that BALD
             # (closed form there too) and variance are compared without Monte Carlo noise

@@ -10,6 +10,7 @@ from __future__ import annotations
 import threading
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -17,18 +18,38 @@ from ..registry import Registry
 from ..sensing import Observations
 
 
+@runtime_checkable
+class Predictive(Protocol):
+    """A closed-form predictive of the noise-free field at each node: a Gaussian mixture over
+    hypotheses with `weights (H,)`, `mean (H, n)`, `var (H, n)` (a reading adds the sensor
+    noise `sigma`). The Gaussian `exact` posterior carries one; acquisitions use it when
+    present (BALD's estimator 'exact', the mixture variance) instead of Monte Carlo."""
+
+    weights: np.ndarray
+    mean: np.ndarray
+    var: np.ndarray
+
+
 @dataclass
 class PosteriorSamples:
     """`source (S, n)` source draws, `field (S, T, n)` field draws; `sigma` the sensor noise.
 
-    `exact` optionally carries a closed-form predictive (for the exact reference posterior);
-    `info` carries diagnostics (e.g. Newton convergence flags `converged (S, T)`).
+    `predictive` optionally carries a closed-form `Predictive`. `info` carries diagnostics;
+    the keys the rest of the bench reads are:
+
+    - `converged (S, T)` bool: which field draws' forward solves converged (absent: all did);
+      the trial loop stores their conjunction per iteration;
+    - `posterior`: a posterior state; if it has `mean_source()`, the trial loop and
+      `evaluate` take the exact posterior mean from it instead of the mean of the S draws
+      (and `map_flow()`, if present, gives `evaluate` the MAP flow).
+
+    Other keys are per-posterior diagnostics (documented by each posterior).
     """
 
     source: np.ndarray
     field: np.ndarray
     sigma: float
-    exact: object | None = None
+    predictive: Predictive | None = None
     info: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -169,4 +190,4 @@ def condition_on_readings(
         field[row] = F[s, _systematic(wt, T, rng)]
     info = dict(samples.info)
     info["fantasised_nodes"] = tuple(nodes)
-    return PosteriorSamples(samples.source[s_idx], field, samples.sigma, exact=None, info=info)
+    return PosteriorSamples(samples.source[s_idx], field, samples.sigma, predictive=None, info=info)

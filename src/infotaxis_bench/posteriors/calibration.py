@@ -66,7 +66,7 @@ class Calibration:
             **ps.info,
             "calibration": {"inflation": self.inflation, "discrepancy": self.discrepancy},
         }
-        return PosteriorSamples(ps.source, field, sigma, exact=ps.exact, info=info)
+        return PosteriorSamples(ps.source, field, sigma, predictive=ps.predictive, info=info)
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,7 @@ class ExactPhysicsPosterior(Posterior):
         n_field: int,
         rng: np.random.Generator,
     ) -> PosteriorSamples:
-        """`PosteriorSamples(source (S, n), field (S, T, n), sigma, exact=NodalPredictive)`.
+        """`PosteriorSamples(source (S, n), field (S, T, n), sigma, predictive=NodalPredictive)`.
 
         `info` holds `hypothesis (S,)` (the drawn flow index per source draw) and `weights (H,)`.
         """
@@ -56,6 +56,6 @@ class ExactPhysicsPosterior(Posterior):
             source=source,
             field=np.array(field),
             sigma=float(obs.sigma),
-            exact=post.predictive(),
+            predictive=post.predictive(),
             info={"hypothesis": h, "weights": post.weights, "posterior": post},
         )

@@ -282,12 +282,10 @@ def _w2(ctx: Context, estimate: np.ndarray, f_true: np.ndarray) -> float:
 
 
 def posterior_mean(samples) -> np.ndarray:
-    """The posterior-mean source `(n,)`: exact when the posterior offers it (an array
-    `info["mean_source"]`, or `info["posterior"].mean_source()`), else the mean of the S draws."""
-    info = samples.info
-    if "mean_source" in info:
-        return np.asarray(info["mean_source"], dtype=float)
-    post = info.get("posterior")
+    """The posterior-mean source `(n,)`: exact when the posterior state in
+    `info["posterior"]` offers `mean_source()` (see `PosteriorSamples`), else the mean of the
+    S draws."""
+    post = samples.info.get("posterior")
     if post is not None and callable(getattr(post, "mean_source", None)):
         return np.asarray(post.mean_source(), dtype=float)
     return samples.mean_source
