@@ -18,7 +18,7 @@ import pytest
 import xarray as xr
 
 from infotaxis_bench.errors import UserInputError
-from infotaxis_bench.studies import Arm, Study
+from infotaxis_bench.studies import Arm, Study, load_study
 from infotaxis_bench.studies.storage import OutputLock, StorageWarning
 
 
@@ -296,3 +296,51 @@ def test_kill_9_of_a_pool_run_leaves_no_worker(tmp_path):
         lock = OutputLock(tmp_path / "long.nc")
         lock.acquire()
         lock.release()
+
+
+# ---- the same through the command line -------------------------------------------------------
+STUDY_FILE = """
+from infotaxis_bench.studies import Arm, Study
+
+study = Study(
+    name="cli", arms=[Arm("bald")], scenario_kwargs={"h": 0.2},
+    n_robots=2, n_iterations=1, n_trials=3, n_source=4, n_field=2, seed=3,
+)
+"""
+
+
+def test_cli_rerun_with_fewer_trials_keeps_the_file_and_says_so(tmp_path, capsys):
+    from infotaxis_bench.cli import main
+
+    study = tmp_path / "s.py"
+    study.write_text(STUDY_FILE)
+    out = tmp_path / "r.nc"
+    assert main(["run", str(study), "--quiet", "--out", str(out)]) == 0
+    before = out.read_bytes()
+    capsys.readouterr()
+    assert main(["run", str(study), "--trials", "2", "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert out.read_bytes() == before
+    assert f"kept {out} (it holds 3 trials); the first 2 trials x 1 arms" in captured.out
+    warning = [line for line in captured.err.splitlines() if "warning" in line]
+    assert len(warning) == 1 and warning[0].startswith("infotaxis-bench run: warning: ")
+    assert "holds 3 trials" in warning[0]
+
+
+def test_cli_damaged_part_is_one_warning_line(tmp_path, capsys):
+    from infotaxis_bench.cli import main
+
+    study = tmp_path / "s.py"
+    study.write_text(STUDY_FILE)
+    out = tmp_path / "r.nc"
+    with pytest.raises(Stop):
+        load_study(study).run(out=out, progress=False, on_trial=stop_at(0))
+    (parts_of(out) / "trial-00000.npz").write_bytes(b"\0" * 10)
+    capsys.readouterr()
+    assert main(["run", str(study), "--quiet", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith("infotaxis-bench run: warning: skipping the damaged part ")
+    assert "trial-00000.npz" in err
+    with xr.open_dataset(out) as ds:
+        assert ds.sizes["trial"] == 3

@@ -10,7 +10,9 @@ def add_parser(sub):
         description=(
             "Run a study file: a Python file that defines `study = Study(...)` or a function "
             "`make_study(trials=None)`. Trials are stored as they finish next to --out "
-            "(PATH.nc.parts/); re-running the same command resumes an interrupted study."
+            "(PATH.nc.parts/); re-running the same command resumes an interrupted study. Nothing "
+            "stored is destroyed without --overwrite, and --out is locked while a run writes "
+            "it (docs/faults.md)."
         ),
     )
     p.add_argument("study", metavar="STUDY.py", help="the study file (see studies/ for examples)")
@@ -57,7 +59,10 @@ def add_parser(sub):
         "--address", default=None, help="address of a running dask scheduler (with --executor dask)"
     )
     p.add_argument(
-        "--overwrite", action="store_true", help="replace an existing output of a different study"
+        "--overwrite",
+        action="store_true",
+        help="replace an existing output of a different study, or rewrite one that holds more "
+        "trials than --trials (without it, such a file is kept and its first trials returned)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
