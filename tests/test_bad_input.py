@@ -43,6 +43,30 @@ def _nan_w2(path: Path) -> None:
     ds.to_netcdf(path)
 
 
+def _with_checksum(path: Path) -> xr.Dataset:
+    from infotaxis_bench.studies.results import data_checksum
+
+    ds = xr.load_dataset(ACTIVE)
+    ds.attrs["data_checksum"] = data_checksum(ds)
+    return ds
+
+
+def _edited_value(path: Path) -> None:  # one number changed after the checksum was written
+    ds = _with_checksum(path)
+    ds["w2"][0, 0, -1] = ds["w2"][0, 0, -1] * 0.5
+    ds.to_netcdf(path)
+
+
+def _corrupted_bytes(path: Path) -> None:  # 400 bytes of the stored estimates overwritten
+    ds = _with_checksum(path)
+    ds.to_netcdf(path)
+    raw = path.read_bytes()
+    at = raw.find(np.ascontiguousarray(ds["source_estimate"].values).tobytes()[:400])
+    assert at > 0
+    noise = np.random.default_rng(0).bytes(400)
+    path.write_bytes(raw[:at] + noise + raw[at + 400 :])
+
+
 def _copy_active(path: Path) -> None:
     path.write_bytes(ACTIVE.read_bytes())
 
@@ -83,6 +107,7 @@ CASES = [
         "d.nc exists; pass --overwrite",
         files={"d.nc": b"precious"},
     ),
+    case("generate-out-folder", "generate --n 1 --out f/d.nc", "f is a file", files={"f": "x"}),
     # ---- train
     case("train-seed", "train --seed -1 --out r", "--seed must be an integer >= 0"),
     case("train-data-seed", "train --data-seed -1 --out r", "--data-seed must be an integer >= 0"),
@@ -144,11 +169,23 @@ CASES = [
         "e.nc exists; pass --overwrite",
         files={"e.nc": b"precious"},
     ),
+    case(
+        "evaluate-out-folder",
+        "evaluate --out f/e.nc",
+        "f is a file, not a folder",
+        files={"f": "x"},
+    ),
     # ---- calibrate
     case("calibrate-seed", "calibrate --model cnwf --seed -1", "--seed must be an integer >= 0"),
     case("calibrate-n-val", "calibrate --model cnwf --n-val 0", "--n-val must be a positive"),
     case("calibrate-draws", "calibrate --model cnwf --draws 0,4", "--draws expects S,T"),
     case("calibrate-model", "calibrate --model mlp", "invalid choice: 'mlp'", usage=True),
+    case(
+        "calibrate-out-folder",
+        "calibrate --model cnwf --out f/c.json",
+        "f is a file",
+        files={"f": "x"},
+    ),
     # ---- run
     case("run-seed", "run s.py --seed -1 --out r.nc", "--seed must be an integer >= 0", files=S),
     case("run-trials", "run s.py --trials 0 --out r.nc", "--trials must be a positive", files=S),
@@ -221,6 +258,13 @@ CASES = [
         "r.nc.lock",
         files={**S, "r.nc.lock": _live_lock},
     ),
+    case("run-out-folder", "run s.py --out f/g/r.nc", "f is a file", files={**S, "f": "x"}),
+    case(
+        "run-stale-tmp-kept-on-error",  # refused before anything: a stale .tmp is not touched
+        "run s.py --seed -1 --out r.nc",
+        "--seed",
+        files={**S, ".r.nc.abc.tmp": b"partial"},
+    ),
     # ---- report
     case("report-missing", "report nope.nc --out rep", "no such file", "nope.nc"),
     case(
@@ -235,6 +279,18 @@ CASES = [
         "report a.nc --out rep",
         "every W2 value is NaN",
         files={"a.nc": _nan_w2},
+    ),
+    case(
+        "report-edited-value",
+        "report a.nc --out rep",
+        "a.nc: its data do not match the checksum",
+        files={"a.nc": _edited_value},
+    ),
+    case(
+        "report-400-corrupted-bytes",
+        "report a.nc --out rep",
+        "do not match the checksum",
+        files={"a.nc": _corrupted_bytes},
     ),
     case(
         "report-out-is-a-file",

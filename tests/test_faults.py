@@ -344,3 +344,32 @@ def test_cli_damaged_part_is_one_warning_line(tmp_path, capsys):
     assert "trial-00000.npz" in err
     with xr.open_dataset(out) as ds:
         assert ds.sizes["trial"] == 3
+
+
+# ---- a kill during a write; integrity of the written file ------------------------------------
+def test_hidden_tmp_files_of_a_run_killed_mid_write_are_removed(tmp_path):
+    out = tmp_path / "x.nc"
+    with pytest.raises(Stop):
+        tiny().run(out=out, progress=False, on_trial=stop_at(0))
+    stale = [tmp_path / ".x.nc.k1ll3d.tmp", parts_of(out) / ".trial-00001.npz.abc123.tmp"]
+    for p in stale:
+        p.write_bytes(b"half a file")
+    other = tmp_path / ".y.nc.k1ll3d.tmp"  # another output's: not ours to remove
+    other.write_bytes(b"x")
+    tiny().run(out=out, progress=False)
+    assert not any(p.exists() for p in stale) and other.exists()
+
+
+def test_a_written_file_carries_the_checksum_of_its_data(tmp_path):
+    from infotaxis_bench.studies.results import data_checksum, verify_checksum
+
+    out = tmp_path / "x.nc"
+    ds = tiny().run(out=out, progress=False)
+    back = xr.load_dataset(out)
+    assert back.attrs["data_checksum"] == ds.attrs["data_checksum"] == data_checksum(back)
+    verify_checksum(back, out)
+    back["w2"][0, 0, 0] = back["w2"][0, 0, 0] + 1e-9
+    with pytest.raises(UserInputError, match="do not match the checksum"):
+        verify_checksum(back, out)
+    # timings differ between identical runs; they are not part of the checksum
+    assert data_checksum(ds.assign(wall_time=ds["wall_time"] * 2)) == ds.attrs["data_checksum"]

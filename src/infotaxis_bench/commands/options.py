@@ -3,7 +3,7 @@
 `check_options(args)` runs before a command does anything (nothing is computed or written when
 it fails): each option is checked by the rule for its name in `RULES` (seeds are integers
 >= 0, counts, sizes, rates and thread counts positive and finite, comma lists of positive
-integers, JSON options objects with known keys). A failure is a one-line `UserInputError`
+integers, JSON options objects with known keys, `--out` in a writable folder). A failure is a one-line `UserInputError`
 naming the option, what it must be and what was given; the CLI turns it into exit code 2.
 Commands read the parsed values with the same functions (`draws`, `json_object`, ...).
 """
@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from collections.abc import Callable, Iterable
 from dataclasses import fields
+from pathlib import Path
 
 from ..errors import UserInputError
 
@@ -128,6 +130,19 @@ def _posterior_config(opt: str, value) -> None:
         json_object(opt, value)
 
 
+def writable_output(opt: str, path: str) -> None:
+    """`--out`: the folder it goes in (or its nearest existing ancestor, created on writing)
+    must be a folder this process can write, so a run is not refused after all its work."""
+    parent = Path(path).parent
+    for d in (parent, *parent.parents):
+        if d.exists():
+            if not d.is_dir():
+                raise UserInputError(f"{opt} {path}: {d} is a file, not a folder")
+            if not os.access(d, os.W_OK | os.X_OK):
+                raise UserInputError(f"{opt} {path}: cannot write into {d} (permission denied)")
+            return
+
+
 Rule = Callable[[str, object], object]
 
 # option dest -> rule; None values (an option not given) are not checked
@@ -158,6 +173,7 @@ RULES: dict[str, Rule] = {
     "draws": draws,
     "model_config": model_config,
     "posterior_config": _posterior_config,
+    "out": writable_output,
 }
 
 

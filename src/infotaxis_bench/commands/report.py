@@ -56,26 +56,30 @@ def run(args) -> int:
 
 
 def _check_errors_finite(path) -> None:
-    """Refuse an active-sensing file with no finite final W2 in any arm (nothing to rank: the
-    report would fail on an all-NaN slice). Unreadable files are left to `write_report`."""
+    """Refuse an active-sensing file whose data do not match their checksum (damaged after it
+    was written), or with no finite final W2 in any arm (nothing to rank: the report would
+    fail on an all-NaN slice). Unreadable files are left to `write_report`."""
     import numpy as np
     import xarray as xr
 
     from ..errors import UserInputError
+    from ..studies.results import verify_checksum
 
     try:
         with xr.open_dataset(path, engine="netcdf4") as ds:
             if ds.attrs.get("study_type") != "active_sensing" or "w2" not in ds:
                 return
-            w2 = ds["w2"]
-            if "iteration" not in w2.dims or w2.sizes["iteration"] == 0:
-                return
-            final = np.asarray(w2.isel(iteration=-1).values, dtype=float)
-            every = np.asarray(w2.values, dtype=float)
+            ds = ds.load()
     except Exception:  # not readable here: write_report says what is wrong with it
         return
+    verify_checksum(ds, path)
+    w2 = ds["w2"]
+    if "iteration" not in w2.dims or w2.sizes["iteration"] == 0:
+        return
+    final = np.asarray(w2.isel(iteration=-1).values, dtype=float)
     if not np.isfinite(final).any():
-        which = "every W2 value" if not np.isfinite(every).any() else "every final-iteration W2"
+        every = np.isfinite(np.asarray(w2.values, dtype=float)).any()
+        which = "every final-iteration W2" if every else "every W2 value"
         raise UserInputError(
             f"{path}: {which} is NaN (no trial of any arm has a finite final error), so "
             "there is nothing to rank or report; re-run the study (--overwrite)"

@@ -39,7 +39,9 @@ Coordinates on `arm` (non-dimension): label, acquisition, posterior, surrogate, 
 Attributes: study (name), study_type = "active_sensing", config (the study as JSON;
 `Study.from_config(ds.attrs["config"])` rebuilds it), config_hash (hash of what trials depend
 on), package_version, git_commit (when the package runs from a git checkout), seed, scenario,
-mesh_hash, error_metric = "W2 (not squared), exact emd2", schema_version.
+mesh_hash, error_metric = "W2 (not squared), exact emd2", schema_version, data_checksum (of every
+data variable but `wall_time`, which differs between otherwise identical runs:
+`verify_checksum` tells a file damaged after it was written).
 
 Iteration-0 measurements are identical across arms of a trial (common random numbers).
 """
@@ -47,6 +49,7 @@ Iteration-0 measurements are identical across arms of a trial (common random num
 from __future__ import annotations
 
 import functools
+import hashlib
 import subprocess
 from pathlib import Path
 
@@ -54,6 +57,7 @@ import numpy as np
 import xarray as xr
 
 from .. import __version__
+from ..errors import UserInputError
 from .spec import SCHEMA_VERSION, Study
 
 STUDY_TYPE = "active_sensing"
@@ -137,7 +141,43 @@ def build_dataset(study: Study, domain, trials: list[dict[str, np.ndarray]]) -> 
     commit = git_commit()
     if commit:
         attrs["git_commit"] = commit
-    return xr.Dataset(data, coords=coords, attrs=attrs)
+    ds = xr.Dataset(data, coords=coords, attrs=attrs)
+    ds.attrs["data_checksum"] = data_checksum(ds)
+    return ds
+
+
+CHECKSUM_SKIPS = ("wall_time",)  # timings differ between runs that are otherwise identical
+
+
+def data_checksum(ds: xr.Dataset) -> str:
+    """First 16 hex digits of a SHA-256 over every data variable but `CHECKSUM_SKIPS` (name,
+    dtype, shape, values; NaNs counted as one bit pattern, as a netCDF round trip gives)."""
+    h = hashlib.sha256()
+    for name in sorted(ds.data_vars):
+        if name in CHECKSUM_SKIPS:
+            continue
+        a = np.asarray(ds[name].values)
+        if a.dtype.kind == "f":
+            a = np.where(np.isnan(a), np.nan, a).astype(a.dtype, copy=False)
+        elif a.dtype.kind == "b":
+            a = a.astype(np.uint8)
+        h.update(f"{name}:{a.dtype.str}:{a.shape};".encode())
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()[:16]
+
+
+def verify_checksum(ds: xr.Dataset, path) -> None:
+    """Refuse a results file whose data no longer match the checksum written with them
+    (files without one, written before checksums, are accepted)."""
+    stored = ds.attrs.get("data_checksum")
+    if stored is None:
+        return
+    if data_checksum(ds) != stored:
+        raise UserInputError(
+            f"{path}: its data do not match the checksum written with them (data_checksum "
+            f"{stored}): the file was damaged, or edited, after it was written; re-run the "
+            "study (or delete the attribute of a file you edited on purpose)"
+        )
 
 
 def trial_arrays(ds: xr.Dataset, trial: int) -> dict[str, np.ndarray]:

@@ -13,7 +13,7 @@ With `out`, nothing stored is destroyed without `overwrite=True` (docs/faults.md
   holds M. One holding fewer trials is extended: only the new trials run.
 - Stored parts of trials >= N (an interrupted run with more trials) are never deleted.
 - A damaged part is skipped with a warning and its trial runs again; a run that stores no
-  trial leaves no parts folder.
+  trial leaves no parts folder; hidden `.tmp` files of a run killed mid-write are removed.
 
 On a `processes` or `dask` run, SIGTERM (as `timeout`, a scheduler or `docker stop` send)
 raises `Terminated` in the parent, which stops the workers before it exits; pool workers also
@@ -53,7 +53,7 @@ from ..errors import UserInputError
 from ..plugins import Plugins, load_entry_points
 from .results import build_dataset, trial_arrays
 from .spec import Study
-from .storage import OutputLock, StorageWarning, TrialStore
+from .storage import OutputLock, StorageWarning, TrialStore, remove_stale_temporaries
 from .trial import Context, build_context, run_trial
 
 EXECUTORS = ("serial", "processes", "dask")
@@ -268,6 +268,7 @@ def run_study(
     if out.suffix != ".nc":
         raise UserInputError(f"output path must end in .nc, got {out}")
     with OutputLock(out):
+        remove_stale_temporaries(out)  # of a run killed mid-write; we hold the lock
         existing, reused, keep = _existing_output(out, study, config_json, overwrite)
         if existing is not None:
             return existing

@@ -19,6 +19,7 @@ is gone on this host) is taken over.
 from __future__ import annotations
 
 import contextlib
+import glob
 import json
 import os
 import re
@@ -185,6 +186,20 @@ class TrialStore:
             StorageWarning,
             stacklevel=2,
         )
+
+
+def remove_stale_temporaries(out: str | os.PathLike) -> list[Path]:
+    """Remove the hidden `.NAME.*.tmp` files an atomic write of `out` or of its parts leaves
+    when it is killed mid-write. Call it holding `out`'s lock: no other run writes them."""
+    out = Path(out)
+    parts = out.with_name(out.name + ".parts")
+    found = list(out.parent.glob(f".{glob.escape(out.name)}.*.tmp"))
+    if parts.is_dir():
+        found += [p for p in parts.glob(".*.tmp") if p.is_file()]
+    for p in found:
+        with contextlib.suppress(OSError):
+            p.unlink()
+    return found
 
 
 class OutputLock:
