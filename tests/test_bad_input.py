@@ -305,6 +305,18 @@ CASES = [
     case("demo-robots", "demo --robots 0 --out d --quiet", "--robots must be a positive"),
     case("demo-h", "demo --h 0 --out d --quiet", "--h must be a finite positive number"),
     case("demo-workers", "demo --workers 0 --out d --quiet", "--workers must be a positive"),
+    case(
+        "demo-foreign-results",
+        "demo --trials 1 --iterations 1 --robots 2 --h 0.3 --executor serial --out d --quiet",
+        "d/results.nc exists and was not written by the demo",
+        files={"d": lambda p: p.mkdir(), "d/results.nc": _copy_active},
+    ),
+    case(
+        "demo-unreadable-results",
+        "demo --trials 1 --iterations 1 --robots 2 --h 0.3 --executor serial --out d --quiet",
+        "was not written by the demo",
+        files={"d": lambda p: p.mkdir(), "d/results.nc": b"not netcdf"},
+    ),
     case("demo-trials-text", "demo --trials many", "invalid int value", usage=True),
 ]
 

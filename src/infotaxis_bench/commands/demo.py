@@ -135,6 +135,16 @@ def _stored_config(path: Path) -> tuple[str | None, str | None]:
         return None, None
 
 
+def _is_demo_config(config: str | None) -> bool:
+    """Whether a stored config is a demo study's (`demo_study` names it "demo")."""
+    import json
+
+    try:
+        return json.loads(config)["name"] == "demo"
+    except (TypeError, ValueError, KeyError):
+        return False
+
+
 def run_demo(
     trials: int = DEFAULT_TRIALS,
     iterations: int = DEFAULT_ITERATIONS,
@@ -157,7 +167,8 @@ def run_demo(
     loads, else runs the exact-posterior arms only; `surrogate="none"` asks for those only;
     another name uses that surrogate with its default posterior. Results already in `out/`
     from the same configuration are reused unless `rerun`; results of another configuration
-    are replaced (the demo's folder is its own).
+    are replaced (the demo's folder is its own), except that the same trials asked for with
+    fewer trials are kept (docs/faults.md); a `results.nc` the demo did not write is refused.
     """
     from ..errors import UserInputError
     from ..reports import write_report
@@ -180,8 +191,15 @@ def run_demo(
     )
     results = out / RESULTS_NAME
     stored = _stored_config(results) if results.exists() else (None, None)
+    if results.exists() and not _is_demo_config(stored[0]):
+        raise UserInputError(
+            f"{results} exists and was not written by the demo; choose another --out, or "
+            "move that file away (the demo replaces only its own results)"
+        )
     reused = stored == (study.to_json(), study.trial_hash()) and not rerun
-    overwrite = results.exists() and not reused
+    # the same trials under another trial count are kept (fewer) or extended (more) by the
+    # runner; the demo's results of another configuration are replaced
+    overwrite = results.exists() and (rerun or stored[1] != study.trial_hash())
     learned = "no learned arms" if surrogate is None else f"{surrogate} + {posterior}"
     if not quiet:
         print(
