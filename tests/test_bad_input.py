@@ -67,6 +67,35 @@ def _corrupted_bytes(path: Path) -> None:  # 400 bytes of the stored estimates o
     path.write_bytes(raw[:at] + noise + raw[at + 400 :])
 
 
+def _checkpoint(change):
+    """A writer of a tiny CNWF checkpoint on the h = 0.3 circle, changed by `change(blob)`."""
+
+    def write(path: Path) -> None:
+        import torch
+
+        from infotaxis_bench.models.checkpoint import build_model, save_checkpoint
+        from infotaxis_bench.models.learned import SurrogateConfig
+        from infotaxis_bench.scenarios import get_scenario
+
+        sc = get_scenario("circle", h=0.3)
+        cfg = SurrogateConfig(d_model=16, heads=2, enc_depth=1, extra={"n_coarse": 6, "eta": 0.1})
+        save_checkpoint(path, build_model("cnwf", sc, cfg), sc)
+        blob = torch.load(path, weights_only=True)
+        change(blob)
+        torch.save(blob, path)
+
+    return write
+
+
+def _wider(blob):  # the config says 24 features, the weights have 16
+    blob["config"]["d_model"] = 24
+
+
+def _nan_weight(blob):
+    name = next(k for k, v in blob["state"].items() if v.is_floating_point() and v.numel() > 1)
+    blob["state"][name].view(-1)[0] = float("nan")
+
+
 def _copy_active(path: Path) -> None:
     path.write_bytes(ACTIVE.read_bytes())
 
@@ -175,10 +204,39 @@ CASES = [
         "f is a file, not a folder",
         files={"f": "x"},
     ),
+    case(
+        "evaluate-checkpoint-mismatch",
+        "evaluate --h 0.3 --models mine=cnwf --checkpoint mine=c.pt --n-test 1",
+        "--checkpoint mine=c.pt: the weights in c.pt do not fit the model its config describes",
+        files={"c.pt": _checkpoint(_wider)},
+    ),
+    case(
+        "evaluate-checkpoint-nan",
+        "evaluate --h 0.3 --models mine=cnwf --checkpoint mine=c.pt --n-test 1",
+        "c.pt holds NaN or infinite weights",
+        files={"c.pt": _checkpoint(_nan_weight)},
+    ),
+    case(
+        "evaluate-checkpoint-garbage",
+        "evaluate --h 0.3 --models mine=cnwf --checkpoint mine=c.pt --n-test 1",
+        "c.pt is not a readable checkpoint (UnpicklingError)",
+        files={"c.pt": b"\x80\x04 garbage, not a torch file" * 20},
+    ),
+    case(
+        "evaluate-checkpoint-missing",
+        "evaluate --h 0.3 --models mine=cnwf --checkpoint mine=c.pt --n-test 1",
+        "checkpoint c.pt does not exist",
+    ),
     # ---- calibrate
     case("calibrate-seed", "calibrate --model cnwf --seed -1", "--seed must be an integer >= 0"),
     case("calibrate-n-val", "calibrate --model cnwf --n-val 0", "--n-val must be a positive"),
     case("calibrate-draws", "calibrate --model cnwf --draws 0,4", "--draws expects S,T"),
+    case(
+        "calibrate-checkpoint-nan",
+        "calibrate --model cnwf --h 0.3 --checkpoint c.pt --out c.json",
+        "--checkpoint: c.pt holds NaN or infinite weights",
+        files={"c.pt": _checkpoint(_nan_weight)},
+    ),
     case("calibrate-model", "calibrate --model mlp", "invalid choice: 'mlp'", usage=True),
     case(
         "calibrate-out-folder",
@@ -364,6 +422,7 @@ def test_bad_input(c: Case, tmp_path, monkeypatch, capsys):
     else:
         assert len(lines) == 1, err
         assert lines[0].startswith(f"infotaxis-bench {c.argv[0]}: error: "), err
+        assert len(lines[0]) < 500, lines[0]  # no pages of library text
     for needle in c.needles:
         assert needle in err, (needle, err)
     assert snapshot(work) == before  # nothing written, nothing lost

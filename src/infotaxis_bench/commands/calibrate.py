@@ -32,8 +32,13 @@ def run(args) -> int:
     from ..errors import UserInputError
     from ..models.checkpoint import default_checkpoint
     from ..posteriors.calibration import calibrate, calibration_path, write_calibration
-    from .options import draws, positive_ints
+    from .options import check_checkpoint, draws, positive_ints
 
+    if args.checkpoint is not None:  # a user's checkpoint is checked before any work
+        from ..scenarios import get_scenario
+
+        scenario = get_scenario(args.scenario, **({} if args.h is None else {"h": args.h}))
+        check_checkpoint("--checkpoint", args.checkpoint, args.model, scenario)
     ckpt = args.checkpoint or default_checkpoint(args.model, args.scenario)
     target = Path(args.out) if args.out else calibration_path(ckpt)
     if target.exists() and not args.overwrite:

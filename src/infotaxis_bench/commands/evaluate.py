@@ -53,8 +53,8 @@ def run(args) -> int:
     from ..errors import UserInputError
     from ..evaluation import evaluate, summary_table
     from ..paths import atomic_write
+    from .options import check_checkpoint, labelled_json_objects, positive_ints
     from .options import draws as parse_draws
-    from .options import labelled_json_objects, positive_ints
 
     if args.out and Path(args.out).exists() and not args.overwrite:
         raise UserInputError(f"{args.out} exists; pass --overwrite to replace it")
@@ -78,6 +78,13 @@ def run(args) -> int:
         if k in ckpt:
             raise UserInputError(f"--checkpoint gives {k!r} twice")
         ckpt[k] = v
+    if ckpt:  # a user's checkpoint is checked before any work (a shipped one is known good)
+        from ..scenarios import get_scenario
+
+        scenario = get_scenario(args.scenario, **({} if args.h is None else {"h": args.h}))
+        for label, path in ckpt.items():
+            if kinds.get(label) in ("cnwf", "transformer"):
+                check_checkpoint(f"--checkpoint {label}={path}", path, kinds[label], scenario)
     pcfg = labelled_json_objects("--posterior-config", args.posterior_config)
     draws = None if not args.draws else parse_draws("--draws", args.draws)
     ds = evaluate(

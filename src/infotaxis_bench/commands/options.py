@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import fields
 from pathlib import Path
@@ -141,6 +142,53 @@ def writable_output(opt: str, path: str) -> None:
             if not os.access(d, os.W_OK | os.X_OK):
                 raise UserInputError(f"{opt} {path}: cannot write into {d} (permission denied)")
             return
+
+
+def _brief(exc: BaseException, limit: int = 200) -> str:
+    """The gist of a (torch) error in one short line: its first specific line, capped."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    lines = [line for line in lines if not line.startswith("Error(s) in loading")] or lines
+    text = " ".join((lines[0] if lines else type(exc).__name__).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def check_checkpoint(opt: str, path: str, kind: str, scenario) -> None:
+    """A user's checkpoint for model `kind` on `scenario`: loads, its weights fit its config,
+    and every weight is finite; else a one-line `UserInputError` naming the option."""
+    import torch
+
+    from ..models.checkpoint import load_checkpoint
+
+    if not Path(path).is_file():
+        raise UserInputError(f"{opt}: checkpoint {path} does not exist")
+    try:  # torch's own reason is a page of text about pickling: name its kind only
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # and its warnings about pickle protocols
+            torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - any failure to unpickle
+        raise UserInputError(
+            f"{opt}: {path} is not a readable checkpoint ({type(exc).__name__}); expected an "
+            "undamaged .pt file written by `infotaxis-bench train`"
+        ) from None
+    try:
+        model, _ = load_checkpoint(path, scenario, expect=kind)
+    except UserInputError as exc:
+        raise UserInputError(f"{opt}: {_brief(exc, 300)}") from None
+    except (RuntimeError, TypeError, ValueError, KeyError) as exc:  # load_state_dict, config
+        raise UserInputError(
+            f"{opt}: the weights in {path} do not fit the model its config describes "
+            f"({_brief(exc)}); pass a checkpoint written by `infotaxis-bench train`"
+        ) from None
+    bad = [
+        name
+        for name, t in model.state_dict().items()
+        if torch.is_floating_point(t) and not bool(torch.isfinite(t).all())
+    ]
+    if bad:
+        more = f" and {len(bad) - 1} more" if len(bad) > 1 else ""
+        raise UserInputError(
+            f"{opt}: {path} holds NaN or infinite weights ({bad[0]}{more}); it cannot be used"
+        )
 
 
 Rule = Callable[[str, object], object]
