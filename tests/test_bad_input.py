@@ -261,6 +261,30 @@ CASES = [
         "unknown posterior 'smcc'; known: exact",
         files=S,
     ),
+    case(
+        "run-surrogate-unknown",
+        "run s.py --surrogate oracle --out r.nc",
+        "unknown surrogate 'oracle'",
+        files=S,
+    ),
+    case(
+        "run-acquisition-unknown",
+        "run s.py --out r.nc",
+        "unknown acquisition 'bal'; known: bald",
+        files={"s.py": GOOD.replace('Arm("bald")', 'Arm("a", acquisition="bal")')},
+    ),
+    case(
+        "run-controller-unknown",
+        "run s.py --out r.nc",
+        "unknown controller 'teleport'",
+        files={"s.py": GOOD.replace('Arm("bald")', 'Arm("a", controller="teleport")')},
+    ),
+    case(
+        "run-n-robots",
+        "run s.py --out r.nc",
+        "n_robots",
+        files={"s.py": GOOD.replace("n_robots=2", "n_robots=0")},
+    ),
     case("run-executor", "run s.py --executor cloud --out r.nc", "invalid choice", usage=True),
     case(
         "run-address-serial",
@@ -332,6 +356,19 @@ CASES = [
         files={"notes.txt": "text\n"},
     ),
     case("report-trial", "report a.nc --trial -1 --out rep", "--trial must be an integer >= 0"),
+    case(
+        "report-trial-range",
+        "report a.nc --trial 99 --out rep",
+        "--trial 99",
+        "out of range",
+        files={"a.nc": _copy_active},
+    ),
+    case(
+        "report-mixed-types",
+        "report a.nc s.nc --out rep",
+        "different study types",
+        files={"a.nc": _copy_active, "s.nc": (FIXTURES / "surrogate_small.nc").read_bytes()},
+    ),
     case(
         "report-all-nan",
         "report a.nc --out rep",
