@@ -57,8 +57,9 @@ def main() -> int:
         for v in curves.values():
             m, lo, hi, _ = mean_interval(v[:, k])
             cells.append(f"{float(m):.3f} [{float(lo):.3f}, {float(hi):.3f}]")
-        r, rlo, rhi = ratio_interval(curves["CNWF-BALD (paper's method)"][:, k],
-                                     curves["BALD on exact@smc"][:, k])
+        r, rlo, rhi = ratio_interval(
+            curves["CNWF-BALD (paper's method)"][:, k], curves["BALD on exact@smc"][:, k]
+        )
         print(f"| {k} | " + " | ".join(cells) + f" | {r:.1f} [{rlo:.1f}, {rhi:.1f}] |")
     fig, axes = _figure(1, 1, size=(6.2, 4.2))
     ax = axes[0, 0]
@@ -69,8 +70,9 @@ def main() -> int:
     ax.set_yscale("log")
     ax.set_xlabel("iteration (0 = after the initial measurements)")
     ax.set_ylabel("W2(posterior-mean source, true source)")
-    ax.set_title(f"Circle, 5 robots, global waypoint; mean of {n} paired trials, 95 % band",
-                 fontsize=10)
+    ax.set_title(
+        f"Circle, 5 robots, global waypoint; mean of {n} paired trials, 95 % band", fontsize=10
+    )
     ax.legend(frameon=False, fontsize=8)
     with open(args.out, "wb") as f:
         f.write(png_bytes(fig))

@@ -141,8 +141,11 @@ def distributed(ds) -> list[str]:
     for lab in [x for x in labels if x.startswith("gossip")]:
         g = labels.index(lab)
         alive = _working(ds, g)
-        out += [f"**{lab}** (per-robot W2 over the robots still working at the end: "
-                f"{', '.join(str(i) for i in np.flatnonzero(alive))}):", ""]
+        out += [
+            f"**{lab}** (per-robot W2 over the robots still working at the end: "
+            f"{', '.join(str(i) for i in np.flatnonzero(alive))}):",
+            "",
+        ]
         out += ["| iteration | centralised W2 | per-robot W2 | per-robot − centralised (paired) |"]
         out += ["|---|---|---|---|"]
         for k in range(ds.sizes["iteration"]):
@@ -153,8 +156,11 @@ def distributed(ds) -> list[str]:
             dead = ds["w2_robot"].isel(arm=g, iteration=-1).values[:, ~alive]
             out.append(f"| failed robot(s), last iteration | | {_ci(dead.ravel())} | |")
         kn = ds["knowledge"].isel(arm=g)  # (trial, robot, lag)
-        out += ["", "| lag | knowledge fraction (mean over trials and working robots) |",
-                "|---|---|"]
+        out += [
+            "",
+            "| lag | knowledge fraction (mean over trials and working robots) |",
+            "|---|---|",
+        ]
         for j in range(ds.sizes["lag"]):
             out.append(f"| {j} | {_ci(kn.isel(lag=j).values[:, alive].ravel())} |")
         out.append("")

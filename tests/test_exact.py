@@ -202,5 +202,5 @@ def test_bad_inputs_are_refused(tiny_circle, model):
         get_posterior("exact").sample(model, Observations.empty(), 0, 1, np.random.default_rng())
     with pytest.raises(UserInputError, match="known: .*exact"):
         get_posterior("no_such_posterior")
-    with pytest.raises(UserInputError, match="bad options"):
+    with pytest.raises(UserInputError, match="unknown option.*'foo'.*posterior 'exact'"):
         get_posterior("exact", foo=1)

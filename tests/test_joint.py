@@ -47,8 +47,17 @@ def test_one_site_is_bald_for_exact_draws():
 def test_joint_batch_rule_runs_in_a_study_and_needs_bald():
     from infotaxis_bench.studies import Arm, Study
 
-    base = dict(name="joint", scenario="circle", scenario_kwargs={"h": 0.2}, n_robots=3,
-                n_iterations=1, n_trials=1, n_source=6, n_field=2, seed=2)
+    base = dict(
+        name="joint",
+        scenario="circle",
+        scenario_kwargs={"h": 0.2},
+        n_robots=3,
+        n_iterations=1,
+        n_trials=1,
+        n_source=6,
+        n_field=2,
+        seed=2,
+    )
     arm = Arm("joint", controller_config={"batch": "joint"})
     ds = Study(arms=[arm], **base).run(progress=False)
     pos = ds["position"].isel(arm=0, trial=0, iteration=1).values

@@ -316,7 +316,11 @@ def test_demo_runs_on_the_shipped_cnwf(tmp_path):
     assert res.surrogate == "cnwf"
     ds = res.dataset
     assert [str(v) for v in ds["label"].values] == [
-        "cnwf-bald", "cnwf-random", "smc-bald", "smc-variance", "smc-random"
+        "cnwf-bald",
+        "cnwf-random",
+        "smc-bald",
+        "smc-variance",
+        "smc-random",
     ]
     assert set(ds["surrogate"].values.tolist()) == {"cnwf", "exact"}
     assert set(ds["posterior"].values.tolist()) == {"mc_dropout", "smc"}

@@ -151,7 +151,7 @@ def test_registered_for_the_exact_surrogate_only(tiny_circle):
         get_posterior("smc").sample(cnwf_like, Observations.empty(), 4, 1, np.random.default_rng())
     with pytest.raises(UserInputError, match="n_particles"):
         get_posterior("smc", n_particles=0)
-    with pytest.raises(UserInputError, match="bad options"):
+    with pytest.raises(UserInputError, match="unknown option.*'particles'.*known: n_particles"):
         get_posterior("smc", particles=10)
 
 

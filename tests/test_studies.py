@@ -117,7 +117,9 @@ def test_bald_refuses_a_surrogate_without_forward_model(tmp_path):
     class FieldOnly:
         name = "field_only"
         has_forward_model = False
+        learned = False
         mesh_hash = ""
+        domain = None
 
     if "_test_field_only" not in SURROGATES:
         SURROGATES.register("_test_field_only")(lambda scenario, **kw: FieldOnly())

@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+from ..posteriors.base import Predictive
 from .bald import BALD, BALDConfig, mixture_entropy, two_level_entropies
 from .base import (
     ACQUISITIONS,
@@ -15,7 +16,6 @@ from .base import (
     get_acquisition,
     register_acquisition,
 )
-from ..posteriors.base import Predictive
 from .random import Random
 from .variance import Variance, VarianceConfig
 

@@ -9,12 +9,12 @@ dataclass config, validated on construction. Acquisitions are registered by name
 
 from __future__ import annotations
 
-import dataclasses
 from abc import ABC, abstractmethod
 from typing import Any, ClassVar
 
 import numpy as np
 
+from ..config import Configurable, NoConfig, build_config  # noqa: F401  (re-exported)
 from ..errors import UserInputError
 from ..posteriors.base import PosteriorSamples
 from ..registry import Registry
@@ -23,19 +23,6 @@ ERR_NEEDS_FORWARD_MODEL = (
     "acquisition {acq!r} needs a forward model G(f); surrogate {sur!r} has none — use {alts}, "
     "or a surrogate with a forward model"
 )
-
-
-def build_config(config_cls: type, options: dict[str, Any], kind: str, name: str):
-    """Build `config_cls(**options)`, turning unknown keys into a `UserInputError` that lists
-    the known ones (the dataclass' `__post_init__` validates the values)."""
-    known = [f.name for f in dataclasses.fields(config_cls)]
-    bad = sorted(set(options) - set(known))
-    if bad:
-        raise UserInputError(
-            f"unknown option(s) {', '.join(map(repr, bad))} for {kind} {name!r}; "
-            f"known: {', '.join(known) if known else '(none)'}"
-        )
-    return config_cls(**options)
 
 
 def check_positive_int(what: str, v: Any, minimum: int = 1) -> None:
@@ -48,33 +35,15 @@ def check_positive(what: str, v: Any) -> None:
         raise UserInputError(f"{what} must be a positive finite number, got {v!r}")
 
 
-@dataclasses.dataclass(frozen=True)
-class NoConfig:
-    """An acquisition without options."""
-
-
-class Acquisition(ABC):
+class Acquisition(Configurable, ABC):
     """Maps `PosteriorSamples` to a utility `(n,)` on the mesh nodes (larger = sample there).
 
     Subclasses set `name`, `needs_forward_model`, `Config` (a dataclass) and implement
     `utility`; `__call__` validates the input and the output.
     """
 
-    name: ClassVar[str] = ""
+    kind: ClassVar[str] = "acquisition"
     needs_forward_model: ClassVar[bool] = False
-    Config: ClassVar[type] = NoConfig
-
-    def __init__(self, config=None, **options) -> None:
-        if config is not None and options:
-            raise UserInputError("pass either a config object or keyword options, not both")
-        if config is None:
-            config = build_config(self.Config, options, "acquisition", self.name)
-        elif not isinstance(config, self.Config):
-            raise UserInputError(
-                f"acquisition {self.name!r} expects a {self.Config.__name__}, "
-                f"got {type(config).__name__}"
-            )
-        self.config = config
 
     def __call__(self, samples: PosteriorSamples, rng: np.random.Generator) -> np.ndarray:
         """Utility `(n,)` from samples with `field (S, T, n)`; `rng` for randomised ones."""

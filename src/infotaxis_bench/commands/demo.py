@@ -99,14 +99,24 @@ def demo_study(
     arms = []
     if surrogate is not None:
         arms += [
-            Arm(f"{surrogate}-{a}", surrogate=surrogate, posterior=posterior, acquisition=a,
-                controller="global_waypoint")
+            Arm(
+                f"{surrogate}-{a}",
+                surrogate=surrogate,
+                posterior=posterior,
+                acquisition=a,
+                controller="global_waypoint",
+            )
             for a in LEARNED_ACQUISITIONS
         ]
     ref_s, ref_p = REFERENCE
     arms += [
-        Arm(f"{ref_p}-{a}", surrogate=ref_s, posterior=ref_p, acquisition=a,
-            controller="global_waypoint")
+        Arm(
+            f"{ref_p}-{a}",
+            surrogate=ref_s,
+            posterior=ref_p,
+            acquisition=a,
+            controller="global_waypoint",
+        )
         for a in REFERENCE_ACQUISITIONS
     ]
     return Study(
@@ -220,7 +230,9 @@ def run_demo(
         f"`{RESULTS_NAME}` if it is not there."
     )
     files = write_report(
-        [entry], out, title="Demo: the paper's CNWF-BALD next to the exact posterior",
+        [entry],
+        out,
+        title="Demo: the paper's CNWF-BALD next to the exact posterior",
         notes=[header],
     )
     summary = _summary(
@@ -252,9 +264,7 @@ def _verdicts(ds, surrogate, posterior) -> str:
     for name, prefix in groups:
         arms = [i for i, lab in enumerate(labels) if lab.startswith(prefix)]
         rows = final_errors([Entry(name="demo", ds=ds.isel(arm=arms))])
-        ok = sorted(
-            (r for r in rows if np.isfinite(r["final"][0])), key=lambda r: r["final"][0]
-        )
+        ok = sorted((r for r in rows if np.isfinite(r["final"][0])), key=lambda r: r["final"][0])
         finals.update({r["label"]: r for r in rows})
         if not ok:
             parts.append(f"On {name}: no arm has a finite final error.")
@@ -264,9 +274,8 @@ def _verdicts(ds, surrogate, posterior) -> str:
         if len(ok) > 1:
             d = paired_difference(ok[1], win)
             if d is not None and np.isfinite(d[1]):
-                text += (
-                    f"; runner-up {ok[1]['label']} worse by {fmt_interval(*d)} paired"
-                    + ("" if d[1] > 0 else " (the interval includes 0: not separated)")
+                text += f"; runner-up {ok[1]['label']} worse by {fmt_interval(*d)} paired" + (
+                    "" if d[1] > 0 else " (the interval includes 0: not separated)"
                 )
         parts.append(text + ".")
     ours, limit = f"{surrogate}-bald", f"{REFERENCE[1]}-bald"

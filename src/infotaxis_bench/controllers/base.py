@@ -25,7 +25,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from ..acquisitions.base import NoConfig, build_config
+from ..config import Configurable
 from ..errors import UserInputError
 from ..registry import Registry
 from ..sensing import Observations
@@ -115,28 +115,12 @@ def check_length(what: str, v, allow_zero: bool = True, allow_inf: bool = False)
         )
 
 
-class Controller(ABC):
+class Controller(Configurable, ABC):
     """Base class. Subclasses set `name`, `distributed`, `Config` and implement `move`;
     distributed ones override `_exchange` (who learns which new reading)."""
 
-    name: ClassVar[str] = ""
+    kind: ClassVar[str] = "controller"
     distributed: ClassVar[bool] = False
-    Config: ClassVar[type] = NoConfig
-
-    def __init__(self, config=None, **options) -> None:
-        if config is not None and options:
-            raise UserInputError("pass either a config object or keyword options, not both")
-        if config is None:
-            config = build_config(self.Config, options, "controller", self.name)
-        elif not isinstance(config, self.Config):
-            raise UserInputError(
-                f"controller {self.name!r} expects a {self.Config.__name__}, "
-                f"got {type(config).__name__}"
-            )
-        self.config = config
-
-    def __repr__(self) -> str:
-        return f"{type(self).__name__}({self.config})"
 
     # ---- state ----------------------------------------------------------------------------
     def init(self, positions: np.ndarray, domain, rng: np.random.Generator) -> ControllerState:

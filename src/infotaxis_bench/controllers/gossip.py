@@ -82,9 +82,7 @@ class GossipConfig:
             and not isinstance(self.fail_at, bool)
             and self.fail_at >= 0
         ):
-            raise UserInputError(
-                f"fail_at must be an iteration index >= 0, got {self.fail_at!r}"
-            )
+            raise UserInputError(f"fail_at must be an iteration index >= 0, got {self.fail_at!r}")
         object.__setattr__(self, "fail_at", int(self.fail_at))
 
     def radius(self, domain) -> float:

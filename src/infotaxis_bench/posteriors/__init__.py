@@ -6,9 +6,6 @@ posteriors `mc_dropout`, `refined` and `variational` register when their modules
 
 from __future__ import annotations
 
-import inspect
-
-from ..errors import UserInputError
 from . import (
     mc_dropout,  # noqa: F401  (registers 'mc_dropout')
     refined,  # noqa: F401  (registers 'refined')
@@ -21,12 +18,7 @@ from .exact import ExactPhysicsPosterior
 
 def get_posterior(name: str, **cfg) -> Posterior:
     """Instantiate a registered posterior by name (unknown names list the known ones)."""
-    cls = POSTERIORS.get(name)
-    try:
-        inspect.signature(cls).bind(**cfg)
-    except TypeError as e:
-        raise UserInputError(f"bad options for posterior {name!r}: {e}") from None
-    return cls(**cfg)
+    return POSTERIORS.get(name)(**cfg)
 
 
 def available_posteriors() -> list[str]:

@@ -14,6 +14,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from ..config import Configurable
 from ..registry import Registry
 from ..sensing import Observations
 
@@ -72,10 +73,13 @@ class PosteriorSamples:
         return self.field.mean(axis=(0, 1))
 
 
-class Posterior(ABC):
-    """Draws `PosteriorSamples` for a surrogate conditioned on observations."""
+class Posterior(Configurable, ABC):
+    """Draws `PosteriorSamples` for a surrogate conditioned on observations. Options are the
+    fields of the class' `Config` dataclass (`config.Configurable`): `get_posterior(name,
+    **options)` refuses unknown keys listing the known ones."""
 
     name: str = ""
+    kind = "posterior"
 
     def check(self, surrogate) -> None:
         """Refuse, with a `UserInputError` saying what is needed, a surrogate this posterior

@@ -20,6 +20,8 @@ model-discrepancy noise, see `posteriors.calibration`), a path names such a file
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 
@@ -44,18 +46,36 @@ def _check(surrogate) -> None:
         )
 
 
+MASKS = ("shared", "independent")
+
+
+@dataclass(frozen=True)
+class MCDropoutConfig:
+    """`masks` one dropout mask per draw shared by every node ("shared") or per node;
+    `calibration` None, "auto" (the file next to the checkpoint), a file path, a dict
+    `{"inflation", "discrepancy"}` or a `Calibration` (`posteriors/calibration.py`)."""
+
+    masks: str = "shared"
+    calibration: object = None
+
+    def __post_init__(self) -> None:
+        if self.masks not in MASKS:
+            raise UserInputError(f"dropout masks must be one of {MASKS}, got {self.masks!r}")
+        c = self.calibration
+        if c is not None and not isinstance(c, str):
+            resolve(c, None)  # a dict or Calibration is checked now, files at use
+
+
 @POSTERIORS.register("mc_dropout")
 class MCDropoutPosterior(Posterior):
     name = "mc_dropout"
-    MASKS = ("shared", "independent")
+    MASKS = MASKS
+    Config = MCDropoutConfig
 
-    def __init__(self, masks: str = "shared", calibration=None) -> None:
-        if masks not in self.MASKS:
-            raise UserInputError(f"mc_dropout masks must be one of {self.MASKS}, got {masks!r}")
-        self.masks = masks
-        self.calibration = calibration
-        if calibration is not None and not isinstance(calibration, str):
-            resolve(calibration, None)  # a dict or Calibration is checked now, files at use
+    def __init__(self, config=None, **options) -> None:
+        super().__init__(config, **options)
+        self.masks = self.config.masks
+        self.calibration = self.config.calibration
 
     def check(self, surrogate) -> None:
         """Refuse, before a study runs, a surrogate this posterior cannot serve."""

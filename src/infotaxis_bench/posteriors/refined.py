@@ -34,6 +34,8 @@ as is.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 
@@ -41,27 +43,37 @@ from ..errors import UserInputError
 from ..sensing import Observations
 from .base import POSTERIORS
 from .calibration import resolve
-from .mc_dropout import MCDropoutPosterior
+from .mc_dropout import MCDropoutConfig, MCDropoutPosterior
+
+
+@dataclass(frozen=True)
+class RefinedConfig(MCDropoutConfig):
+    """`strength` of the misfit term, `steps` and `lr` of the MAP refinement; `calibration`
+    and `masks` as for MC dropout (calibration "auto" by default)."""
+
+    calibration: object = "auto"
+    strength: float = 30.0
+    steps: int = 50
+    lr: float = 0.05
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not (self.strength > 0 and self.steps >= 0 and self.lr > 0):
+            raise UserInputError(
+                f"refined needs strength > 0, steps >= 0, lr > 0; got {self.strength}, "
+                f"{self.steps}, {self.lr}"
+            )
 
 
 @POSTERIORS.register("refined")
 class RefinedPosterior(MCDropoutPosterior):
     name = "refined"
+    Config = RefinedConfig
 
-    def __init__(
-        self,
-        strength: float = 30.0,
-        steps: int = 50,
-        lr: float = 0.05,
-        calibration="auto",
-        masks: str = "shared",
-    ) -> None:
-        if not (strength > 0 and steps >= 0 and lr > 0):
-            raise UserInputError(
-                f"refined needs strength > 0, steps >= 0, lr > 0; got {strength}, {steps}, {lr}"
-            )
-        super().__init__(masks=masks, calibration=calibration)
-        self.strength, self.steps, self.lr = float(strength), int(steps), float(lr)
+    def __init__(self, config=None, **options) -> None:
+        super().__init__(config, **options)
+        c = self.config
+        self.strength, self.steps, self.lr = float(c.strength), int(c.steps), float(c.lr)
 
     def check(self, surrogate) -> None:
         super().check(surrogate)

@@ -509,16 +509,13 @@ class SMCPosterior(Posterior):
 
     name = "smc"
 
-    def __init__(self, **cfg) -> None:
-        try:
-            self.cfg = SMCConfig(**cfg)
-        except TypeError as e:
-            raise UserInputError(f"bad options for posterior 'smc': {e}") from None
-        self._engines: dict[str, SMCEngine] = {}
-        self._kept: OrderedDict[bytes, _Kept] = OrderedDict()
+    Config = SMCConfig
 
-    def config(self) -> dict:
-        return asdict(self.cfg)
+    def __init__(self, config=None, **options) -> None:
+        super().__init__(config, **options)
+        self.cfg = self.config
+        self._engines: dict[tuple, SMCEngine] = {}
+        self._kept: OrderedDict[bytes, _Kept] = OrderedDict()
 
     def check(self, surrogate) -> None:
         from ..models.exact import ExactPhysicsModel
@@ -544,7 +541,7 @@ class SMCPosterior(Posterior):
         return eng
 
     def __getstate__(self):  # kept histories are a per-process cache, never shipped
-        return {"cfg": self.cfg, "_engines": {}, "_kept": OrderedDict()}
+        return {"config": self.config, "cfg": self.cfg, "_engines": {}, "_kept": OrderedDict()}
 
     def _base(self, obs: Observations) -> tuple[_Kept | None, np.ndarray]:
         """The kept history with the most readings that are all in `obs`, and the order of

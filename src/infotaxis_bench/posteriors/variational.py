@@ -12,6 +12,8 @@ evaluations.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pyro
 import torch
@@ -30,30 +32,43 @@ from .base import (
 )
 from .mc_dropout import _check
 
+ELBOS = {"trace": Trace_ELBO, "mean_field": TraceMeanField_ELBO}
+
+
+@dataclass(frozen=True)
+class VariationalConfig:
+    """`steps` and `lr` of the SVI fit, `prior_scale` of the head-weight priors, `elbo`
+    "trace" or "mean_field". lr 3e-4 (50 steps) was chosen on validation instances (seed 1,
+    circle CNWF): with 1e-2 the fit overfits the readings through the field heads and the
+    source gets worse than the trained point estimate (reports/benchmarks.md, "Posteriors")."""
+
+    steps: int = 50
+    lr: float = 3e-4
+    prior_scale: float = 0.05
+    elbo: str = "trace"
+
+    def __post_init__(self) -> None:
+        if self.steps < 0 or self.lr <= 0 or self.prior_scale <= 0:
+            raise UserInputError(
+                f"need steps >= 0, lr > 0, prior_scale > 0; got {self.steps}, {self.lr}, "
+                f"{self.prior_scale}"
+            )
+        if self.elbo not in ELBOS:
+            raise UserInputError(
+                f"variational elbo must be one of {sorted(ELBOS)}, got {self.elbo!r}"
+            )
+
 
 @POSTERIORS.register("variational")
 class VariationalPosterior(Posterior):
     name = "variational"
+    ELBOS = ELBOS
+    Config = VariationalConfig
 
-    # lr 3e-4 (50 steps) chosen on validation instances (seed 1, circle CNWF): with the
-    # earlier 1e-2 the fit overfits the readings through the field heads and the source gets
-    # worse than the trained point estimate (reports/benchmarks.md, "Posteriors")
-    ELBOS = {"trace": Trace_ELBO, "mean_field": TraceMeanField_ELBO}
-
-    def __init__(
-        self, steps: int = 50, lr: float = 3e-4, prior_scale: float = 0.05, elbo: str = "trace"
-    ) -> None:
-        from ..errors import UserInputError
-
-        if steps < 0 or lr <= 0 or prior_scale <= 0:
-            raise UserInputError(
-                f"need steps >= 0, lr > 0, prior_scale > 0; got {steps}, {lr}, {prior_scale}"
-            )
-        if elbo not in self.ELBOS:
-            raise UserInputError(
-                f"variational elbo must be one of {sorted(self.ELBOS)}, got {elbo!r}"
-            )
-        self.steps, self.lr, self.prior_scale, self.elbo = steps, lr, prior_scale, elbo
+    def __init__(self, config=None, **options) -> None:
+        super().__init__(config, **options)
+        c = self.config
+        self.steps, self.lr, self.prior_scale, self.elbo = c.steps, c.lr, c.prior_scale, c.elbo
 
     def check(self, surrogate) -> None:
         _check(surrogate)

@@ -345,15 +345,17 @@ def _int_at_least(what: str, v, lo: int) -> None:
 
 
 def _posterior_default(name: str | None, option: str):
-    """The default of a registered posterior's constructor option (None if it has none)."""
-    import inspect
+    """The default of a registered posterior's option, a field of its `Config` dataclass
+    (None if it has none)."""
+    import dataclasses
 
     from ..posteriors import POSTERIORS
 
     if name is None or name not in POSTERIORS.names():
         return None
-    param = inspect.signature(POSTERIORS.get(name)).parameters.get(option)
-    return None if param is None or param.default is inspect.Parameter.empty else param.default
+    fields = {f.name: f for f in dataclasses.fields(POSTERIORS.get(name).Config)}
+    f = fields.get(option)
+    return None if f is None or f.default is dataclasses.MISSING else f.default
 
 
 def _surrogate_file_hash(arm: Arm, scenario: str) -> str | None:

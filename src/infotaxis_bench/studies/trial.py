@@ -59,17 +59,6 @@ class Context:
 
 
 # ---- building ---------------------------------------------------------------------------------
-def _getter(module: str, name: str):
-    try:
-        mod = importlib.import_module(f"infotaxis_bench.{module}")
-    except ImportError as exc:
-        raise UserInputError(f"infotaxis_bench.{module} is not available ({exc})") from None
-    try:
-        return getattr(mod, name)
-    except AttributeError:
-        raise UserInputError(f"infotaxis_bench.{module} has no {name}() yet") from None
-
-
 def _surrogate_registry():
     from ..models.base import SURROGATES
 
@@ -126,11 +115,9 @@ def build_context(study: Study) -> Context:
     domain = scenario.domain
     _check_positions(study, domain)
 
-    get_posterior = _getter("posteriors", "get_posterior")
-    get_acquisition = _getter("acquisitions", "get_acquisition")
-    get_controller = _getter("controllers", "get_controller")
-    acq_mod = importlib.import_module("infotaxis_bench.acquisitions")
-    check_compatible = getattr(acq_mod, "check_compatible", None)
+    from ..acquisitions import check_compatible, get_acquisition
+    from ..controllers import get_controller
+    from ..posteriors import get_posterior
 
     surrogates: dict[str, object] = {}  # arms with the same surrogate and config share it
     parts = []
@@ -147,28 +134,18 @@ def build_context(study: Study) -> Context:
         posterior = _build(
             "posterior", get_posterior, arm.label, arm.posterior, arm.posterior_config
         )
-        try:  # e.g. a calibration file for other weights: refused up front
-            posterior.check(surrogate)
-        except UserInputError as exc:
-            raise UserInputError(f"arm {arm.label!r}: {exc}") from None
         acquisition = _build(
             "acquisition", get_acquisition, arm.label, arm.acquisition, arm.acquisition_config
         )
         controller = _build(
             "controller", get_controller, arm.label, arm.controller, arm.controller_config
         )
-        if check_compatible is not None:
-            try:
-                check_compatible(acquisition, surrogate)
-            except UserInputError as exc:
-                raise UserInputError(f"arm {arm.label!r}: {exc}") from None
-        elif getattr(acquisition, "needs_forward_model", False) and not getattr(
-            surrogate, "has_forward_model", True
-        ):
-            raise UserInputError(
-                f"arm {arm.label!r}: acquisition {arm.acquisition!r} needs a forward model and "
-                f"surrogate {arm.surrogate!r} has none"
-            )
+        try:  # mismatches refused before any trial: BALD without a forward model, a
+            # posterior that cannot serve the surrogate (e.g. a calibration for other weights)
+            check_compatible(acquisition, surrogate)
+            posterior.check(surrogate)
+        except UserInputError as exc:
+            raise UserInputError(f"arm {arm.label!r}: {exc}") from None
         if getattr(controller, "wants_joint", False) and arm.acquisition != "bald":
             raise UserInputError(
                 f"arm {arm.label!r}: batch='joint' maximises the joint information of the "
