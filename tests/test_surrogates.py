@@ -277,7 +277,7 @@ def test_refined_posterior_fits_the_readings_through_the_forward_model(trained):
         f0 = model.source(ctx)
         op = model.operator(ctx)
     nodes, bary = _interp_weights(model.domain, obs.x)
-    d = torch.as_tensor(obs.d, dtype=f0.dtype)
+    d = torch.tensor(np.array(obs.d), dtype=f0.dtype)
 
     def misfit(f):
         with torch.no_grad():

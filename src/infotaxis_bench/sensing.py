@@ -7,24 +7,15 @@ mask for batched encoders. Units: `x` in the domain's length units, `d` in field
 An `Observations` is immutable: `x` and `d` are read-only copies of what it was given (so a
 NaN written into the caller's arrays later never reaches a posterior), every value is finite
 and `sigma` is a finite positive number.
-
-torch warns when a tensor is made from a read-only array (`torch.as_tensor(obs.d, ...)` in the
-learned posteriors, which only read it); that warning is silenced for this module's arrays'
-sake, once, on import.
 """
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import UserInputError
-
-warnings.filterwarnings(
-    "ignore", message="The given NumPy array is not writable", category=UserWarning
-)
 
 
 @dataclass(frozen=True)

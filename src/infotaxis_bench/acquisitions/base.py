@@ -25,11 +25,6 @@ ERR_NEEDS_FORWARD_MODEL = (
 )
 
 
-def check_positive_int(what: str, v: Any, minimum: int = 1) -> None:
-    if not (isinstance(v, int | np.integer) and not isinstance(v, bool) and v >= minimum):
-        raise UserInputError(f"{what} must be an integer >= {minimum}, got {v!r}")
-
-
 def check_positive(what: str, v: Any) -> None:
     if not (isinstance(v, int | float | np.number) and np.isfinite(v) and v > 0):
         raise UserInputError(f"{what} must be a positive finite number, got {v!r}")

@@ -82,7 +82,8 @@ def load_checkpoint(
             f"but scenario {scenario.name!r} uses mesh {scenario.domain.hash} (h={scenario.domain.mesh.params['h']}); "
             "train a model for this mesh or use the matching mesh size"
         )
-    model = build_model(blob["model"], scenario, blob["config"])
+    # a checkpoint that predates the dropout_masks option was trained with per-node masks
+    model = build_model(blob["model"], scenario, {"dropout_masks": "independent", **blob["config"]})
     # the fine-mesh buffers are rebuilt from the scenario's mesh, never read from a file
     model.load_state_dict({k: v for k, v in blob["state"].items() if not k.startswith("mesh.")})
     model.eval()

@@ -35,7 +35,7 @@ class SurrogateConfig:
     # training-time dropout masks: "independent" (per node and feature, torch's default) or
     # "shared" (one mask per sample over the feature axis, the same at every node: channel
     # dropout, so the training noise is a smooth function perturbation, as MC-dropout draws are)
-    dropout_masks: str = "independent"
+    dropout_masks: str = "shared"
 
     def __post_init__(self) -> None:
         if self.dropout_masks not in ("independent", "shared"):

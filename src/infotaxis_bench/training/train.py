@@ -229,10 +229,9 @@ class Trainer:
         )
         mc = dict(cfg.model_config)
         mc.setdefault("d_scale", float(np.std(self.u)) or 1.0)
-        # new models train with channel dropout (one mask per sample over the features, the
-        # same at every node): measured better fields and it lets the velocity supervision
-        # learn (docs/architecture.md); the checkpoint records the choice explicitly
-        mc.setdefault("dropout_masks", "shared")
+        # models train with channel dropout (SurrogateConfig's default "shared": one mask per
+        # sample over the features, the same at every node): measured better fields and it
+        # lets the velocity supervision learn (docs/architecture.md)
         if cfg.model == "cnwf":
             extra = dict(mc.pop("extra", {}))
             extra.setdefault("eta", 1.0 / self.scenario.pe)
