@@ -83,61 +83,25 @@ def _single_thread() -> None:
         torch.set_num_threads(1)
 
 
-# OpenBLAS builds loaded by numpy and scipy wheels (plain, scipy-openblas, its ILP64 variant)
-_OPENBLAS_SYMBOLS = [
-    ("openblas_get_num_threads", "openblas_set_num_threads"),
-    ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
-    ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
-]
-
-
-def _openblas_controls() -> list[tuple[object, object]]:
-    """`(get, set)` thread-count functions of every OpenBLAS loaded in this process (Linux)."""
-    import ctypes
-
-    try:
-        with open("/proc/self/maps") as fh:
-            paths = {line.split()[-1] for line in fh if "openblas" in line.rsplit("/", 1)[-1]}
-    except OSError:  # not Linux: leave BLAS as it is
-        return []
-    out = []
-    for path in sorted(paths):
-        try:
-            lib = ctypes.CDLL(path, mode=getattr(os, "RTLD_NOLOAD", 0))
-        except OSError:
-            continue
-        for get, set_ in _OPENBLAS_SYMBOLS:
-            if hasattr(lib, get) and hasattr(lib, set_):
-                out.append((getattr(lib, get), getattr(lib, set_)))
-                break
-    return out
-
-
 @contextlib.contextmanager
 def one_thread():
-    """Run the block with one OpenBLAS and one torch thread, then restore the counts.
+    """Run the block with one BLAS/OpenMP thread (`threadpoolctl`, every BLAS build it knows:
+    OpenBLAS, MKL, BLIS) and one torch thread, then restore the counts.
 
     Threaded BLAS kernels round differently with different thread counts, so trials run this
     way in every executor are bit-identical across executors (and a trial's small dense
-    algebra is no slower). Best effort: other BLAS builds are left alone.
+    algebra is no slower).
     """
-    import sys
+    from threadpoolctl import threadpool_limits
 
-    saved = []
-    for get, set_ in _openblas_controls():
-        n = int(get())
-        if n != 1:
-            set_(1)
-            saved.append((set_, n))
     torch = sys.modules.get("torch")
     torch_threads = torch.get_num_threads() if torch is not None else 1
     if torch_threads != 1:
         torch.set_num_threads(1)
     try:
-        yield
+        with threadpool_limits(limits=1):
+            yield
     finally:
-        for set_, n in saved:
-            set_(n)
         if torch_threads != 1:
             torch.set_num_threads(torch_threads)
 
