@@ -107,3 +107,23 @@ def test_table_interpolates_in_log_m_and_holds_its_ends():
     assert t.at(1) == t.at(5) and t.at(1000) == t.at(80)
     with pytest.raises(UserInputError, match="increasing"):
         CalibrationTable((20, 5), (1.0, 1.0), (0.0, 0.0))
+
+
+def test_every_shipped_checkpoint_pairs_with_its_calibration_file():
+    """The shipped calibration files name the checkpoint whose bytes they were fitted on: a
+    re-shipped model without a refit calibration is caught here (and refused at use)."""
+    import json
+
+    from infotaxis_bench.models.checkpoint import DEFAULT_DIR
+    from infotaxis_bench.paths import file_digest
+    from infotaxis_bench.posteriors.calibration import calibration_path
+
+    checkpoints = sorted(DEFAULT_DIR.glob("*.pt"))
+    assert checkpoints, f"no shipped checkpoints in {DEFAULT_DIR}"
+    for ckpt in checkpoints:
+        cal = calibration_path(ckpt)
+        assert cal.exists(), f"{ckpt.name} ships without a calibration file"
+        rec = json.loads(cal.read_text())
+        assert rec["checkpoint"] == ckpt.name
+        assert rec["checkpoint_digest"] == file_digest(ckpt), f"{cal.name} is for other weights"
+        assert rec["model"] == ckpt.stem.split("-")[0]

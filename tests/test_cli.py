@@ -200,3 +200,17 @@ def test_console_exit_code_in_a_real_process(tmp_path):
     )
     assert res.returncode == 2
     assert_one_line_error(res.stderr, "no such file")
+
+
+def test_a_command_module_that_fails_to_import_fails_the_cli_loudly(monkeypatch):
+    import sys
+
+    from infotaxis_bench import cli
+
+    monkeypatch.setattr(cli, "COMMANDS", (*cli.COMMANDS, "no_such_command"))
+    with pytest.raises(ModuleNotFoundError, match="no_such_command"):
+        cli.build_parser()
+    monkeypatch.setattr(cli, "COMMANDS", ("demo",))
+    monkeypatch.setitem(sys.modules, "infotaxis_bench.commands.demo", None)  # import fails
+    with pytest.raises(ImportError):
+        cli.build_parser()

@@ -619,3 +619,25 @@ def test_calibrate_command_writes_a_file_that_evaluate_applies(trained, tmp_path
             checkpoints={"cal": ckpt},
             posterior_configs={"cal": {"calibration": "auto"}},
         )
+
+
+def test_the_variational_fit_raises_the_readings_likelihood_over_no_fit(trained):
+    """SVI on the heads' weights fits the readings: the draws' mean log-likelihood of the
+    readings is higher after 60 steps than with steps = 0 (the prior: trained weights)."""
+    from infotaxis_bench.posteriors import get_posterior
+
+    tr, _, _ = trained
+    sc = tr.scenario
+    rng = np.random.default_rng(11)
+    inst = sc.sample(rng)
+    x = sc.domain.project_inside(rng.uniform(-0.8, 0.8, (15, 2)))
+    obs = Observations(x, inst.sense(x, rng))
+    H = sc.domain.interpolation_matrix(x)
+
+    def loglik(steps):
+        post = get_posterior("variational", steps=steps, lr=1e-2)
+        ps = post.sample(tr.model, obs, 8, 2, np.random.default_rng(4))
+        pred = ps.field.reshape(-1, sc.domain.n) @ H.T  # (S * T, k)
+        return float(np.mean(-0.5 * np.sum(((pred - obs.d) / obs.sigma) ** 2, axis=1)))
+
+    assert loglik(60) > loglik(0)

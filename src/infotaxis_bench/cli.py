@@ -40,12 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
-        try:
-            module = importlib.import_module(f"infotaxis_bench.commands.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"infotaxis_bench.commands.{name}":
-                continue  # command not built yet
-            raise
+        # a command that fails to import fails the CLI loudly, never silently disappears
+        module = importlib.import_module(f"infotaxis_bench.commands.{name}")
         p = module.add_parser(sub)
         p.set_defaults(_run=module.run)
     return parser
