@@ -214,3 +214,28 @@ def test_a_command_module_that_fails_to_import_fails_the_cli_loudly(monkeypatch)
     monkeypatch.setitem(sys.modules, "infotaxis_bench.commands.demo", None)  # import fails
     with pytest.raises(ImportError):
         cli.build_parser()
+
+
+@pytest.mark.slow
+def test_train_then_evaluate_through_the_cli_on_a_tiny_mesh(tmp_path, capsys):
+    """The user's path from nothing to a Table-I number: train a tiny CNWF (data generated
+    on the fly), export it, evaluate it next to the exact reference."""
+    import xarray as xr
+
+    run, model = tmp_path / "run", tmp_path / "tiny.pt"
+    rc = cli.main(
+        ["train", "--model", "cnwf", "--h", "0.2", "--n-train", "24", "--max-steps", "6",
+         "--batch", "4", "--eval-every", "3", "--workers", "1", "--threads", "1",
+         "--model-config", '{"d_model": 16, "heads": 2, "enc_depth": 1, "extra": {"n_coarse": 6}}',
+         "--out", str(run), "--export", str(model), "--quiet"]
+    )  # fmt: skip
+    assert rc == 0 and model.exists()
+    out = tmp_path / "table.nc"
+    rc = cli.main(
+        ["evaluate", "--models", "cnwf,exact", "--checkpoint", f"cnwf={model}", "--h", "0.2",
+         "--n-test", "3", "--m", "5,10", "--out", str(out), "--quiet"]
+    )  # fmt: skip
+    assert rc == 0, capsys.readouterr().err
+    ds = xr.load_dataset(out)
+    assert set(map(str, ds["model"].values)) == {"cnwf", "exact"}
+    assert ds["w2_sq"].shape[-1] == 2 and np.all(np.isfinite(ds["w2_sq"].values))
