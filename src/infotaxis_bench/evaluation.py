@@ -53,8 +53,8 @@ from .metrics import (
 )
 from .posteriors.base import PosteriorSamples
 from .scenarios import get_scenario
-from .sensing import Observations
 from .training.sampler import ObservationSampler
+from .validation import heldout_set, sensor_set
 
 DEFAULT_M = (5, 10, 20, 50, 100)
 TEST_SEED = 2026
@@ -120,23 +120,6 @@ def _via_posterior(post, model, scenario, obs_list, f_true, seed, draws, keep, k
         if draws:
             keep[(*key, i)] = (PosteriorSamples(ps.source, ps.field, ps.sigma), rng)
     return np.array(fs), np.array(us), np.array(fw), np.ones(len(fs), dtype=bool)
-
-
-def sensor_set(sampler: ObservationSampler, u: np.ndarray, m: int, seed) -> Observations:
-    """`m` sensors of one instance at seeded uniform positions (`seed`, a sequence of ints),
-    reading the field `u` with the sampler's noise."""
-    dom = sampler.domain
-    rng = np.random.default_rng(list(seed))
-    x, cells, bary = sampler.points(rng, m)
-    vals = np.einsum("kv,kv->k", bary, u[dom.triangles[cells]])
-    return Observations(x, vals + sampler.sigma * rng.standard_normal(m), sampler.sigma)
-
-
-def heldout_set(sampler: ObservationSampler, seed, n: int):
-    """`(cells, bary, noise)`: `n` seeded held-out points and standard-normal noise draws."""
-    rng = np.random.default_rng(list(seed))
-    _, cells, bary = sampler.points(rng, n)
-    return cells, bary, rng.standard_normal(n)
 
 
 def mismatched_test_sets(a: xr.Dataset, b: xr.Dataset) -> str | None:
@@ -390,7 +373,7 @@ def evaluate(
 
 def _fmt_mean(v) -> str:
     """`mean ± half-width` of a 95 % t-interval; the mean alone for one value; – for none."""
-    from .reports.tables import mean_interval
+    from .stats import mean_interval
 
     mean, lo, hi, k = mean_interval(np.asarray(v))
     if not k:
@@ -422,7 +405,7 @@ def summary_table(ds: xr.Dataset) -> str:
     if "transformer" in models:
         others = [k for k in models if k not in ("transformer", "exact")]
         if others:
-            from .reports.tables import ratio_interval
+            from .stats import ratio_interval
 
             head = " | ".join(f"{k} / transformer" for k in others)
             lines += [

@@ -31,7 +31,8 @@ def run(args) -> int:
 
     from ..errors import UserInputError
     from ..models.checkpoint import default_checkpoint
-    from ..posteriors.calibration import calibrate, calibration_path, write_calibration
+    from ..posteriors.calibration import calibration_path, write_calibration
+    from ..validation import calibrate
     from .options import check_checkpoint, draws, positive_ints
 
     if args.checkpoint is not None:  # a user's checkpoint is checked before any work
