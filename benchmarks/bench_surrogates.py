@@ -140,8 +140,8 @@ def main() -> None:
     from infotaxis_bench.posteriors import get_posterior
     from infotaxis_bench.scenarios import get_scenario
     from infotaxis_bench.sensing import Observations
+    from infotaxis_bench.training.losses import loss_terms
     from infotaxis_bench.training.sampler import ObservationSampler
-    from infotaxis_bench.training.train import loss_terms
 
     sc = get_scenario("circle")
     dom = sc.domain

@@ -411,7 +411,7 @@ def test_evaluate_compares_labelled_checkpoints_in_one_run(trained, tmp_path):
 
 def test_velocity_supervision_is_zero_for_the_true_stream_function(tiny_circle):
     from infotaxis_bench.models.fine import FineMesh
-    from infotaxis_bench.training.train import velocity_error
+    from infotaxis_bench.training.losses import velocity_error
 
     dom = tiny_circle.domain
     mesh = FineMesh(dom, torch.float64)
@@ -460,7 +460,7 @@ def test_training_with_mixed_sensor_layout_runs(tmp_path):
 
 def test_source_coupling_scales_only_the_field_gradient_into_the_source_head(trained):
     from infotaxis_bench.training import TrainConfig
-    from infotaxis_bench.training.train import loss_terms
+    from infotaxis_bench.training.losses import loss_terms
 
     tr, _, _ = trained
     model = tr.model

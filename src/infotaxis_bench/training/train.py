@@ -35,6 +35,7 @@ from ..models.checkpoint import build_model, read_checkpoint, save_checkpoint
 from ..models.learned import SurrogateConfig
 from ..models.ot import SinkhornLoss
 from ..scenarios import get_scenario
+from .losses import loss_terms
 from .sampler import ObservationSampler
 
 
@@ -92,59 +93,6 @@ class TrainConfig:
             raise UserInputError(
                 f"sensor_layout must be one of {ObservationSampler.LAYOUTS}, got {self.sensor_layout!r}"
             )
-
-
-def rel_m_error(mesh, pred: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
-    """||pred - true||_M^2 / ||true||_M^2 per sample `(B,)`."""
-    return mesh.m_norm2(pred - true) / mesh.m_norm2(true).clamp_min(1e-12)
-
-
-def velocity_error(mesh, stream: torch.Tensor, v_true: torch.Tensor) -> torch.Tensor:
-    """Area-weighted relative error of the learned cell velocity rot grad(psi) against the
-    cell averages of the true nodal velocity `v_true (B, n, 2)` -> `(B,)`."""
-    v_cell = mesh.cell_velocity(stream)
-    v_ref = v_true[:, mesh.tri].mean(2)  # (B, c, 2)
-    num = (mesh.area * ((v_cell - v_ref) ** 2).sum(-1)).sum(-1)
-    return num / (mesh.area * (v_ref**2).sum(-1)).sum(-1).clamp_min(1e-12)
-
-
-def scale_grad(x: torch.Tensor, c: float) -> torch.Tensor:
-    """`x` in value, with its gradient scaled by `c` (0 = detached)."""
-    if c == 1.0:
-        return x
-    if c == 0.0:
-        return x.detach()
-    return c * x + (1.0 - c) * x.detach()
-
-
-def loss_terms(
-    model, ot_loss, x, d, mask, f_true, u_true, teacher: float, v_true=None, coupling=1.0
-):
-    """Loss parts `(B,)` each: field error, forward (teacher) error, OT, convergence flags and
-    the velocity error (CNWF with `v_true (B, n, 2)` given; zeros otherwise). `coupling` scales
-    the field error's gradient into the source head (`TrainConfig.source_coupling`)."""
-    mesh = model.mesh
-    ctx = model.context(x, d, mask)
-    f_hat = model.source(ctx)
-    vel = torch.zeros_like(f_hat[:, 0])
-    if model.has_forward_model:
-        op = model.operator(ctx)
-        if v_true is not None and op.stream is not None:
-            vel = velocity_error(mesh, op.stream, v_true)
-        u_hat, conv = model.field_with_operator(op, scale_grad(f_hat, coupling))
-        if teacher > 0:
-            u_tf, conv_tf = model.field_with_operator(op, f_true)
-            fwd = rel_m_error(mesh, u_tf, u_true)
-            conv = conv & conv_tf
-        else:
-            fwd = torch.zeros_like(f_hat[:, 0])
-    else:
-        u_hat, conv = model.field_from_context(ctx, f_hat)
-        fwd = torch.zeros_like(f_hat[:, 0])
-    field_err = rel_m_error(mesh, u_hat, u_true)
-    w = mesh.weights
-    ot = ot_loss(f_hat * w, f_true * w)
-    return field_err, fwd, ot, conv, vel
 
 
 def _check_dataset_mesh(ds, scenario, name) -> None:
