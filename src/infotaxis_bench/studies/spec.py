@@ -7,7 +7,8 @@ random numbers, see `trial.py`).
 
 `Study.validate()` checks everything a run needs (names, values, initial positions inside
 Omega, acquisition/surrogate compatibility) and raises `UserInputError` before anything is
-written. `to_config()` / `from_config()` round-trip through plain JSON.
+written. `to_config()` / `from_config()` round-trip through plain JSON. Loading a study file
+is `loader.py`'s; the content hashes the trial hash covers are `provenance.py`'s.
 """
 
 from __future__ import annotations
@@ -21,7 +22,6 @@ from typing import Any
 import numpy as np
 
 from ..errors import UserInputError
-from ..paths import file_digest
 
 INITS = ("uniform", "cluster", "line", "explicit")
 MAX_TRUE_SOURCES = 5
@@ -178,6 +178,7 @@ class Study:
         valid when a study is re-run with more trials.
         """
         from .. import __version__
+        from .provenance import surrogate_file_hash
 
         cfg = self.to_config()
         cfg.pop("n_trials")
@@ -185,9 +186,7 @@ class Study:
         cfg["schema_version"] = SCHEMA_VERSION
         cfg["package_version"] = __version__  # trials of another release are not mixed in
         # ... nor trials of another trained model under the same name (a re-shipped default)
-        cfg["surrogate_files"] = {
-            a.label: _surrogate_file_hash(a, self.scenario) for a in self.arms
-        }
+        cfg["surrogate_files"] = {a.label: surrogate_file_hash(a, self.scenario) for a in self.arms}
         blob = json.dumps(cfg, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
@@ -342,139 +341,3 @@ def _positive_int(what: str, v) -> None:
 def _int_at_least(what: str, v, lo: int) -> None:
     if not _is_int(v) or v < lo:
         raise UserInputError(f"{what} must be an integer >= {lo}, got {v!r}")
-
-
-def _posterior_default(name: str | None, option: str):
-    """The default of a registered posterior's option, a field of its `Config` dataclass
-    (None if it has none)."""
-    import dataclasses
-
-    from ..posteriors import POSTERIORS
-
-    if name is None or name not in POSTERIORS.names():
-        return None
-    fields = {f.name: f for f in dataclasses.fields(POSTERIORS.get(name).Config)}
-    f = fields.get(option)
-    return None if f is None or f.default is dataclasses.MISSING else f.default
-
-
-def _surrogate_file_hash(arm: Arm, scenario: str) -> str | None:
-    """Content hash of the checkpoint a learned arm loads (`surrogate_config["checkpoint"]` or
-    the shipped default), and of the calibration file its posterior applies; None where there
-    is no such checkpoint (the exact reference has none)."""
-    path = arm.surrogate_config.get("checkpoint")
-    if path is None:
-        from ..models.checkpoint import default_checkpoint
-
-        path = default_checkpoint(arm.surrogate, scenario)
-    try:
-        digest = file_digest(path)
-    except OSError:
-        return None  # missing: validation reports it
-    cal = arm.posterior_config.get("calibration", _posterior_default(arm.posterior, "calibration"))
-    if isinstance(cal, str):  # a calibration file: refitting it invalidates stored trials
-        from ..posteriors.calibration import calibration_path
-
-        try:
-            digest += ":" + file_digest(calibration_path(path) if cal == "auto" else cal)
-        except OSError:
-            pass  # missing: the posterior refuses it when the trial runs
-    return digest
-
-
-def load_study(
-    path,
-    trials: int | None = None,
-    seed: int | None = None,
-    surrogate: str | None = None,
-    draws: tuple[int, int] | None = None,
-    posterior: str | None = None,
-    posterior_config: dict | None = None,
-) -> Study:
-    """The study defined by a Python file: a module-level `study = Study(...)` or a function
-    `make_study(trials=None)`. `trials` / `seed` override the file's values; `surrogate` puts
-    every arm on that surrogate with its default posterior (and its name into the study's,
-    `NAME-SURROGATE`), e.g. the paper studies on the shipped CNWF instead of the reference;
-    `draws = (S, T)` sets the posterior draws per update (`n_source`, `n_field`); `posterior`
-    puts every arm on that posterior (with `posterior_config`, default none) and its name into
-    the study's, e.g. the paper studies on `smc`. An unknown posterior fails listing the known
-    ones before anything runs. Components the file registers (plug-ins) reach the workers of
-    every executor: the runner ships the file's text (`plugins`, docs/plugins.md)."""
-    from pathlib import Path
-
-    from ..plugins import PluginSource, load_entry_points, run_source
-
-    load_entry_points()  # installed plug-ins first: the file may use their names
-    path = Path(path)
-    if not path.is_file():
-        raise UserInputError(f"study file {path} does not exist")
-    if path.suffix != ".py":
-        raise UserInputError(f"study file must be a Python file (.py), got {path}")
-    source = PluginSource.read(path)
-    try:
-        namespace = run_source(source)  # as module `__study__`; workers get the same text
-    except UserInputError as exc:
-        raise UserInputError(f"{path}: {exc}") from None
-    except SystemExit as exc:  # sys.exit() in the file: say so instead of exiting silently
-        code = exc.code if exc.code is not None else 0
-        raise UserInputError(
-            f"study file {path} exited with code {code} while loading (sys.exit); a study "
-            "file defines `study = Study(...)` or `make_study(trials=None)`"
-        ) from None
-    except Exception as exc:  # a broken study file is the user's to fix: say where, briefly
-        raise UserInputError(f"{path} failed to load: {type(exc).__name__}: {exc}") from None
-    has_make = "make_study" in namespace and callable(namespace["make_study"])
-    if has_make and "study" in namespace:
-        raise UserInputError(
-            f"{path} defines both `study` and `make_study`; keep one of them (which one is "
-            "run would otherwise be a guess)"
-        )
-    if has_make:
-        try:
-            study = namespace["make_study"](trials=trials)
-        except UserInputError as exc:
-            raise UserInputError(f"{path}: {exc}") from None
-        except TypeError as exc:
-            raise UserInputError(f"{path}: make_study(trials=...) failed: {exc}") from None
-    elif "study" in namespace:
-        study = namespace["study"]
-    else:
-        found = sorted(
-            k for k, v in namespace.items() if isinstance(v, Study) and not k.startswith("__")
-        )
-        what = (
-            f"; it defines Study object(s) named {', '.join(found)}: name the one to run `study`"
-            if found
-            else ""
-        )
-        raise UserInputError(
-            f"{path} defines neither `study = Study(...)` nor `make_study(trials=None)`{what}"
-        )
-    if not isinstance(study, Study):
-        raise UserInputError(f"{path}: `study` is a {type(study).__name__}, expected a Study")
-    changes = {}
-    if trials is not None:
-        changes["n_trials"] = trials
-    if seed is not None:
-        changes["seed"] = seed
-    if surrogate is not None:
-        changes["arms"] = [
-            replace(a, surrogate=surrogate, posterior=default_posterior(surrogate))
-            for a in study.arms
-        ]
-        changes["name"] = f"{study.name}-{surrogate}"
-    if posterior is not None:
-        from ..posteriors import POSTERIORS
-
-        POSTERIORS.get(posterior)  # unknown: fails listing the known ones
-        cfg = dict(posterior_config or {})
-        changes["arms"] = [
-            replace(a, posterior=posterior, posterior_config=cfg)
-            for a in changes.get("arms", study.arms)
-        ]
-        changes["name"] = f"{changes.get('name', study.name)}-{posterior}"
-    elif posterior_config is not None:
-        raise UserInputError("posterior options need a posterior (--posterior NAME)")
-    if draws is not None:
-        changes["n_source"], changes["n_field"] = (int(v) for v in draws)
-    return replace(study, **changes) if changes else study
