@@ -31,6 +31,8 @@ learned ones) or the one named as `NAME@POSTERIOR` (e.g. `cnwf_vi=cnwf@variation
 
 Errors are relative M-norm errors (not squared). Results: an xarray Dataset with dims
 `model`, `test`, `m` and attrs `study_type = "surrogate_evaluation"`.
+
+Size: the evaluation protocol (sets, scoring of every model kind, the Table-I dataset and its text) is one unit; its sensor sets are in `validation.py`.
 """
 
 from __future__ import annotations

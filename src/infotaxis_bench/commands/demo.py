@@ -16,6 +16,8 @@ how far the paper's method is from BALD on the exact posterior.
 
 `run_demo(...)` is the same as a function with every size exposed, so the test suite runs it
 end to end in a tiny configuration.
+
+Size: one command (its study, its run, its summary and its CLI); the pieces are used nowhere else.
 """
 
 from __future__ import annotations

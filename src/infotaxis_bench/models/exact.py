@@ -45,6 +45,8 @@ exactly: BALD (Houlsby et al. 2011, paper eq. 1) is the mixture entropy minus th
 do, that equals `I[f; u(x) | D]`.)
 
 Shapes: `n` mesh nodes, `r` modes, `H` hypotheses, `k` observations.
+
+Size: the Gaussian reference's model and its closed-form posterior are one derivation.
 """
 
 from __future__ import annotations

@@ -36,6 +36,8 @@ so `T = 1` and BALD's second term is the noise entropy. `info`: `p_n (5,)`, `log
 (5,)` (per n; the total is `log mean_n Z_n`), `flow_probs (F,)` (posterior mass at each
 tabulated flow), `ess (5,)` and `accept (5, 3)` of the last stage, `stages`, `restarts`, and
 `posterior` (an `SMCState` with `mean_source()`).
+
+Size: the sampler's parts (configuration, populations, tempering, MH kernels, kept histories) share private state; the forward map and the generative model are in `models/`.
 """
 
 from __future__ import annotations

@@ -11,6 +11,8 @@ checks them, and writes into `out/`:
 
 Each file is written atomically (`paths.atomic_write`). The report is a function of the input
 files alone: nothing is re-run, intervals use fixed seeds.
+
+Size: one renderer (markdown and self-contained html) for every study type; the tables and figures it places live in their own modules.
 """
 
 from __future__ import annotations

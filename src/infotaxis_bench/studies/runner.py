@@ -30,6 +30,8 @@ Every executor runs a trial with one BLAS and one torch thread (`one_thread`), s
 process-pool and dask results are bit-identical (threaded BLAS rounds differently with a
 different thread count). Worker processes are started with "spawn" (as dask's are): a script
 that runs a study on a pool must guard it with `if __name__ == "__main__":`.
+
+Size: the three executors share the resume, lock and signal handling they are written around.
 """
 
 from __future__ import annotations

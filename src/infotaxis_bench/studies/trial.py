@@ -11,6 +11,8 @@ Per arm, iteration 0: the robots measure at the initial positions, share, and ea
 history gets a posterior; for k = 1..K: utilities from the previous posterior (one per distinct
 history), move, measure, share, posterior. After each iteration the error
 W2(clip(E[f | D], 0), f) (not squared, exact `emd2`) is recorded.
+
+Size: the trial loop and the building of its parts are one algorithm; split, every piece would import the others.
 """
 
 from __future__ import annotations

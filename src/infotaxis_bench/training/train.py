@@ -14,6 +14,8 @@ Runs are time- or step-limited, write `last.pt` (every `checkpoint_every` steps)
 (best validation score) atomically, resume from `last.pt`, stop early when the validation
 score has not improved for `patience` evaluations, and log curves to `curves.csv`. Batches
 are drawn from `default_rng([seed, step])`, so a resumed run sees the same batches.
+
+Size: the trainer's run, checkpoint, resume and early-stopping logic is one state machine; its losses are in `losses.py`.
 """
 
 from __future__ import annotations
