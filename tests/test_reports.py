@@ -210,9 +210,11 @@ def test_surrogate_report(tmp_path):
     w = ds["w2_sq"].isel(model=0, m=0).values
     assert first[0] == str(ds["model"].values[0]) and first[1] == str(int(ds["m"].values[0]))
     assert float(first[2].split()[0]) == pytest.approx(w.mean(), rel=5e-3)
-    ratio = md_table(md, "| sensors m |")
+    ratio = md_table(md, "| models |")
     c, t = ds["w2_sq"].isel(model=0, m=0).values, ds["w2_sq"].isel(model=1, m=0).values
-    assert float(ratio[0][1].split()[0]) == pytest.approx(c.mean() / t.mean(), rel=5e-3)
+    names = [str(v) for v in ds["model"].values]
+    assert ratio[0][0] == f"{names[0]} / {names[1]}" and ratio[0][1] == str(int(ds["m"][0]))
+    assert float(ratio[0][2].split()[0]) == pytest.approx(c.mean() / t.mean(), rel=5e-3)
     assert "Forward-model error" in md
     assert {"error_histograms.png", "error_vs_m.png"} <= {f.name for f in files.figures}
     assert_self_contained(files)

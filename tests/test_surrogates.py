@@ -373,7 +373,7 @@ def test_evaluate_reports_both_field_errors(trained, tmp_path):
         np.isfinite(ds.field_error.values)
     )
     text = summary_table(ds)
-    assert "forward error" in text and "| 5 | cnwf |" in text
+    assert "forward error" in text and "| cnwf | 5 |" in text
     with pytest.raises(UserInputError):
         evaluate("circle", ("cnwf",), n_test=0, h=0.2, progress=False)
 
@@ -401,8 +401,8 @@ def test_evaluate_compares_labelled_checkpoints_in_one_run(trained, tmp_path):
     np.testing.assert_array_equal(ds.w2_sq.sel(model="cnwf"), ds.w2_sq.sel(model="again"))
     text = summary_table(ds)
     ratio = float(ds.w2_sq.sel(model="cnwf").mean() / ds.w2_sq.sel(model="transformer").mean())
-    assert "cnwf / transformer | again / transformer" in text
-    assert f"| 5 | {ratio:.3f} [" in text
+    assert "| cnwf / transformer | 5 |" in text and "| again / transformer | 5 |" in text
+    assert f"| cnwf / transformer | 5 | {ratio:.3g} [" in text
     with pytest.raises(UserInputError, match="distinct"):
         evaluate("circle", ("cnwf", "cnwf"), n_test=1, h=0.2, progress=False)
     with pytest.raises(UserInputError, match="not among the models"):
@@ -546,7 +546,7 @@ def test_evaluate_scores_posteriors_with_draws(trained):
         assert np.all(np.isfinite(ds[k].values)), k
     assert np.all(ds.spread_w2_sq.values > 0)  # dropout / SVI / Gaussian draws differ
     assert np.all((ds.coverage90.values >= 0) & (ds.coverage90.values <= 1))
-    assert "| 5 | vi (variational) |" in summary_table(ds)
+    assert "| vi (variational) | 5 |" in summary_table(ds)
     with pytest.raises(UserInputError, match="only used with draws"):
         evaluate("circle", ("cnwf@variational",), n_test=1, h=0.2, progress=False)
 

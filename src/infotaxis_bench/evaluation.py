@@ -373,84 +373,26 @@ def evaluate(
     return ds
 
 
-def _fmt_mean(v) -> str:
-    """`mean ± half-width` of a 95 % t-interval; the mean alone for one value; – for none."""
-    from .stats import mean_interval
-
-    mean, lo, hi, k = mean_interval(np.asarray(v))
-    if not k:
-        return "–"
-    if not np.isfinite(hi):  # one value: no interval
-        return f"{float(mean):.3g}"
-    return f"{float(mean):.3g} ± {float(hi - mean):.2g}"
-
-
 def summary_table(ds: xr.Dataset) -> str:
-    """Markdown table: mean and 95 % t-interval of W2^2, W2 and both field errors."""
+    """The evaluation's tables in markdown, rendered by the report's table functions (one
+    rendering of Table I): W2² and W2 per model and m, forward-model errors, each model
+    against the transformer, and the posterior scores when draws were scored."""
+    from .reports.surrogate import (
+        forward_error_table,
+        posterior_table,
+        surrogate_ratio_table,
+        surrogate_w2_table,
+    )
+    from .reports.tables import Entry
+
+    entry = [Entry(name="evaluation", ds=ds)]
     n = ds.sizes["test"]
-    lines = [
+    out = [
         f"Scenario `{ds.attrs['scenario']}`, {n} test instances (seed {ds.attrs['test_seed']}); "
-        "mean ± 95 % interval. W2² and W2 exact (POT emd2); field errors relative M-norm.",
-        "",
-        "| m | model | W2² | W2 | field error G(f̂) | forward error G(f_true) | Newton converged |",
-        "|---|---|---|---|---|---|---|",
+        "W2² and W2 exact (POT emd2); field errors relative M-norm."
     ]
-    for m in ds["m"].values:
-        for model in ds["model"].values:
-            sel = ds.sel(m=m, model=model)
-            lines.append(
-                f"| {m} | {model} | {_fmt_mean(sel.w2_sq.values)} | {_fmt_mean(sel.w2.values)} | "
-                f"{_fmt_mean(sel.field_error.values)} | {_fmt_mean(sel.forward_error.values)} | "
-                f"{float(sel.converged.mean()):.0%} |"
-            )
-    models = [str(v) for v in ds["model"].values]
-    if "transformer" in models:
-        others = [k for k in models if k not in ("transformer", "exact")]
-        if others:
-            from .stats import ratio_interval
-
-            head = " | ".join(f"{k} / transformer" for k in others)
-            lines += [
-                "",
-                "W2² ratio of means to the transformer (95 % paired bootstrap interval over the test instances):",
-                "",
-                f"| m | {head} |",
-                "|---|" + "---|" * len(others),
-            ]
-            for m in ds["m"].values:
-                den = ds.w2_sq.sel(m=m, model="transformer").values
-                cells = []
-                for k in others:
-                    r, lo, hi = ratio_interval(ds.w2_sq.sel(m=m, model=k).values, den)
-                    cells.append(f"{r:.3f} [{lo:.3f}, {hi:.3f}]")
-                lines.append(f"| {m} | " + " | ".join(cells) + " |")
-    if "log_score" in ds:
-        lines += ["", posterior_table(ds)]
-    return "\n".join(lines)
-
-
-def posterior_table(ds: xr.Dataset) -> str:
-    """Markdown table of the posterior scores (`evaluate(..., draws=(S, T))`)."""
-    cfg = json.loads(ds.attrs.get("config", "{}"))
-    names = json.loads(ds.attrs.get("posteriors", "{}"))
-    S, T = cfg.get("draws") or ("?", "?")
-    lines = [
-        f"Posteriors ({S} source x {T} field draws; {cfg.get('n_heldout')} held-out readings per "
-        "set): W2² of the draws to the truth, of their mean to the truth, and of the draws to "
-        "their mean (spread); mean/spread ≈ 1 for a calibrated posterior, > 1 over-confident. "
-        "Log score: nats per held-out reading (higher is better); coverage of the central 90 % "
-        "predictive interval (0.90 when calibrated).",
-        "",
-        "| m | model (posterior) | E W2²(f_s, f) | W2²(f̄, f) | spread E W2²(f_s, f̄) | mean/spread | log score | 90 % coverage |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for m in ds["m"].values:
-        for model in ds["model"].values:
-            sel = ds.sel(m=m, model=model)
-            ratio = float(sel.post_mean_w2_sq.mean() / sel.spread_w2_sq.mean())
-            lines.append(
-                f"| {m} | {model} ({names.get(str(model), '?')}) | {_fmt_mean(sel.post_w2_sq)} | "
-                f"{_fmt_mean(sel.post_mean_w2_sq)} | {_fmt_mean(sel.spread_w2_sq)} | {ratio:.3g} | "
-                f"{_fmt_mean(sel.log_score)} | {_fmt_mean(sel.coverage90)} |"
-            )
-    return "\n".join(lines)
+    for make in (surrogate_w2_table, forward_error_table, surrogate_ratio_table, posterior_table):
+        table = make(entry)
+        if table is not None:
+            out += [f"**{table.title}**", table.to_markdown(), table.note]
+    return "\n\n".join(out)

@@ -85,41 +85,45 @@ def _find_model(names: list[str], want: str) -> int | None:
 
 
 def surrogate_ratio_table(entries: list[Entry]) -> Table | None:
-    """CNWF / transformer ratio of mean W2² and mean W2 per m (paired bootstrap interval)."""
+    """Every model's ratio of mean W2² and of mean W2 to the transformer's, per m (paired
+    bootstrap interval over the test instances); none without a transformer. The Gaussian
+    `exact` reference is left out (it is not a rival)."""
     rows = []
     for e in entries:
         ds = e.ds
         names = _models(ds)
-        c, t = _find_model(names, "cnwf"), _find_model(names, "transformer")
-        if c is None or t is None:
+        t = _find_model(names, "transformer")
+        if t is None:
             continue
-        for mi, m in enumerate(_m_values(ds)):
-            row = [] if len(entries) == 1 else [e.name]
-            row.append("" if m is None else str(m))
-            for var in ("w2_sq", "w2"):
-                if var not in ds:
-                    row.append("n/a")
-                    continue
-                mm = None if m is None else mi
-                row.append(
-                    fmt_interval(*ratio_interval(_select(ds, var, c, mm), _select(ds, var, t, mm)))
-                )
-            rows.append(row)
+        others = [k for k, n in enumerate(names) if k != t and n != "exact"]
+        for k in others:
+            for mi, m in enumerate(_m_values(ds)):
+                row = [] if len(entries) == 1 else [e.name]
+                row += [f"{names[k]} / {names[t]}", "" if m is None else str(m)]
+                for var in ("w2_sq", "w2"):
+                    if var not in ds:
+                        row.append("n/a")
+                        continue
+                    mm = None if m is None else mi
+                    num, den = _select(ds, var, k, mm), _select(ds, var, t, mm)
+                    row.append(fmt_interval(*ratio_interval(num, den)))
+                rows.append(row)
     if not rows:
         return None
     cols = (["file"] if len(entries) > 1 else []) + [
+        "models",
         "sensors m",
-        "W2² ratio CNWF/transformer",
-        "W2 ratio CNWF/transformer",
+        "W2² ratio of means",
+        "W2 ratio of means",
     ]
     return Table(
-        title="CNWF / transformer",
+        title="Each model against the transformer",
         columns=cols,
         rows=rows,
         note=(
             "Ratio of mean errors over the same test instances; interval: percentile bootstrap "
             f"over instances ({BOOTSTRAP_DRAWS} draws, seed {BOOTSTRAP_SEED}). "
-            "Below 1 favours CNWF."
+            "Below 1 favours the model over the transformer."
         ),
         key="ratio",
     )
