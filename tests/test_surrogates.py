@@ -641,3 +641,21 @@ def test_the_variational_fit_raises_the_readings_likelihood_over_no_fit(trained)
         return float(np.mean(-0.5 * np.sum(((pred - obs.d) / obs.sigma) ** 2, axis=1)))
 
     assert loglik(60) > loglik(0)
+
+
+def test_log_domain_sinkhorn_is_exact_where_the_kernel_underflows():
+    """Two point masses 4 apart with eps = 0.01: exp(-C/eps) = exp(-1600) is 0 in float64, so
+    the scaling iterations divide by a clamped zero; in the log domain S_eps is the transport
+    cost |x - y|^2 = 16 (entropic OT between Diracs has no entropy term). Where nothing
+    underflows both forms agree."""
+    from infotaxis_bench.models.ot import SinkhornLoss
+
+    pts = np.array([[0.0, 0.0], [4.0, 0.0], [0.0, 0.05], [4.0, 0.05]])
+    a = torch.tensor([[1.0, 0.0, 0.0, 0.0]], dtype=torch.float64)
+    b = torch.tensor([[0.0, 1.0, 0.0, 0.0]], dtype=torch.float64)
+    log = SinkhornLoss(pts, eps=0.01, n_support=None, log_domain=True)
+    kern = SinkhornLoss(pts, eps=0.01, n_support=None)
+    assert float(log(a, b)) == pytest.approx(16.0, rel=1e-6)
+    assert abs(float(kern(a, b)) - 16.0) > 1.0  # the clamped kernel is far off
+    near = torch.tensor([[0.0, 0.0, 1.0, 0.0]], dtype=torch.float64)  # 0.05 away: no underflow
+    assert float(log(a, near)) == pytest.approx(float(kern(a, near)), rel=1e-6)

@@ -18,6 +18,12 @@ Euclidean cost, entropic regularisation eps. Made cheap (design note, "Training"
   kernels it needs turn each iteration into a memory-bound batched mat-vec that was slower
   than the shared-kernel GEMM, so the support is not truncated here.
 
+* `log_domain=True` iterates on log potentials (logsumexp instead of the GEMM): exact where
+  `exp(-C/eps)` underflows — on the hallway, where C/eps reaches about 5e3, a large share of
+  the kernel is exactly 0 and the scaling form divides by clamped zeros — but far slower on
+  CPU; its effect on the hallway loss and its cost are measured by `benchmarks/bench_ot.py`
+  (reports/benchmarks.md, "Training OT loss"). Training uses the kernel form.
+
 The returned tensor `(B,)` has the value of S and the gradient of S with respect to `a`.
 """
 
@@ -36,6 +42,7 @@ class SinkhornLoss(torch.nn.Module):
         sym_iters: int = 15,
         n_support: int | None = 384,
         seed: int = 0,
+        log_domain: bool = False,
     ) -> None:
         super().__init__()
         import numpy as np
@@ -59,13 +66,20 @@ class SinkhornLoss(torch.nn.Module):
         p = torch.as_tensor(centres).double()
         C = torch.cdist(p, p) ** 2
         self.register_buffer("K", torch.exp(-C / eps))
+        self.register_buffer("logK", -C / eps)
         self.eps, self.iters, self.sym_iters = eps, iters, sym_iters
+        self.log_domain = bool(log_domain)
 
     def _log(self, x: torch.Tensor) -> torch.Tensor:
         return self.eps * torch.log(x.clamp_min(1e-300))
 
     def _sym(self, a: torch.Tensor) -> torch.Tensor:
         """Potential f with OT_eps(a, a) = 2 <a, f> (averaged symmetric fixed point)."""
+        if self.log_domain:
+            la, lu = torch.log(a.clamp_min(1e-300)), torch.zeros_like(a)
+            for _ in range(self.sym_iters):
+                lu = 0.5 * (lu + la - torch.logsumexp(lu[:, None, :] + self.logK[None], dim=2))
+            return self.eps * lu
         u = torch.ones_like(a)
         for _ in range(self.sym_iters):
             u = torch.sqrt(u * a / (u @ self.K).clamp_min(1e-300))
@@ -80,11 +94,19 @@ class SinkhornLoss(torch.nn.Module):
     def parts(self, a: torch.Tensor, b: torch.Tensor):
         """Value and gradient on the support measures `(B, k)`."""
         a64, b64 = a.double(), b.double()
-        v = torch.ones_like(b64)
-        for _ in range(self.iters):
-            u = a64 / (v @ self.K).clamp_min(1e-300)
-            v = b64 / (u @ self.K).clamp_min(1e-300)
-        f_ab, g_ab = self._log(u), self._log(v)
+        if self.log_domain:  # exact where exp(-C/eps) underflows (C/eps ~ 5e3 on the hallway)
+            la, lb = torch.log(a64.clamp_min(1e-300)), torch.log(b64.clamp_min(1e-300))
+            lv = torch.zeros_like(b64)
+            for _ in range(self.iters):
+                lu = la - torch.logsumexp(lv[:, None, :] + self.logK[None], dim=2)
+                lv = lb - torch.logsumexp(lu[:, :, None] + self.logK[None], dim=1)
+            f_ab, g_ab = self.eps * lu, self.eps * lv
+        else:
+            v = torch.ones_like(b64)
+            for _ in range(self.iters):
+                u = a64 / (v @ self.K).clamp_min(1e-300)
+                v = b64 / (u @ self.K).clamp_min(1e-300)
+            f_ab, g_ab = self._log(u), self._log(v)
         f_aa, f_bb = self._sym(a64), self._sym(b64)
         value = (
             (a64 * f_ab).sum(1) + (b64 * g_ab).sum(1) - (a64 * f_aa).sum(1) - (b64 * f_bb).sum(1)
