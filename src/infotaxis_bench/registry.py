@@ -118,6 +118,15 @@ class Registry(Generic[T]):
 
         return deco
 
+    def register_named(self, name: str) -> Callable[[T], T]:
+        """Class decorator: register a class under `name` and set its `name` attribute."""
+
+        def deco(cls: T) -> T:
+            cls.name = name
+            return self.register(name)(cls)
+
+        return deco
+
     def unregister(self, name: str) -> None:
         """Remove `name` (fails listing the known names if it is not registered)."""
         self.get(name)

@@ -69,14 +69,8 @@ class Acquisition(Configurable, ABC):
 ACQUISITIONS: Registry[type[Acquisition]] = Registry("acquisition")
 
 
-def register_acquisition(name: str):
-    """Class decorator: register an `Acquisition` subclass under `name` (sets `cls.name`)."""
-
-    def deco(cls: type[Acquisition]) -> type[Acquisition]:
-        cls.name = name
-        return ACQUISITIONS.register(name)(cls)
-
-    return deco
+#: class decorator: register an `Acquisition` subclass under a name (sets `cls.name`)
+register_acquisition = ACQUISITIONS.register_named
 
 
 def get_acquisition(name: str, **config) -> Acquisition:

@@ -244,14 +244,8 @@ class Controller(Configurable, ABC):
 CONTROLLERS: Registry[type[Controller]] = Registry("controller")
 
 
-def register_controller(name: str):
-    """Class decorator: register a `Controller` subclass under `name` (sets `cls.name`)."""
-
-    def deco(cls: type[Controller]) -> type[Controller]:
-        cls.name = name
-        return CONTROLLERS.register(name)(cls)
-
-    return deco
+#: class decorator: register a `Controller` subclass under a name (sets `cls.name`)
+register_controller = CONTROLLERS.register_named
 
 
 def get_controller(name: str, **config) -> Controller:
