@@ -90,7 +90,7 @@ def bald_vs_variance(ds) -> list[str]:
             f"- BALD({last}) − random({last}), paired: "
             f"{_ci(_w2(ds, 'bald').isel(iteration=last).values - r.isel(iteration=last).values)}"
         )
-        for k in range(1, last):
+        for k in range(2, last):
             d = _w2(ds, "bald").isel(iteration=k).values - r.isel(iteration=k).values
             out.append(f"  - BALD({k}) − random({k}): {_ci(d)}")
     if "bald-joint" in [str(x) for x in ds["label"].values]:
