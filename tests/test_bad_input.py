@@ -325,6 +325,18 @@ CASES = [
         "scenario_kwargs['h'] must be a finite positive number, got 'fine'",
         files={"s.py": STUDY.replace("{H}", '{"h": "fine"}')},
     ),
+    case(
+        "run-arm-checkpoint-garbage",
+        "run s.py --out r.nc",
+        "arm 'bald': c.pt is not a readable infotaxis-bench checkpoint: not a torch zip archive",
+        files={
+            "s.py": GOOD.replace(
+                'Arm("bald")',
+                'Arm("bald", surrogate="cnwf", surrogate_config={"checkpoint": "c.pt"})',
+            ),
+            "c.pt": b"\x80\x04 garbage, not a torch file" * 20,
+        },
+    ),
     case("run-out-suffix", "run s.py --out r.zarr", "output path must end in .nc", files=S),
     case(
         "run-out-other-study",

@@ -57,8 +57,16 @@ def read_checkpoint(path: str | os.PathLike) -> dict:
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001
+        with open(path, "rb") as fh:
+            zipped = fh.read(4) == b"PK\x03\x04"
+        why = (
+            "a torch file that holds more than tensors and plain values, or a damaged one"
+            if zipped
+            else "not a torch zip archive"
+        )
         raise UserInputError(
-            f"{path} is not a readable infotaxis-bench checkpoint ({exc})"
+            f"{path} is not a readable infotaxis-bench checkpoint: {why} "
+            f"({type(exc).__name__}); pass a file written by `infotaxis-bench train`"
         ) from None
 
 
