@@ -492,8 +492,15 @@ def test_readme_study_example_is_valid():
 
     text = (Path(__file__).parents[1] / "README.md").read_text()
     block = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    from infotaxis_bench.acquisitions import ACQUISITIONS
+
     ns: dict = {"__name__": "readme_example"}  # not __main__: define, do not run
-    exec(compile(block, "README.md", "exec"), ns)
-    study = ns["study"]
-    assert [a.label for a in study.arms] == ["bald", "variance", "cnwf-dropout", "cnwf-vi"]
-    study.validate()
+    try:
+        exec(compile(block, "README.md", "exec"), ns)
+        study = ns["study"]
+        labels = [a.label for a in study.arms]
+        assert labels == ["bald", "variance", "cnwf-dropout", "cnwf-vi", "spread"]
+        study.validate()
+    finally:  # the example's own acquisition leaves no trace in the registry
+        if "spread" in ACQUISITIONS:
+            ACQUISITIONS.unregister("spread")
