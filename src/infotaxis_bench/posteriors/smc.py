@@ -27,7 +27,8 @@ combined by their evidence estimates (`p(n | D) ∝ Z_n`, the prior on n uniform
   from the prior with all readings; `info["restarts"]` counts those.
 
 The populations of a call are kept (at most `cache` histories, least recently used first out)
-keyed by the readings; a later call whose readings extend a kept history continues from it.
+keyed by the readings; a later call continues from the kept history with the most readings
+that are all among its own, in any order (a gossip robot that hears older readings too).
 Which history a call continues from depends only on the readings, so serial, process and dask
 runs give the same draws for a seed.
 
