@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 # Default size: its wall time on 2 cores is in README.md and reports/benchmarks.md.
-DEFAULT_TRIALS = 8
+DEFAULT_TRIALS = 6
 DEFAULT_ITERATIONS = 6
 DEFAULT_ROBOTS = 5
 DEFAULT_OUT = "reports/demo"
