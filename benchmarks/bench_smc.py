@@ -142,9 +142,15 @@ def particles(sc, ex, args):
     }
     if sc.flow_param == "theta":
         configs["N=512, 288 angles"] = {"n_angles": 288}
-    rows = []
+    from infotaxis_bench.stats import ratio_interval
+
+    rows = [
+        "| m | setting | posterior-mean W2² | ratio to N = 512 (paired bootstrap) | mean p(true n) |",
+        "|---|---|---|---|---|",
+    ]
     for m in args.m:
         res = {k: [] for k in configs}
+        pn = {k: [] for k in configs}
         for seed in range(args.n):
             rng = np.random.default_rng([seed, m])
             inst = sc.sample(rng)
@@ -153,11 +159,14 @@ def particles(sc, ex, args):
                 s = get_posterior("smc", **cfg).sample(ex, obs, 1, 1, np.random.default_rng(seed))
                 mean = s.info["posterior"].mean_source()
                 res[k].append(w2_squared(mean, inst.f, d.points, d.weights, C, 1e-6))
-        base = np.mean(res["N=512 (default)"])
-        cells = " | ".join(
-            f"{k}: {np.mean(v):.4f} ({np.mean(v) / base - 1:+.0%})" for k, v in res.items()
-        )
-        rows.append(f"| m = {m}, {args.n} instances | {cells} |")
+                pn[k].append(float(s.info["p_n"][len(inst.source_xy) - 1]))
+        base = np.array(res["N=512 (default)"])
+        for k, v in res.items():
+            r, lo, hi = ratio_interval(np.array(v), base)
+            rows.append(
+                f"| {m} ({args.n} instances) | {k} | {np.mean(v):.4f} | "
+                f"{r:.2f} [{lo:.2f}, {hi:.2f}] | {np.mean(pn[k]):.2f} |"
+            )
     return rows
 
 
