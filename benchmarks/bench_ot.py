@@ -41,13 +41,13 @@ def main() -> None:
     )
     print("| form | S/emd2 median | min | max | mean abs rel. error | kernel zeros | ms per pair |")
     print("|---|---|---|---|---|---|---|")
+    zeros = float((SinkhornLoss(dom.points, dom.weights).K == 0).double().mean())
     for log in (False, True):
         loss = SinkhornLoss(dom.points, dom.weights, log_domain=log)
         t = time.perf_counter()
         S = loss(A[: args.n], A[args.n :]).detach().numpy()
         ms = 1e3 * (time.perf_counter() - t) / args.n
         r = S / W
-        zeros = float((loss.K == 0).double().mean())
         print(
             f"| {'log domain' if log else 'kernel (training)'} | {np.median(r):.3f} | "
             f"{r.min():.3f} | {r.max():.3f} | {np.mean(np.abs(r - 1)):.3f} | {zeros:.0%} | "

@@ -65,8 +65,11 @@ class SinkhornLoss(torch.nn.Module):
         self.k = len(centres)
         p = torch.as_tensor(centres).double()
         C = torch.cdist(p, p) ** 2
-        self.register_buffer("K", torch.exp(-C / eps))
-        self.register_buffer("logK", -C / eps)
+        # the kernel for the scaling form, or its log for the log-domain form (one, not both)
+        if log_domain:
+            self.register_buffer("logK", -C / eps)
+        else:
+            self.register_buffer("K", torch.exp(-C / eps))
         self.eps, self.iters, self.sym_iters = eps, iters, sym_iters
         self.log_domain = bool(log_domain)
 

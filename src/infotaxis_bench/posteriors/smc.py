@@ -516,7 +516,6 @@ class SMCPosterior(Posterior):
 
     def __init__(self, config=None, **options) -> None:
         super().__init__(config, **options)
-        self.cfg = self.config
         self._engines: dict[tuple, SMCEngine] = {}
         self._kept: OrderedDict[bytes, _Kept] = OrderedDict()
 
@@ -533,10 +532,10 @@ class SMCPosterior(Posterior):
         """The engine for `scenario` under this configuration, shared by every SMC posterior
         of the process with the same configuration (its factorisations and tables are the
         bulk of the memory: a study with three SMC arms holds them once)."""
-        key = (scenario.domain.hash, repr(scenario.describe()), repr(asdict(self.cfg)))
+        key = (scenario.domain.hash, repr(scenario.describe()), repr(asdict(self.config)))
         eng = self._engines.get(key) or _ENGINES.get(key)
         if eng is None:
-            eng = SMCEngine(scenario, self.cfg)
+            eng = SMCEngine(scenario, self.config)
             _ENGINES[key] = eng
             while len(_ENGINES) > _MAX_ENGINES:
                 _ENGINES.pop(next(iter(_ENGINES)))
@@ -544,7 +543,7 @@ class SMCPosterior(Posterior):
         return eng
 
     def __getstate__(self):  # kept histories are a per-process cache, never shipped
-        return {"config": self.config, "cfg": self.cfg, "_engines": {}, "_kept": OrderedDict()}
+        return {"config": self.config, "_engines": {}, "_kept": OrderedDict()}
 
     def _base(self, obs: Observations) -> tuple[_Kept | None, np.ndarray]:
         """The kept history with the most readings that are all in `obs`, and the order of
@@ -608,7 +607,7 @@ class SMCPosterior(Posterior):
         key = _key(obs)
         self._kept[key] = _Kept(obs, table, state)
         self._kept.move_to_end(key)
-        while len(self._kept) > self.cfg.cache:
+        while len(self._kept) > self.config.cache:
             self._kept.popitem(last=False)
         return state
 
