@@ -38,6 +38,18 @@ def main() -> None:
         "n-test, m): its models are added to the table (evaluation is deterministic per "
         "instance and sensor set, so both runs score identical inputs)",
     )
+    ap.add_argument(
+        "--first",
+        type=int,
+        default=0,
+        help="score only test instances FIRST.. of the n-test (a multiple of 25); with --extend",
+    )
+    ap.add_argument(
+        "--extend",
+        default=None,
+        help="a netCDF of an earlier run holding instances 0..FIRST-1 of the same models: the "
+        "new instances are added to it (the result is the full n-test run, draw for draw)",
+    )
     ap.add_argument("--out", default=None, help="netCDF path (default runs/accuracy-SCENARIO.nc)")
     ap.add_argument(
         "--md", default=None, help="markdown path (default reports/accuracy/SCENARIO.md)"
@@ -66,9 +78,14 @@ def main() -> None:
         progress=True,
         draws=tuple(int(v) for v in args.draws.split(",")) if args.draws else None,
         n_heldout=args.heldout,
+        first=args.first,
     )
     wall = time.perf_counter() - t
     note = ""
+    if args.extend:
+        ds, note = _extend(ds, args.extend, args.first)
+    elif args.first:
+        raise SystemExit("--first needs --extend (the run holding the instances before it)")
     if args.append:
         import xarray as xr
 
@@ -92,7 +109,7 @@ def main() -> None:
         ds = ds.assign_coords(model=np.array(labels, dtype=object))
         ds["n_sources"] = prev["n_sources"]
         ds.attrs = attrs
-        note = f" Models {', '.join(map(str, prev['model'].values))} from the earlier run `{args.append}` on the same instances and sensor sets."
+        note += f" Models {', '.join(map(str, prev['model'].values))} from the earlier run `{args.append}` on the same instances and sensor sets."
     Path("runs").mkdir(exist_ok=True)
     out_nc = args.out or f"runs/accuracy-{args.scenario}.nc"
     atomic_write(out_nc, lambda tmp: ds.to_netcdf(tmp))
@@ -103,6 +120,7 @@ def main() -> None:
             f"Command: `python benchmarks/bench_accuracy.py --scenario {args.scenario} --n-test {args.n_test} "
             f"--m {args.m} --models {args.models}"
             + (f" --draws {args.draws}" if args.draws else "")
+            + (f" --first {args.first} --extend {args.extend}" if args.extend else "")
             + "".join(f" --checkpoint {c}" for c in args.checkpoint)
             + f"`; {platform.node()} ({platform.processor() or platform.machine()}), "
             f"torch threads {args.threads}, {time.strftime('%Y-%m-%d')}, {wall / 60:.1f} min.{note}",
@@ -115,6 +133,32 @@ def main() -> None:
     md.parent.mkdir(parents=True, exist_ok=True)
     atomic_write(md, lambda tmp: Path(tmp).write_text(text))
     print(text)
+
+
+def _extend(ds, path: str, first: int):
+    """Instances 0..first-1 of `ds`'s models from the earlier run at `path`, then `ds`."""
+    import xarray as xr
+
+    prev = xr.load_dataset(path)
+    for key in ("scenario", "test_seed", "mesh_hash"):
+        if prev.attrs[key] != ds.attrs[key]:
+            raise SystemExit(f"--extend: {key} differs ({prev.attrs[key]} vs {ds.attrs[key]})")
+    if list(prev["test"].values) != list(range(first)):
+        raise SystemExit(f"--extend: the earlier run must hold instances 0..{first - 1}")
+    if list(prev["m"].values) != list(ds["m"].values):
+        raise SystemExit("--extend: the earlier run has other sensor counts")
+    labels = [str(v) for v in ds["model"].values]
+    missing = set(labels) - set(map(str, prev["model"].values))
+    if missing:
+        raise SystemExit(f"--extend: models {sorted(missing)} are not in the earlier run")
+    prev = prev.sel(model=labels)[list(ds.data_vars)]
+    out = xr.concat([prev, ds], dim="test", data_vars="all")
+    out = out.assign_coords(model=np.array(labels, dtype=object))
+    out.attrs = {**ds.attrs, "extends": path}
+    cfg = json.loads(out.attrs["config"])
+    cfg["first"] = 0
+    out.attrs["config"] = json.dumps(cfg)
+    return out, f" Instances 0..{first - 1} from the earlier run `{path}` (the same seeds)."
 
 
 if __name__ == "__main__":

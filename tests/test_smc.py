@@ -401,3 +401,25 @@ def test_evaluate_scores_the_smc_posterior_mean_single_draws_and_barycenter():
     # the point estimate is the posterior's mean, the same without draws
     alone = evaluate("circle", models=("smc=exact@smc",), posterior_configs=cfg, **kw)
     np.testing.assert_allclose(alone.w2_sq.values[0], smc.w2_sq.values)
+
+
+def test_evaluate_from_a_first_instance_extends_an_earlier_run_exactly():
+    """`first = K` scores instances K.. of the full test set, draw for draw, so 100-instance
+    tables can be completed from a 50-instance run."""
+    import xarray as xr
+
+    from infotaxis_bench.errors import UserInputError
+    from infotaxis_bench.evaluation import evaluate
+
+    kw = dict(m_values=(4,), h=0.2, progress=False, draws=(4, 1), n_heldout=5)
+    kw["posterior_configs"] = {"smc": {"n_particles": 16, "n_moves": 1}}
+    models = ("exact", "smc=exact@smc")
+    full = evaluate("circle", models, n_test=27, **kw)
+    head = evaluate("circle", models, n_test=25, **kw)
+    tail = evaluate("circle", models, n_test=27, first=25, **kw)
+    assert list(tail["test"].values) == [25, 26]
+    both = xr.concat([head, tail], dim="test")
+    for v in ("w2_sq", "field_error", "post_w2_sq", "bary_w2_sq", "n_sources"):
+        np.testing.assert_array_equal(both[v].values, full[v].values)
+    with pytest.raises(UserInputError, match="multiple of 25"):
+        evaluate("circle", models, n_test=27, first=3, **kw)

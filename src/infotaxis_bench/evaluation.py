@@ -194,6 +194,9 @@ def _model_labels(models) -> tuple[list[str], list[str]]:
     return labels, kinds
 
 
+_CHUNK = 25  # instances per posterior seed (`_via_posterior`)
+
+
 def evaluate(
     scenario: str = "circle",
     models: tuple[str, ...] = ("cnwf", "transformer"),
@@ -206,7 +209,13 @@ def evaluate(
     draws: tuple[int, int] | None = None,
     n_heldout: int = 50,
     posterior_configs: dict[str, dict] | None = None,
+    first: int = 0,
 ) -> xr.Dataset:
+    """Score `models` on test instances `first .. n_test - 1` of the seeded test set (all of
+    them by default). Evaluation is deterministic per instance, so a run with `first = K`
+    holds exactly instances K.. of the full run and can extend an earlier run of the first K
+    (`xr.concat(..., dim="test")`); `first` must be a multiple of the 25-instance chunk the
+    posterior seeds are drawn per."""
     from tqdm.auto import tqdm
 
     from .models import load_surrogate
@@ -214,6 +223,10 @@ def evaluate(
 
     if n_test <= 0:
         raise UserInputError(f"n_test must be positive, got {n_test}")
+    if not (0 <= first < n_test and first % _CHUNK == 0):
+        raise UserInputError(
+            f"first must be a multiple of {_CHUNK} in 0..n_test-1 = {n_test - 1}, got {first}"
+        )
     if not m_values or min(m_values) < 1:
         raise UserInputError(f"sensor counts must be positive integers, got {m_values}")
     if not models:
@@ -256,25 +269,26 @@ def evaluate(
     test = generate(scenario, n_test, test_seed, 1, progress, **kw)
     F, U = test["f"].values, test["u"].values
     sampler = ObservationSampler(dom, sigma=sc.sigma)
+    idx = range(first, n_test)
+    F, U = F[first:], U[first:]  # row k is instance first + k
     obs = {
-        m: [sensor_set(sampler, U[i], m, (test_seed, i, m)) for i in range(n_test)]
-        for m in m_values
+        m: [sensor_set(sampler, U[i - first], m, (test_seed, i, m)) for i in idx] for m in m_values
     }
-    shape = (len(models), n_test, len(m_values))
+    shape = (len(models), len(idx), len(m_values))
     out = {k: np.full(shape, np.nan) for k in ("w2_sq", "field_error", "forward_error")}
     conv = np.ones(shape, dtype=bool)
     C = cost_matrix(dom.points)
     M = dom.space.M
     bar = tqdm(
-        total=len(models) * len(m_values) * n_test,
+        total=len(models) * len(m_values) * len(idx),
         desc=f"evaluate {scenario}",
         disable=not progress,
     )
     for a, name in enumerate(models):
         model = loaded[name]
         for j, m in enumerate(m_values):
-            for s in range(0, n_test, 25):
-                sl = slice(s, min(n_test, s + 25))
+            for s in range(first, n_test, _CHUNK):
+                sl = slice(s - first, min(n_test, s + _CHUNK) - first)  # rows of the chunk
                 if name in via_posterior:
                     f, u, fwd, cv = _via_posterior(
                         post[name],
@@ -282,7 +296,7 @@ def evaluate(
                         sc,
                         obs[m][sl],
                         F[sl],
-                        (test_seed, sl.start, m),
+                        (test_seed, s, m),
                         draws,
                         kept_samples,
                         (name, j),
@@ -295,7 +309,7 @@ def evaluate(
                 if fwd is not None:
                     out["forward_error"][a, sl, j] = _rel(M, fwd, U[sl])
                 conv[a, sl, j] = cv
-                for k, i in enumerate(range(sl.start, sl.stop)):
+                for k, i in enumerate(range(sl.start, sl.stop)):  # i: row
                     out["w2_sq"][a, i, j] = w2_squared(
                         f[k], F[i], dom.points, dom.weights, C, W2_SUPPORT_TOL
                     )
@@ -308,21 +322,21 @@ def evaluate(
         held = {
             (i, j): heldout_set(sampler, (test_seed, i, m, 1), n_heldout)
             for j, m in enumerate(m_values)
-            for i in range(n_test)
+            for i in idx
         }
         bar = tqdm(
-            total=len(models) * len(m_values) * n_test, desc="posteriors", disable=not progress
+            total=len(models) * len(m_values) * len(idx), desc="posteriors", disable=not progress
         )
         for a, name in enumerate(models):
             for j, m in enumerate(m_values):
-                for i in range(n_test):
+                for i in idx:
                     rng = np.random.default_rng([test_seed, i, m, 2])
-                    vals[:, a, i, j] = _posterior_metrics(
+                    vals[:, a, i - first, j] = _posterior_metrics(
                         post[name],
                         loaded[name],
-                        obs[m][i],
-                        F[i],
-                        U[i],
+                        obs[m][i - first],
+                        F[i - first],
+                        U[i - first],
                         sc,
                         C,
                         draws,
@@ -341,10 +355,10 @@ def evaluate(
             "field_error": (dims, out["field_error"]),
             "forward_error": (dims, out["forward_error"]),
             "converged": (dims, conv),
-            "n_sources": (("test",), test["n_sources"].values),
+            "n_sources": (("test",), test["n_sources"].values[first:]),
             **post_vars,
         },
-        coords={"model": list(models), "test": np.arange(n_test), "m": list(m_values)},
+        coords={"model": list(models), "test": np.arange(first, n_test), "m": list(m_values)},
         attrs={
             "study_type": "surrogate_evaluation",
             "scenario": scenario,
@@ -362,6 +376,7 @@ def evaluate(
                 {
                     "models": list(models),
                     "n_test": n_test,
+                    "first": first,
                     "m": list(m_values),
                     "h": h,
                     "draws": None if draws is None else list(draws),
