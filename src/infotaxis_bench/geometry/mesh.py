@@ -95,12 +95,17 @@ class MeshData:
 
     @property
     def hash(self) -> str:
-        """Content hash of the mesh (node coordinates and triangles, rounded to 1e-12): two
-        meshes with the same hash are the same mesh, whatever gmsh version made them."""
+        """Content hash of the mesh (node coordinates and triangles, rounded to 1e-12; for a
+        user geometry also its boundary groups): two meshes with the same hash are the same
+        mesh, whatever gmsh version made them."""
         if "_content_hash" not in self.__dict__:
             h = hashlib.sha256()
             h.update(np.ascontiguousarray(np.round(self.points, 12)).tobytes())
             h.update(np.ascontiguousarray(self.triangles, dtype=np.int64).tobytes())
+            if self.params.get("groups_in_hash"):  # user geometries: the boundary tags too
+                for name in sorted(self.edge_groups):
+                    h.update(name.encode())
+                    h.update(np.ascontiguousarray(self.edge_groups[name], dtype=np.int64))
             self.__dict__["_content_hash"] = h.hexdigest()[:16]
         return self.__dict__["_content_hash"]
 

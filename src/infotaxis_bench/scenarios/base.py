@@ -136,5 +136,10 @@ SCENARIOS: Registry[type[Scenario]] = Registry("scenario")
 
 
 def get_scenario(name: str, **kwargs) -> Scenario:
-    """Instantiate a registered scenario by name (unknown names list the known ones)."""
+    """Instantiate a registered scenario by name (unknown names list the known ones), or a
+    user's scenario from a file path ending in `.toml`, `.geo` or `.msh` (`scenarios/user.py`)."""
+    from .user import is_scenario_file, load_user_scenario
+
+    if is_scenario_file(name):
+        return load_user_scenario(name, **kwargs)
     return SCENARIOS.get(name)(**kwargs)
