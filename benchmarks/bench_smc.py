@@ -171,9 +171,12 @@ def particles(sc, ex, args):
 
 
 def _hpd_count(p, true_n, level=0.9):
+    """Whether the smallest set of values holding >= `level` of `p` covers value `true_n`
+    (1-based), and that set's posterior mass: a discrete set holds more than `level`, so a
+    calibrated posterior covers the truth as often as the sets' mean mass, not `level`."""
     order = np.argsort(p)[::-1]
     keep = order[: int(np.searchsorted(np.cumsum(p[order]), level) + 1)]
-    return (true_n - 1) in keep
+    return (true_n - 1) in keep, float(p[keep].sum())
 
 
 def _arc_covers(theta_draws, theta, level=0.9):
@@ -194,24 +197,29 @@ def calibration(sc, ex, args):
     post = get_posterior("smc", cache=1)
     rows = []
     for m in args.m:
-        cov_n, cov_f = [], []
+        cov_n, cov_f, mass_n, mass_f = [], [], [], []
         for seed in range(args.n):
             rng = np.random.default_rng([seed, m, 7])
             inst = sc.sample(rng)
             obs = _sensors(sc, inst, m, rng)
             s = post.sample(ex, obs, 1, 1, rng)
             state = s.info["posterior"]
-            cov_n.append(_hpd_count(state.p_n, len(inst.amplitudes)))
+            hit, mass = _hpd_count(state.p_n, len(inst.amplitudes))
+            cov_n.append(hit)
+            mass_n.append(mass)
             if sc.flow_param == "theta":
                 _, flow, _, _ = state.draw(2000, rng)
                 cov_f.append(_arc_covers(flow, inst.flow.params["theta"]))
+                mass_f.append(0.9)
             else:
-                p = state.flow_probs()
-                cov_f.append(_hpd_count(p, int(_flow_value(sc, inst)) + 1))
+                hit, mass = _hpd_count(state.flow_probs(), int(_flow_value(sc, inst)) + 1)
+                cov_f.append(hit)
+                mass_f.append(mass)
         se = lambda v: np.sqrt(np.mean(v) * (1 - np.mean(v)) / len(v))  # noqa: E731
         rows.append(
-            f"| m = {m}, {args.n} prior instances | n: {np.mean(cov_n):.2f} ± {se(cov_n):.2f} | "
-            f"flow: {np.mean(cov_f):.2f} ± {se(cov_f):.2f} |"
+            f"| m = {m}, {args.n} prior instances | n: {np.mean(cov_n):.2f} ± {se(cov_n):.2f} "
+            f"(sets' mean mass {np.mean(mass_n):.2f}) | flow: {np.mean(cov_f):.2f} ± "
+            f"{se(cov_f):.2f} (sets' mean mass {np.mean(mass_f):.2f}) |"
         )
     return rows
 
