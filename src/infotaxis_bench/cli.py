@@ -24,7 +24,7 @@ from .errors import SolverError, UserInputError
 # OS errors about a path the user named (a missing folder, no permission) are input errors
 _PATH_ERRORS = (FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError)
 
-COMMANDS = ("generate", "train", "evaluate", "calibrate", "run", "report", "demo")
+COMMANDS = ("generate", "train", "evaluate", "calibrate", "run", "report", "demo", "scenario")
 
 
 def build_parser() -> argparse.ArgumentParser:

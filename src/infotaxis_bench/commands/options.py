@@ -225,9 +225,25 @@ RULES: dict[str, Rule] = {
 }
 
 
+def scenario_option(args) -> None:
+    """`--scenario PATH` (a `.toml`, `.geo` or `.msh` file): made absolute, so worker processes
+    find it, and parsed and checked (no meshing yet), so a bad file fails before any work."""
+    name = getattr(args, "scenario", None)
+    from ..scenarios.user import is_scenario_file, read_spec, resolve_scenario_path
+
+    if isinstance(name, str) and is_scenario_file(name):
+        try:
+            args.scenario = resolve_scenario_path(name)
+            read_spec(args.scenario, getattr(args, "h", None))
+        except UserInputError as exc:
+            raise UserInputError(f"--scenario {name}: {exc}") from None
+
+
 def check_options(args) -> None:
-    """Check every option of the parsed `args` that has a rule (see `RULES`)."""
+    """Check every option of the parsed `args` that has a rule (see `RULES`), and a scenario
+    file given as `--scenario`."""
     for dest, rule in RULES.items():
         value = getattr(args, dest, None)
         if value is not None:
             rule(option_name(dest), value)
+    scenario_option(args)

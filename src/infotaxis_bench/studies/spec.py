@@ -104,7 +104,8 @@ class Study:
     """A comparison of `arms` over `n_trials` random instances of `scenario`.
 
     - `scenario`, `scenario_kwargs`: a registered scenario and its constructor arguments
-      (e.g. `{"h": 0.2}` for a coarse mesh).
+      (e.g. `{"h": 0.2}` for a coarse mesh), or the path of a scenario file (`.toml`, `.geo`,
+      `.msh`; made absolute here, its content hash is part of the trial hash).
     - `n_robots` R, `n_iterations` K: iteration 0 measures at the initial positions, then K
       move-measure rounds, so each robot measures K + 1 times.
     - `init`: "uniform" (uniform in Omega), "cluster" (uniform in the disk
@@ -141,6 +142,10 @@ class Study:
             self.initial_positions = np.asarray(self.initial_positions, dtype=float)
         self.scenario_kwargs = dict(self.scenario_kwargs)
         self.init_config = dict(self.init_config)
+        from ..scenarios.user import is_scenario_file, resolve_scenario_path
+
+        if is_scenario_file(self.scenario):  # workers rebuild it from the absolute path
+            self.scenario = resolve_scenario_path(self.scenario)
 
     def __eq__(self, other: object) -> bool:  # by config: `initial_positions` is an array
         return isinstance(other, Study) and self.to_json() == other.to_json()
@@ -187,6 +192,10 @@ class Study:
         cfg["package_version"] = __version__  # trials of another release are not mixed in
         # ... nor trials of another trained model under the same name (a re-shipped default)
         cfg["surrogate_files"] = {a.label: surrogate_file_hash(a, self.scenario) for a in self.arms}
+        from ..scenarios.user import is_scenario_file, scenario_digest
+
+        if is_scenario_file(self.scenario):  # ... nor trials of an edited scenario file
+            cfg["scenario_file_hash"] = scenario_digest(self.scenario)
         blob = json.dumps(cfg, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
