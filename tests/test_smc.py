@@ -423,3 +423,34 @@ def test_evaluate_from_a_first_instance_extends_an_earlier_run_exactly():
         np.testing.assert_array_equal(both[v].values, full[v].values)
     with pytest.raises(UserInputError, match="multiple of 25"):
         evaluate("circle", models, n_test=27, first=3, **kw)
+
+
+def test_a_scenario_can_narrow_the_count_prior_and_the_admissible_region():
+    """`min_sources` and `admissible_region` on a scenario are the SMC's prior too."""
+    from infotaxis_bench.models.generative import AdmissibleRegion, GenerativeModel
+    from infotaxis_bench.posteriors import get_posterior
+    from infotaxis_bench.scenarios import get_scenario
+
+    class Half(AdmissibleRegion):  # only the right half of the disk
+        def contains(self, c):
+            c = np.asarray(c, dtype=float).reshape(-1, 2)
+            return super().contains(c) & (c[:, 0] > 0.2)
+
+    sc = get_scenario("circle", h=0.2, max_sources=3)
+    sc.min_sources = 2
+    sc.admissible_region = Half(sc.domain, sc.width)
+    gm = GenerativeModel(sc)
+    _, c, _ = gm.sample_prior(2, 200, np.random.default_rng(0))
+    assert np.all(c[..., 0] > 0.2)
+    post = get_posterior("smc", n_particles=16, n_moves=1)
+    assert post.engine(sc).counts == (2, 3)
+    _, obs = readings(sc, 4, np.random.default_rng(1), sc.sample(np.random.default_rng(2), 2))
+    s = post.sample(load_surrogate("exact", sc, n_angles=4), obs, 8, 1, np.random.default_rng(1))
+    assert s.info["p_n"][0] == 0 and np.isclose(s.info["p_n"][1:].sum(), 1)
+    # the model's own count prior skips n = 1
+    pyro.set_rng_seed(3)
+    counts = {
+        int(pyro.poutine.trace(gm.model).get_trace().nodes[COUNT_SITE]["value"]) + 1
+        for _ in range(40)
+    }
+    assert counts == {2, 3}

@@ -2,7 +2,7 @@
 
     flow  ~ U[0, 2 pi)  (circle, site FLOW_SITE: the angle)
             | U{0..62}  (hallway: the index of the open-outlet set in `flow_hypotheses()`)
-    n     ~ U{1..max_sources}                                      site COUNT_SITE (n - 1)
+    n     ~ U{min_sources..max_sources}                            site COUNT_SITE (n - 1)
     c_k   ~ U(A), A = {c in Omega : dist(c, dOmega) >= w}          site CENTRE_SITE (n, 2)
     a_k   ~ U[a_lo, a_hi]                                          site AMPLITUDE_SITE (n,)
     f     = sum_k a_k g(c_k) / sum_j a_j Z(c_j)                    site SOURCE_SITE (n_nodes,)
@@ -15,6 +15,10 @@ induce, not a Dirichlet). `prior_particles` runs the same program vectorised ove
 particles with the count fixed and no solve: the SMC sampler's initial population and its
 prior support checks come from here. Randomness comes from a numpy generator (torch's RNG is
 forked and seeded from it), so draws are reproducible per seed in any process.
+
+A scenario may narrow this prior: `min_sources` (default 1) and `admissible_region` (an
+`AdmissibleRegion`, default the one-width rule above; a user's floor plan sets its own margin
+and leak region there) are read from it when present.
 """
 
 from __future__ import annotations
@@ -145,7 +149,15 @@ class GenerativeModel:
 
     def __init__(self, scenario) -> None:
         self.scenario = scenario
-        self.region = AdmissibleRegion(scenario.domain, scenario.width)
+        self.region = getattr(scenario, "admissible_region", None) or AdmissibleRegion(
+            scenario.domain, scenario.width
+        )
+        self.min_sources = int(getattr(scenario, "min_sources", 1))
+        if not 1 <= self.min_sources <= scenario.max_sources:
+            raise UserInputError(
+                f"min_sources must be in 1..max_sources = {scenario.max_sources}, "
+                f"got {self.min_sources}"
+            )
         self.continuous = scenario.flow_param == "theta"
         self.n_flows = None if self.continuous else len(scenario.flow_hypotheses())
 
@@ -169,8 +181,9 @@ class GenerativeModel:
         `x (k, 2)` (observed when `d (k,)` is given)."""
         sc = self.scenario
         flow = pyro.sample(FLOW_SITE, self.flow_distribution())
-        K = sc.max_sources
-        n = int(pyro.sample(COUNT_SITE, dist.Categorical(logits=torch.zeros(K)))) + 1
+        K, lo = sc.max_sources, self.min_sources
+        logits = torch.where(torch.arange(K) >= lo - 1, 0.0, -torch.inf)
+        n = int(pyro.sample(COUNT_SITE, dist.Categorical(logits=logits))) + 1
         with pyro.plate("sources", n):
             c = pyro.sample(CENTRE_SITE, AdmissibleUniform(self.region))
             a = pyro.sample(AMPLITUDE_SITE, self.amplitude_distribution())

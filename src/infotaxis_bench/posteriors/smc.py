@@ -64,9 +64,10 @@ class SMCConfig:
     """`n_particles` per source count; `ess` the tempering target (fraction of N); `n_moves`
     MCMC sweeps per stage; `max_bridge_stages` before an update restarts from the prior;
     `spacing` / `n_angles` of the response tables; `cache` kept histories. `counts` restricts
-    the source counts (a uniform prior over them; default 1..max_sources) and `flow` fixes a
-    known flow (the circle's angle, or the index of the hallway's outlet set in
-    `flow_hypotheses()`): the prior becomes conditional on it."""
+    the source counts (a uniform prior over them; default the scenario's `min_sources`, 1
+    unless it narrows it, to `max_sources`) and `flow` fixes a known flow (the circle's
+    angle, or the index of the hallway's outlet set in `flow_hypotheses()`): the prior
+    becomes conditional on it."""
 
     n_particles: int = 512
     ess: float = 0.5
@@ -197,10 +198,11 @@ class SMCEngine:
         self.model = GenerativeModel(scenario)
         self.responses = ResponseMap(scenario, cfg.spacing, cfg.n_angles)
         self.K = scenario.max_sources
-        self.counts = cfg.counts or tuple(range(1, self.K + 1))
-        if max(self.counts) > self.K:
+        lo = self.model.min_sources
+        self.counts = cfg.counts or tuple(range(lo, self.K + 1))
+        if max(self.counts) > self.K or min(self.counts) < lo:
             raise UserInputError(
-                f"smc: counts {self.counts} exceed the scenario's max_sources {self.K}"
+                f"smc: counts {self.counts} are outside the scenario's {lo}..{self.K} sources"
             )
         if cfg.flow is not None and not self.responses.continuous:
             if not (float(cfg.flow).is_integer() and 0 <= cfg.flow < self.responses.n_flows):
