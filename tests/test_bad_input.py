@@ -405,6 +405,30 @@ CASES = [
         "not a folder",
         files={"a.nc": _copy_active, "rep": "a file"},
     ),
+    # ---- scenario (more bad files in test_own_geometry.py)
+    case("scenario-missing", "scenario check lab.toml", "scenario file lab.toml does not exist"),
+    case(
+        "scenario-hole-outside",
+        "scenario check lab.toml",
+        "lab.toml: hole 0 is not inside the domain",
+        files={
+            "lab.toml": "[geometry]\nouter = [[0, 0], [1, 0], [1, 1], [0, 1]]\n"
+            "holes = [[[2, 2], [3, 2], [3, 3]]]\nh = 0.2\n"
+        },
+    ),
+    case(
+        "scenario-out-not-png",
+        "scenario check lab.toml --out lab.jpg",
+        "the picture is a PNG",
+        files={"lab.toml": "[geometry]\nouter = [[0, 0], [1, 0], [1, 1], [0, 1]]\nh = 0.2\n"},
+    ),
+    case("scenario-no-action", "scenario", "required: ACTION", usage=True),
+    case(
+        "generate-scenario-file",
+        "generate --scenario plan.toml --n 2 --out d.nc",
+        "--scenario plan.toml: plan.toml: unknown key(s) walls in [geometry]",
+        files={"plan.toml": "[geometry]\nwalls = 1\n"},
+    ),
     # ---- demo
     case("demo-seed", "demo --seed -3 --out d --quiet", "--seed must be an integer >= 0"),
     case("demo-trials", "demo --trials 0 --out d --quiet", "--trials must be a positive"),

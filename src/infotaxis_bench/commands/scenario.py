@@ -148,10 +148,10 @@ def run(args) -> int:
 
     if not is_scenario_file(args.path):
         raise UserInputError(f"{args.path}: a scenario file ends in .toml, .geo or .msh")
+    if args.out is not None and Path(args.out).suffix.lower() != ".png":
+        raise UserInputError(f"--out {args.out}: the picture is a PNG; give a path ending in .png")
     sc = UserScenario(args.path, h=args.h)
     out = Path(args.out or f"{sc.label}-check.png")
-    if out.suffix.lower() != ".png":
-        raise UserInputError(f"--out {out}: the picture is a PNG; give a path ending in .png")
     data = png_bytes(picture(sc))
     atomic_write(out, lambda tmp: Path(tmp).write_bytes(data))
     if not args.quiet:

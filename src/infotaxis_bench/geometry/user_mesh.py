@@ -109,8 +109,6 @@ def check_simple(what: str, poly: np.ndarray, tol: float) -> None:
             f"{what} is not a closed simple polygon: segment {j} has zero length (vertex "
             f"{j} {poly[j].tolist()} is repeated)"
         )
-    if abs(signed_area(poly)) <= tol * tol:
-        raise UserInputError(f"{what} has zero area")
     m = len(poly)
     hit = _segments_touch(seg, seg, tol)
     i, j = np.triu_indices(m, 1)
@@ -132,6 +130,8 @@ def check_simple(what: str, poly: np.ndarray, tol: float) -> None:
             f"{what} is self-intersecting: segments {pair[0]} and {pair[1]} cross or overlap "
             "(list the vertices in order along the boundary, without crossings)"
         )
+    if abs(signed_area(poly)) <= tol * tol:
+        raise UserInputError(f"{what} has zero area")
 
 
 def points_in_polygon(x: np.ndarray, poly: np.ndarray) -> np.ndarray:
@@ -376,7 +376,7 @@ def _read_gmsh(path: Path, h: float | None) -> MeshData:
             gmsh.open(str(path))
         except Exception as exc:  # noqa: BLE001 - gmsh raises bare Exceptions
             raise UserInputError(
-                f"{path}: gmsh cannot read it ({' '.join(str(exc).split())[:200]})"
+                f"{path.name}: gmsh cannot read it ({' '.join(str(exc).split())[:200]})"
             ) from None
         if path.suffix == ".geo":
             if h is not None:
@@ -385,7 +385,7 @@ def _read_gmsh(path: Path, h: float | None) -> MeshData:
                 gmsh.model.mesh.generate(2)
             except Exception as exc:  # noqa: BLE001 - e.g. an unclosed curve loop
                 raise UserInputError(
-                    f"{path}: gmsh cannot mesh it ({' '.join(str(exc).split())[:200]}); "
+                    f"{path.name}: gmsh cannot mesh it ({' '.join(str(exc).split())[:200]}); "
                     "check that every curve loop is closed"
                 ) from None
         names = {}
@@ -394,16 +394,16 @@ def _read_gmsh(path: Path, h: float | None) -> MeshData:
         etypes, _, _ = gmsh.model.mesh.getElements(2)
         if 2 not in list(etypes):
             raise UserInputError(
-                f"{path}: no first-order triangles in the mesh (a 2-D mesh of 3-node "
+                f"{path.name}: no first-order triangles in the mesh (a 2-D mesh of 3-node "
                 "triangles is needed; with physical groups, add one for the surface)"
             )
         if any(t != 2 for t in etypes):
-            raise UserInputError(f"{path}: only 3-node triangles are supported")
+            raise UserInputError(f"{path.name}: only 3-node triangles are supported")
         try:
             points, tris, groups = _extract(gmsh, names)
         except ValueError:
             raise UserInputError(
-                f"{path}: a physical curve group holds no 2-node line elements"
+                f"{path.name}: a physical curve group holds no 2-node line elements"
             ) from None
     finally:
         gmsh.finalize()
@@ -442,5 +442,5 @@ def read_gmsh_file(path: str | Path, h: float | None = None) -> tuple[MeshData, 
             mesh.params["h"] = float(h)
     else:
         mesh = _read_gmsh(path, h)
-    check_groups(mesh, str(path))
+    check_groups(mesh, path.name)
     return mesh, digest

@@ -21,7 +21,8 @@ Flow families (the `flow_param` and `flow_hypotheses()` contract of the built-in
   the mesh's content hash, which covers the boundary tags.
 * `file`: one velocity field read from a file on this mesh (netCDF with `vx`, `vy` on `node`,
   or VTU point or cell data `velocity`), projected to P1 (cell data by lumped L2 projection),
-  scaled to unit mean speed; its relative divergence is reported in `flow_report`. The family
+  scaled to unit mean speed; its relative divergence `||div v|| / (||grad v|| + ||v|| / d)`
+  (L2 norms, `d` the domain's extent) is reported in `flow_report`. The family
   has one member, recorded as `open_outlets = [True]` (the dataset schema of finite families).
 
 Source prior: `n ~ U{min..max}` bumps of width `w`, centres uniform on the admissible set
@@ -171,8 +172,19 @@ def _segment_index(what: str, entry, outer: np.ndarray, tol: float) -> int:
 
 
 def read_spec(path, h: float | None = None) -> Spec:
-    """Parse and check a scenario file (TOML, or a bare `.geo` / `.msh`); no meshing."""
+    """Parse and check a scenario file (TOML, or a bare `.geo` / `.msh`); no meshing. Errors
+    name the file."""
     path = Path(resolve_scenario_path(path))
+    try:
+        return _read_spec(path, h)
+    except UserInputError as exc:
+        text = str(exc)
+        if text.startswith((f"{path.name}:", f"{path}:")):
+            raise
+        raise UserInputError(f"{path.name}: {text}") from None
+
+
+def _read_spec(path: Path, h: float | None) -> Spec:
     suffix = path.suffix.lower()
     if suffix in (".geo", ".msh"):
         return Spec(
@@ -182,15 +194,15 @@ def read_spec(path, h: float | None = None) -> Spec:
     try:
         raw = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
-        raise UserInputError(f"{path}: not valid TOML ({exc})") from None
+        raise UserInputError(f"not valid TOML ({exc})") from None
     except UnicodeDecodeError:
-        raise UserInputError(f"{path}: not a text file") from None
+        raise UserInputError("not a text file") from None
     _unknown("", raw)
     tables = {}
     for name in ("geometry", "boundary", "sources", "physics", "flow"):
         t = raw.get(name, {})
         if not isinstance(t, dict):
-            raise UserInputError(f"{path}: [{name}] must be a table")
+            raise UserInputError(f"[{name}] must be a table")
         _unknown(name, t)
         tables[name] = t
     g, b, s, ph, fl = (tables[k] for k in ("geometry", "boundary", "sources", "physics", "flow"))
@@ -202,18 +214,16 @@ def read_spec(path, h: float | None = None) -> Spec:
     if "file" in g:
         if "outer" in g or "holes" in g or b:
             raise UserInputError(
-                f"{path}: [geometry] file = ... takes the boundary from the mesh file's groups; "
+                "[geometry] file = ... takes the boundary from the mesh file's groups; "
                 "drop outer, holes and [boundary]"
             )
         mesh_file = (path.parent / str(g["file"])).resolve()
         if mesh_file.suffix.lower() not in (".geo", ".msh") or not mesh_file.is_file():
-            raise UserInputError(
-                f"{path}: geometry.file {g['file']} must be an existing .geo or .msh file"
-            )
+            raise UserInputError(f"geometry.file {g['file']} must be an existing .geo or .msh file")
         files.append(mesh_file)
     else:
         if "outer" not in g:
-            raise UserInputError(f"{path}: [geometry] needs outer = [[x, y], ...] (or file = ...)")
+            raise UserInputError("[geometry] needs outer = [[x, y], ...] (or file = ...)")
         outer = as_polygon("the outer polygon", g["outer"])
         holes_raw = g.get("holes", [])
         if not isinstance(holes_raw, list):
@@ -235,7 +245,7 @@ def read_spec(path, h: float | None = None) -> Spec:
                     )
                 tags[seg] = name
         geometry = PolygonGeometry(outer, holes, tags, extent / 40 if hh is None else hh)
-        geometry.source = str(path)
+        geometry.source = path.name
         check_polygon_geometry(geometry)
         hh = geometry.h
     count = _pair("sources.count", s.get("count", list(DEFAULTS["count"])), int)
@@ -263,22 +273,22 @@ def read_spec(path, h: float | None = None) -> Spec:
     velocity_file = None
     if family == "file":
         if "file" not in fl:
-            raise UserInputError(f"{path}: flow family 'file' needs [flow] file = 'velocity.nc'")
+            raise UserInputError("flow family 'file' needs [flow] file = 'velocity.nc'")
         velocity_file = (path.parent / str(fl["file"])).resolve()
         if not velocity_file.is_file():
-            raise UserInputError(f"{path}: velocity file {fl['file']} does not exist")
+            raise UserInputError(f"velocity file {fl['file']} does not exist")
         files.append(velocity_file)
     elif "file" in fl:
-        raise UserInputError(f"{path}: [flow] file is only read with family = 'file'")
+        raise UserInputError("[flow] file is only read with family = 'file'")
     if geometry is not None and family in ("stokes", None):
         names = set(geometry.tags.values())
         if family == "stokes" and not any(n.startswith("outlet_") for n in names):
-            raise UserInputError(f"{path}: a stokes flow needs at least one outlet ([boundary])")
+            raise UserInputError("a stokes flow needs at least one outlet ([boundary])")
         if family == "stokes" and not any(n.startswith("inlet_") for n in names):
-            raise UserInputError(f"{path}: a stokes flow needs at least one inlet ([boundary])")
+            raise UserInputError("a stokes flow needs at least one inlet ([boundary])")
     label = raw.get("name", path.stem)
     if not isinstance(label, str) or not label:
-        raise UserInputError(f"{path}: name must be a non-empty string")
+        raise UserInputError("name must be a non-empty string")
     return Spec(
         path, label, geometry, mesh_file, hh, count, width, margin, amplitude, region, pe,
         sigma, family, velocity_file, files,
@@ -446,7 +456,12 @@ def read_velocity(path: Path, domain: Domain) -> tuple[np.ndarray, dict]:
     div = np.einsum("cad,cad->c", g, vt)
     gradn = np.einsum("cai,caj->cij", vt, g)
     area = domain.space.geometry.detJ / 2
-    rel = float(np.sqrt(area @ div**2) / max(np.sqrt(area @ np.sum(gradn**2, (1, 2))), 1e-300))
+    # ||div v|| / (||grad v|| + ||v|| / diameter): the second term keeps a constant field's
+    # round-off from reading as divergence
+    scale = np.sqrt(area @ np.sum(gradn**2, (1, 2))) + np.sqrt(
+        domain.weights @ np.sum(vel**2, 1)
+    ) / max(domain.diameter, 1e-300)
+    rel = float(np.sqrt(area @ div**2) / scale)
     return vel, {"source": how, "scaled_by": 1.0 / speed, "relative_divergence": rel}
 
 
