@@ -36,7 +36,6 @@ import hashlib
 import re
 import warnings
 from dataclasses import dataclass, field
-from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -49,8 +48,6 @@ from ..geometry.user_mesh import (
     as_polygon,
     check_polygon_geometry,
     check_simple,
-    distance_to_polygon,
-    points_in_polygon,
     polygon_mesh,
     read_gmsh_file,
     segments,
@@ -313,42 +310,6 @@ def _natural(name: str):
     return (name[: m.start()] if m else name, int(m.group(1)) if m else -1, name)
 
 
-# ---- the source region --------------------------------------------------------------------------
-def _source_region(domain: Domain, width: float, margin: float, polygon):
-    from ..models.generative import AdmissibleRegion
-
-    class SourceRegion(AdmissibleRegion):
-        """Admissible centres: in Omega, `margin` from the walls, inside `polygon` if given."""
-
-        def __init__(self) -> None:
-            super().__init__(domain, margin, raster=(margin if margin > 0 else width) / 8)
-            self.polygon = polygon
-            if polygon is not None:  # the region's box, within the domain's
-                self.lo = np.maximum(self.lo, polygon.min(0))
-                self.hi = np.minimum(self.hi, polygon.max(0))
-
-        def exact(self, c):
-            ok = super().exact(c)
-            if self.polygon is not None and ok.any():
-                ok[ok] = points_in_polygon(np.asarray(c).reshape(-1, 2)[ok], self.polygon)
-            return ok
-
-        @cached_property
-        def _raster(self):
-            R = super()._raster
-            if self.polygon is None:
-                return R
-            nx, ny = R.shape
-            gx = self.lo[0] + self.step * np.arange(nx)
-            gy = self.lo[1] + self.step * np.arange(ny)
-            pts = np.stack(np.meshgrid(gx, gy, indexing="ij"), -1).reshape(-1, 2)
-            d = distance_to_polygon(pts, self.polygon)
-            sp = np.where(points_in_polygon(pts, self.polygon), d, -d).reshape(nx, ny)
-            return np.minimum(R, sp + self.width)  # >= width iff both hold
-
-    return SourceRegion()
-
-
 # ---- velocity files -----------------------------------------------------------------------------
 def _match_nodes(points: np.ndarray, domain: Domain, source: str) -> np.ndarray:
     """Index `(n,)` of each domain node among the file's points (refused on any mismatch)."""
@@ -502,6 +463,7 @@ class UserScenario(Scenario):
             width=width if width is not None else spec.width,
             amplitude_range=spec.amplitude if amplitude_range is None else amplitude_range,
         )
+        self.file_hash = scenario_digest(spec.path)  # of the files as they were read
         self._width_given = width is not None or spec.width is not None
         self._factors: dict[str, object] = {}
         self.validate()
@@ -536,7 +498,9 @@ class UserScenario(Scenario):
                 )
         self.family = family
         self.flow_param = "theta" if family == "constant" else "open_outlets"
-        region = _source_region(domain, self.width, self.margin, spec.region)
+        from .user_region import SourceRegion
+
+        region = SourceRegion(domain, self.width, self.margin, spec.region)
         ok = region.exact(domain.points)
         if not ok.any():
             where = " inside sources.region" if spec.region is not None else ""
@@ -596,7 +560,7 @@ class UserScenario(Scenario):
         out.update(
             {
                 "scenario_label": self.label,
-                "scenario_file_hash": scenario_digest(self.name),
+                "scenario_file_hash": self.file_hash,
                 "flow_family": self.family,
                 "source_margin": self.margin,
                 "min_sources": self.min_sources,
