@@ -504,3 +504,25 @@ def test_scenario_check_prints_the_groups_and_writes_a_picture(cache, tmp_path, 
     assert "nodes" in text and "inlet_0" in text and "outer segment 10" in text
     assert "bit 1 of the outlet-set code" in text and "admissible area" in text
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+# ---- the example study ------------------------------------------------------------------------
+def test_the_example_study_runs_on_the_exact_posterior(cache, tmp_path, monkeypatch):
+    """`examples/lab/study.py` in a tiny configuration: its path resolves from any folder,
+    no training is needed, the results name the file."""
+    from dataclasses import replace
+
+    from infotaxis_bench.studies import load_study
+
+    monkeypatch.chdir(tmp_path)
+    study = load_study(LAB.with_name("study.py"))
+    assert study.scenario == str(LAB.resolve())
+    assert {a.surrogate for a in study.arms} == {"exact"}
+    assert {a.posterior for a in study.arms} == {"smc"}
+    tiny = study.replace(
+        n_trials=1, n_iterations=1, n_source=4, n_field=1, scenario_kwargs={"h": TINY}
+    )
+    tiny.arms = [replace(a, posterior_config={"n_particles": 32, "n_moves": 1}) for a in tiny.arms]
+    ds = tiny.run(progress=False)
+    assert ds.attrs["scenario"] == str(LAB.resolve())
+    assert np.all(np.isfinite(ds["w2"]))
