@@ -375,6 +375,13 @@ GEO_INNER_INLET = (
 )
 GEO_NO_OUTLET = GEO + 'Physical Curve("wall") = {1, 2, 3};\nPhysical Curve("inlet_0") = {4};\n'
 GEO_UNTAGGED = GEO + 'Physical Curve("wall") = {1, 2, 3};\n'
+GEO_BENT_INLET = (  # the west side as two segments with a kink, both in inlet_0
+    GEO.replace(
+        "Line(4) = {4, 1};", "Point(5) = {0.1, 0.5, 0, 0.25}; Line(4) = {4, 5}; Line(5) = {5, 1};"
+    ).replace("Curve Loop(1) = {1, 2, 3, 4}", "Curve Loop(1) = {1, 2, 3, 4, 5}")
+    + 'Physical Curve("wall") = {1, 3};\nPhysical Curve("inlet_0") = {4, 5};\n'
+    + 'Physical Curve("outlet_0") = {2};\n'
+)
 
 BAD_FILES = {
     "geo-no-wall": ({"m.geo": GEO_NO_WALL}, "m.geo", "no physical curve group named 'wall'"),
@@ -391,6 +398,11 @@ BAD_FILES = {
         },
         "s.toml",
         "a stokes flow needs an 'outlet_*' group",
+    ),
+    "geo-bent-inlet": (
+        {"m.geo": GEO_BENT_INLET},
+        "m.geo",
+        "inlet group 'inlet_0' is not one straight segment",
     ),
     "geo-unclosed-loop": (
         {

@@ -496,6 +496,15 @@ class UserScenario(Scenario):
                     f"{spec.path.name}: {len(self.outlet_names)} outlets give "
                     f"{2 ** len(self.outlet_names) - 1} flows; at most {MAX_OUTLETS} outlets"
                 )
+            for name in self.inlet_names:  # the parabolic inflow needs one straight segment
+                e = mesh.edge_groups[name]
+                t = mesh.points[e[:, 1]] - mesh.points[e[:, 0]]
+                t /= np.linalg.norm(t, axis=1, keepdims=True)
+                if np.any(np.abs(t[:, 0] * t[0, 1] - t[:, 1] * t[0, 0]) > 1e-6):
+                    raise UserInputError(
+                        f"{spec.path.name}: inlet group {name!r} is not one straight segment "
+                        "(a Stokes inlet gets a parabolic profile across a straight opening)"
+                    )
         self.family = family
         self.flow_param = "theta" if family == "constant" else "open_outlets"
         from .user_region import SourceRegion
