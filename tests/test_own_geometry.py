@@ -399,6 +399,14 @@ BAD_FILES = {
         "s.toml",
         "a stokes flow needs an 'outlet_*' group",
     ),
+    "geo-edge-in-two-groups": (
+        {
+            "m.geo": GEO
+            + 'Physical Curve("wall") = {1, 2, 3, 4};\nPhysical Curve("inlet_0") = {4};\n'
+        },
+        "m.geo",
+        "boundary edges are in both 'inlet_0' and 'wall'",
+    ),
     "geo-bent-inlet": (
         {"m.geo": GEO_BENT_INLET},
         "m.geo",

@@ -333,7 +333,7 @@ def _boundary_edges(triangles: np.ndarray, n: int) -> set[int]:
 
 def check_groups(mesh: MeshData, source: str) -> None:
     """Physical groups of a gmsh file: `wall` present, names known, every group on the
-    boundary, every boundary edge in a group."""
+    boundary, every boundary edge in exactly one group."""
     names = sorted(mesh.edge_groups)
     if "wall" not in names:
         raise UserInputError(
@@ -348,7 +348,7 @@ def check_groups(mesh: MeshData, source: str) -> None:
         )
     n = len(mesh.points)
     boundary = _boundary_edges(mesh.triangles, n)
-    tagged: set[int] = set()
+    owner: dict[int, str] = {}
     for name in names:
         e = np.sort(mesh.edge_groups[name], axis=1)
         keys = set((e[:, 0] * n + e[:, 1]).tolist())
@@ -358,7 +358,14 @@ def check_groups(mesh: MeshData, source: str) -> None:
                 f"{source}: group {name!r} is not on the boundary ({len(off)} of its "
                 f"{len(keys)} edges are inside the domain or not mesh edges)"
             )
-        tagged |= keys
+        both = keys & owner.keys()
+        if both:
+            raise UserInputError(
+                f"{source}: {len(both)} boundary edges are in both {owner[next(iter(both))]!r} "
+                f"and {name!r}; put each boundary curve into one group"
+            )
+        owner.update(dict.fromkeys(keys, name))
+    tagged = set(owner)
     missing = boundary - tagged
     if missing:
         k = next(iter(missing))
