@@ -546,3 +546,30 @@ def test_the_example_study_runs_on_the_exact_posterior(cache, tmp_path, monkeypa
     ds = tiny.run(progress=False)
     assert ds.attrs["scenario"] == str(LAB.resolve())
     assert np.all(np.isfinite(ds["w2"]))
+
+
+def test_smc_infers_under_the_files_prior(cache, tmp_path):
+    """A count range, a margin and a leak region reach the exact posterior: its populations
+    hold only the file's counts, and every particle's centres lie in the leak region."""
+    from infotaxis_bench.models import load_surrogate
+    from infotaxis_bench.posteriors import get_posterior
+    from infotaxis_bench.sensing import Observations
+
+    text = SQUARE.format(h=0.25, family="constant").replace(
+        "[sources]\nwidth = 0.1",
+        "[sources]\nwidth = 0.1\ncount = [2, 3]\nmargin = 0.15\n"
+        "region = [[0, 0], [2, 0], [2, 0.7], [0, 0.7]]",
+    )
+    sc = get_scenario(str(write(tmp_path, text)))
+    rng = np.random.default_rng(0)
+    inst = sc.sample(rng)
+    x = sc.domain.points[::9][:8]
+    obs = Observations(x, inst.sense(x, rng), sc.sigma)
+    s = get_posterior("smc", n_particles=32, n_moves=1).sample(
+        load_surrogate("exact", sc), obs, 4, 1, rng
+    )
+    state = s.info["posterior"]
+    assert sorted(p.n for p in state.pops) == [2, 3]
+    for p in state.pops:
+        c = p.centres.reshape(-1, 2)
+        assert np.all(c[:, 1] <= 0.7 + 1e-9) and sc.admissible_region.contains(c).all()
