@@ -509,6 +509,8 @@ def test_geo_and_msh_files_give_the_same_scenario(cache, tmp_path):
         gmsh.write(str(tmp_path / "m.msh"))
     finally:
         gmsh.finalize()
+    with pytest.raises(UserInputError, match="used as it is"):
+        get_scenario(str(tmp_path / "m.msh"), h=0.1)
     b = get_scenario(str(tmp_path / "m.msh"))
     assert b.domain.n == a.domain.n and b.domain.area == pytest.approx(1.0)
     assert {k: len(v) for k, v in b.domain.edge_groups.items()} == {

@@ -183,6 +183,11 @@ def read_spec(path, h: float | None = None) -> Spec:
 
 def _read_spec(path: Path, h: float | None) -> Spec:
     suffix = path.suffix.lower()
+    if suffix == ".msh" and h is not None:
+        raise UserInputError(
+            f"{path.name}: a .msh mesh is used as it is; a mesh size h={h:g} would be ignored "
+            "(mesh the .geo instead)"
+        )
     if suffix in (".geo", ".msh"):
         return Spec(
             path, path.stem, None, path, h, DEFAULTS["count"], None, None,
@@ -217,6 +222,10 @@ def _read_spec(path: Path, h: float | None) -> Spec:
         mesh_file = (path.parent / str(g["file"])).resolve()
         if mesh_file.suffix.lower() not in (".geo", ".msh") or not mesh_file.is_file():
             raise UserInputError(f"geometry.file {g['file']} must be an existing .geo or .msh file")
+        if mesh_file.suffix.lower() == ".msh" and hh is not None:
+            raise UserInputError(
+                f"geometry.file {g['file']} is a mesh, used as it is; a mesh size h would be ignored"
+            )
         files.append(mesh_file)
     else:
         if "outer" not in g:
