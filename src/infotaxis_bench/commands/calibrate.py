@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from .options import SCENARIO_HELP
+
 
 def add_parser(sub):
     p = sub.add_parser(
@@ -10,7 +12,7 @@ def add_parser(sub):
         "MC-dropout posterior on validation instances",
     )
     p.add_argument("--model", required=True, choices=("cnwf", "transformer"))
-    p.add_argument("--scenario", default="circle")
+    p.add_argument("--scenario", default="circle", help=SCENARIO_HELP)
     p.add_argument("--checkpoint", default=None, help="default: the shipped model")
     p.add_argument("--n-val", type=int, default=50, help="validation instances")
     p.add_argument("--m", default="5,10,20,50,100", help="comma list of sensor counts")

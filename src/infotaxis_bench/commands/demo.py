@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .options import SCENARIO_HELP
+
 # Default size: its wall time on 2 cores is in README.md and reports/benchmarks.md.
 DEFAULT_TRIALS = 6
 DEFAULT_ITERATIONS = 6
@@ -336,9 +338,7 @@ def add_parser(sub):
     p.add_argument(
         "--robots", type=int, default=DEFAULT_ROBOTS, help=f"team size (default {DEFAULT_ROBOTS})"
     )
-    p.add_argument(
-        "--scenario", default="circle", help="scenario name: circle, hallway (default circle)"
-    )
+    p.add_argument("--scenario", default="circle", help=SCENARIO_HELP)
     p.add_argument(
         "--executor",
         choices=("serial", "processes", "dask"),

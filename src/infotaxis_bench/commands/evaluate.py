@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from .options import SCENARIO_HELP
+
 
 def add_parser(sub):
     p = sub.add_parser(
         "evaluate", help="source W2 and forward-model error of surrogates on test instances"
     )
-    p.add_argument("--scenario", default="circle")
+    p.add_argument("--scenario", default="circle", help=SCENARIO_HELP)
     p.add_argument(
         "--models",
         default="cnwf,transformer",

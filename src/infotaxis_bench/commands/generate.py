@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from .options import SCENARIO_HELP
+
 
 def add_parser(sub):
     p = sub.add_parser(
         "generate", help="solve N instances of a scenario and write a netCDF dataset"
     )
-    p.add_argument("--scenario", default="circle", help="scenario name (circle, hallway)")
+    p.add_argument("--scenario", default="circle", help=SCENARIO_HELP)
     p.add_argument("--n", type=int, default=4096, help="number of instances (default 4096)")
     p.add_argument("--seed", type=int, default=0, help="random seed (dataset is a function of it)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")

@@ -20,6 +20,12 @@ from pathlib import Path
 
 from ..errors import UserInputError
 
+#: the `--scenario` help of every command
+SCENARIO_HELP = (
+    "a built-in scenario (circle, hallway) or a scenario file (.toml, .geo, .msh; "
+    "docs/own-geometry.md); default circle"
+)
+
 
 def option_name(dest: str) -> str:
     """`"lambda_ot"` -> `"--lambda-ot"` (every option's flag is its dest with dashes)."""

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+from .options import SCENARIO_HELP
+
 
 def add_parser(sub):
     p = sub.add_parser(
         "train", help="train a learned surrogate (cnwf or transformer) on a scenario"
     )
     p.add_argument("--model", default="cnwf", help="cnwf or transformer")
-    p.add_argument("--scenario", default="circle", help="circle or hallway")
+    p.add_argument("--scenario", default="circle", help=SCENARIO_HELP)
     p.add_argument("--h", type=float, default=None, help="mesh size (default: the scenario's)")
     p.add_argument("--dataset", default=None, help="training dataset .nc (default: generate one)")
     p.add_argument(
@@ -74,12 +76,13 @@ def run(args) -> int:
     import torch
 
     from ..errors import UserInputError
+    from ..scenarios.base import scenario_label
     from ..training import TrainConfig, Trainer, export_default
     from .options import model_config
 
     # values were checked by `options.check_options` (seeds, rates, sizes, --model-config)
     mc = model_config("--model-config", args.model_config)
-    out = Path(args.out or f"runs/{args.model}-{args.scenario}")
+    out = Path(args.out or f"runs/{args.model}-{scenario_label(args.scenario)}")
     if out.exists() and not out.is_dir():
         raise UserInputError(f"--out {out} exists and is not a folder (a run folder is)")
     if args.dataset is not None and not Path(args.dataset).is_file():

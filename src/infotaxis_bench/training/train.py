@@ -37,6 +37,7 @@ from ..models.checkpoint import build_model, read_checkpoint, save_checkpoint
 from ..models.learned import SurrogateConfig
 from ..models.ot import SinkhornLoss
 from ..scenarios import get_scenario
+from ..scenarios.base import scenario_label
 from .losses import loss_terms
 from .sampler import ObservationSampler
 
@@ -121,8 +122,8 @@ def _load_data(cfg: TrainConfig, scenario, out: Path, progress: bool):
         _check_dataset_mesh(ds, scenario, cfg.dataset)
     else:
         path = (
-            out
-            / f"train-{cfg.scenario}-{scenario.domain.hash}-n{cfg.n_train}-seed{cfg.data_seed}.nc"
+            out / f"train-{scenario_label(cfg.scenario)}-{scenario.domain.hash}-n{cfg.n_train}"
+            f"-seed{cfg.data_seed}.nc"
         )
         if path.exists():
             ds = load_dataset(path)
@@ -314,7 +315,7 @@ class Trainer:
         bar = tqdm(
             total=cfg.max_steps,
             initial=self.step,
-            desc=f"train {cfg.model}/{cfg.scenario}",
+            desc=f"train {cfg.model}/{scenario_label(cfg.scenario)}",
             disable=not self.progress,
             unit="step",
         )
