@@ -192,10 +192,13 @@ class Study:
         cfg["package_version"] = __version__  # trials of another release are not mixed in
         # ... nor trials of another trained model under the same name (a re-shipped default)
         cfg["surrogate_files"] = {a.label: surrogate_file_hash(a, self.scenario) for a in self.arms}
+        from ..scenarios.base import scenario_label
         from ..scenarios.user import is_scenario_file, scenario_digest
 
         if is_scenario_file(self.scenario):  # ... nor trials of an edited scenario file
             cfg["scenario_file_hash"] = scenario_digest(self.scenario)
+            # what the file holds, not where it lies: a moved project folder still resumes
+            cfg["scenario"] = scenario_label(self.scenario)
         blob = json.dumps(cfg, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
