@@ -39,3 +39,25 @@ def rectangle(
 def fitted_rate(h: list[float], err: list[float]) -> float:
     """Least-squares slope of log(err) against log(h)."""
     return float(np.polyfit(np.log(h), np.log(err), 1)[0])
+
+
+def p1_errors(domain, u: np.ndarray, exact, exact_grad) -> tuple[float, float, float]:
+    """`(h, L2 error, H1-seminorm error)` of the nodal P1 field `u` on `domain` against the
+    functions `exact(x)` and `exact_grad(x)`, by degree-6 quadrature on every cell; `h` the
+    mean cell size `sqrt(2 area / cells)`."""
+    import basix
+
+    from infotaxis_bench.physics.fem import reference_tabulation
+
+    xq, wq = basix.make_quadrature(basix.CellType.triangle, 6)
+    _, phi, _ = reference_tabulation(1, 6)
+    geo = domain.space.geometry
+    X = geo.quadrature_points(np.asarray(xq))
+    dx = wq[None, :] * geo.detJ[:, None]
+    uq = np.einsum("qa,ca->cq", phi, u[domain.triangles])
+    gq = domain.space.cell_gradients(u)[:, None, :]
+    return (
+        float(np.sqrt(2 * domain.area / len(domain.triangles))),
+        float(np.sqrt(np.sum(dx * (uq - exact(X)) ** 2))),
+        float(np.sqrt(np.sum(dx[..., None] * (gq - exact_grad(X)) ** 2))),
+    )

@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-import basix
 import numpy as np
 import pytest
-from _meshes import fitted_rate, rectangle
+from _meshes import fitted_rate, p1_errors, rectangle
 
 from infotaxis_bench.errors import SolverError
 from infotaxis_bench.geometry import Domain
 from infotaxis_bench.physics import AdvectionDiffusion, CellGeometry, P1Space, advection_diffusion
-from infotaxis_bench.physics.fem import reference_tabulation
 
 PE = 10.0
 
@@ -66,8 +64,6 @@ def _source(x, v):
 @pytest.mark.parametrize("flow", ["constant", "rotation"])
 def test_manufactured_solution_rates(flow):
     """Fitted rates of the P1 error on refined unstructured disk meshes: L2 ~ 2, H1 ~ 1."""
-    xq, wq = basix.make_quadrature(basix.CellType.triangle, 6)
-    _, phi, _ = reference_tabulation(1, 6)
     hs, errors = [], []
     for h in (0.2, 0.14, 0.1, 0.07):
         domain = Domain.build("circle", h)
@@ -79,18 +75,9 @@ def test_manufactured_solution_rates(flow):
         else:  # solid-body rotation: a non-constant divergence-free nodal velocity
             v = 0.8 * np.column_stack([-x[:, 1], x[:, 0]])
             u = solver.solve(_source(x, v), v)
-        geo = domain.space.geometry
-        X = geo.quadrature_points(np.asarray(xq))
-        dx = wq[None, :] * geo.detJ[:, None]
-        uq = np.einsum("qa,ca->cq", phi, u[domain.triangles])
-        gq = domain.space.cell_gradients(u)[:, None, :]
-        hs.append(np.sqrt(2 * domain.area / len(domain.triangles)))
-        errors.append(
-            [
-                np.sqrt(np.sum(dx * (uq - _u(X)) ** 2)),
-                np.sqrt(np.sum(dx[..., None] * (gq - _grad_u(X)) ** 2)),
-            ]
-        )
+        h, l2, h1 = p1_errors(domain, u, _u, _grad_u)
+        hs.append(h)
+        errors.append([l2, h1])
     errors = np.array(errors)
     assert fitted_rate(hs, errors[:, 0]) == pytest.approx(2.0, abs=0.25)
     assert fitted_rate(hs, errors[:, 1]) == pytest.approx(1.0, abs=0.2)

@@ -11,14 +11,13 @@ import hashlib
 import textwrap
 from pathlib import Path
 
-import basix
 import numpy as np
 import pytest
-from _meshes import fitted_rate
+from _meshes import fitted_rate, p1_errors
 
 from infotaxis_bench import cli
 from infotaxis_bench.errors import UserInputError
-from infotaxis_bench.physics import AdvectionDiffusion, reference_tabulation
+from infotaxis_bench.physics import AdvectionDiffusion
 from infotaxis_bench.scenarios import get_scenario
 from infotaxis_bench.scenarios.user import UserScenario, read_spec
 
@@ -158,8 +157,6 @@ def _source(x, v):
 def test_manufactured_solution_rates_on_a_polygon_with_a_hole(cache, tmp_path):
     """As `test_fem.test_manufactured_solution_rates`, on the square with a pillar, with the
     exact solution as Dirichlet data on every wall: L2 ~ h^2, H1 ~ h."""
-    xq, wq = basix.make_quadrature(basix.CellType.triangle, 6)
-    _, phi, _ = reference_tabulation(1, 6)
     hs, errors = [], []
     for h in (0.3, 0.2, 0.14, 0.1):
         dom = get_scenario(str(write(tmp_path, SQUARE.format(h=h, family="constant")))).domain
@@ -167,18 +164,9 @@ def test_manufactured_solution_rates_on_a_polygon_with_a_hole(cache, tmp_path):
         d = np.array([0.6, 0.8])
         solver = AdvectionDiffusion(dom.space, dom.boundary, PE)
         u = solver.solve(_source(x, d), direction=tuple(d), g=_u(x))
-        geo = dom.space.geometry
-        X = geo.quadrature_points(np.asarray(xq))
-        dx = wq[None, :] * geo.detJ[:, None]
-        uq = np.einsum("qa,ca->cq", phi, u[dom.triangles])
-        gq = dom.space.cell_gradients(u)[:, None, :]
-        hs.append(np.sqrt(2 * dom.area / len(dom.triangles)))
-        errors.append(
-            [
-                np.sqrt(np.sum(dx * (uq - _u(X)) ** 2)),
-                np.sqrt(np.sum(dx[..., None] * (gq - _grad_u(X)) ** 2)),
-            ]
-        )
+        h, l2, h1 = p1_errors(dom, u, _u, _grad_u)
+        hs.append(h)
+        errors.append([l2, h1])
     errors = np.array(errors)
     assert fitted_rate(hs, errors[:, 0]) == pytest.approx(2.0, abs=0.25)
     assert fitted_rate(hs, errors[:, 1]) == pytest.approx(1.0, abs=0.2)
@@ -199,9 +187,9 @@ def _group_flux(sol, edges) -> float:
 @pytest.mark.parametrize("code", [1, 2, 3])
 def test_stokes_on_the_example_conserves_mass(cache, code, monkeypatch):
     from infotaxis_bench.physics import stokes_flow
-    from infotaxis_bench.scenarios import user
+    from infotaxis_bench.scenarios import flows
 
-    monkeypatch.setattr(user, "_FLOWS", {})  # solved here, so written to this test's cache
+    monkeypatch.setattr(flows, "_FLOWS", {})  # solved here, so written to this test's cache
 
     sc = get_scenario(str(LAB), h=TINY)
     mask = sc.outlet_mask(code)

@@ -10,8 +10,9 @@ from conftest import TINY_H
 
 from infotaxis_bench.errors import UserInputError
 from infotaxis_bench.geometry import HALLWAY_OUTLETS
-from infotaxis_bench.physics import mean_speed
+from infotaxis_bench.physics import mean_speed, stokes
 from infotaxis_bench.scenarios import Hallway, available_scenarios, get_scenario, hallway
+from infotaxis_bench.scenarios import flows as flow_cache
 
 
 @pytest.fixture(scope="module")
@@ -157,14 +158,14 @@ def test_hallway_cached_matrix_gives_the_plain_solution(tiny_hallway, rng):
 
 def test_hallway_flow_cache_on_disk(tmp_path, monkeypatch):
     monkeypatch.setenv("INFOTAXIS_BENCH_CACHE", str(tmp_path))
-    monkeypatch.setattr(hallway, "_FLOWS", {})
+    monkeypatch.setattr(flow_cache, "_FLOWS", {})
     sc = get_scenario("hallway", h=TINY_H["hallway"])
     mask = np.array([True, False, True, False, False, True])
     v = np.array(sc.velocity(mask))
     assert len(list((tmp_path / "flows").glob(f"hallway-{sc.domain.hash}-101001-*.npz"))) == 1
     # a fresh process (empty memory cache) reads it back without recomputing
-    monkeypatch.setattr(hallway, "_FLOWS", {})
-    monkeypatch.setattr(hallway, "stokes_velocity", _must_not_be_called)
+    monkeypatch.setattr(flow_cache, "_FLOWS", {})
+    monkeypatch.setattr(stokes, "stokes_velocity", _must_not_be_called)
     np.testing.assert_array_equal(sc.velocity(mask), v)
 
 
@@ -175,7 +176,7 @@ def _must_not_be_called(*args, **kwargs):
 @pytest.mark.parametrize("damage", ["garbage", "wrong_shape", "wrong_speed"])
 def test_corrupt_flow_cache_is_rebuilt(tmp_path, monkeypatch, damage):
     monkeypatch.setenv("INFOTAXIS_BENCH_CACHE", str(tmp_path))
-    monkeypatch.setattr(hallway, "_FLOWS", {})
+    monkeypatch.setattr(flow_cache, "_FLOWS", {})
     sc = get_scenario("hallway", h=TINY_H["hallway"])
     mask = np.array([False, True, False, False, True, False])
     v = np.array(sc.velocity(mask))
@@ -185,11 +186,11 @@ def test_corrupt_flow_cache_is_rebuilt(tmp_path, monkeypatch, damage):
     else:
         bad = v[:-1] if damage == "wrong_shape" else 2 * v
         np.savez(path, velocity=bad, mesh_hash=np.array(sc.domain.hash), open_outlets=mask)
-    monkeypatch.setattr(hallway, "_FLOWS", {})
+    monkeypatch.setattr(flow_cache, "_FLOWS", {})
     with pytest.warns(UserWarning, match="flow cache .* is corrupt"):
         rebuilt = sc.velocity(mask)
     np.testing.assert_allclose(rebuilt, v, atol=1e-12)
-    monkeypatch.setattr(hallway, "_FLOWS", {})
+    monkeypatch.setattr(flow_cache, "_FLOWS", {})
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         np.testing.assert_allclose(sc.velocity(mask), v, atol=1e-12)

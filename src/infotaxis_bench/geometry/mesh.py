@@ -145,6 +145,15 @@ def _gmsh_session():
     return gmsh
 
 
+def mesh_surface(gmsh, surf: int, h: float, names: dict[int, str]):
+    """Tag surface `surf` as the domain, mesh it with cells of size at most `h` and extract
+    `(points, triangles, edge_groups)` of the tagged curve groups `names`."""
+    gmsh.model.addPhysicalGroup(2, [surf], 2, name="domain")
+    gmsh.option.setNumber("Mesh.MeshSizeMax", h)
+    gmsh.model.mesh.generate(2)
+    return _extract(gmsh, names)
+
+
 def _extract(gmsh, group_names: dict[int, str]) -> tuple[np.ndarray, np.ndarray, dict]:
     """Nodes, CCW triangles and tagged boundary edges of the current gmsh model."""
     tags, coords, _ = gmsh.model.mesh.getNodes()
@@ -210,10 +219,7 @@ def _build_hallway(h: float) -> MeshData:
         for k, (seg, name) in enumerate(sorted(HALLWAY_TAGS.items(), key=lambda t: t[1])):
             gmsh.model.addPhysicalGroup(1, [lines[seg]], 10 + k, name=name)
             names[10 + k] = name
-        gmsh.model.addPhysicalGroup(2, [surf], 2, name="domain")
-        gmsh.option.setNumber("Mesh.MeshSizeMax", h)
-        gmsh.model.mesh.generate(2)
-        points, tris, groups = _extract(gmsh, names)
+        points, tris, groups = mesh_surface(gmsh, surf, h, names)
     finally:
         gmsh.finalize()
     return MeshData(points, tris, groups, {"kind": "hallway", "h": h})
@@ -251,24 +257,38 @@ def load_mesh(kind: str, h: float | None = None, *, use_cache: bool = True) -> M
     h = _check_h(kind, DEFAULT_H[kind] if h is None else float(h))
     params = {"kind": kind, "h": h}
     path = cache_dir("meshes") / f"{kind}-{mesh_hash(params)}.npz"
-    if use_cache and path.exists():
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                groups = {k[6:]: z[k] for k in z.files if k.startswith("group_")}
-                mesh = MeshData(z["points"], z["triangles"], groups, params)
-            if _valid(mesh):
-                return mesh
-            raise ValueError("inconsistent arrays")
-        except Exception as exc:  # noqa: BLE001 - any unreadable cache is rebuilt
-            warnings.warn(f"mesh cache {path} is corrupt ({exc}); rebuilding it", stacklevel=2)
-    mesh = _BUILDERS[kind](h)
-    if use_cache:
-        arrays = {"points": mesh.points, "triangles": mesh.triangles}
-        arrays.update({f"group_{k}": v for k, v in mesh.edge_groups.items()})
-
-        def write(tmp: str) -> None:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, **arrays)
-
-        atomic_write(path, write)
+    mesh = read_cached_mesh(path, params) if use_cache else None
+    if mesh is None:
+        mesh = _BUILDERS[kind](h)
+        if use_cache:
+            write_cached_mesh(path, mesh)
     return mesh
+
+
+def read_cached_mesh(path, params: dict) -> MeshData | None:
+    """The mesh stored at `path` with `params`, or None if there is none; a corrupt file
+    (unreadable, or arrays that do not form a mesh) warns and gives None, to be rebuilt."""
+    if not path.exists():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            groups = {k[6:]: z[k] for k in z.files if k.startswith("group_")}
+            mesh = MeshData(z["points"], z["triangles"], groups, params)
+        if _valid(mesh):
+            return mesh
+        raise ValueError("inconsistent arrays")
+    except Exception as exc:  # noqa: BLE001 - any unreadable cache is rebuilt
+        warnings.warn(f"mesh cache {path} is corrupt ({exc}); rebuilding it", stacklevel=3)
+        return None
+
+
+def write_cached_mesh(path, mesh: MeshData) -> None:
+    """Store `mesh` at `path` atomically (points, triangles and one array per edge group)."""
+    arrays = {"points": mesh.points, "triangles": mesh.triangles}
+    arrays.update({f"group_{k}": v for k, v in mesh.edge_groups.items()})
+
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+
+    atomic_write(path, write)

@@ -24,15 +24,22 @@ from __future__ import annotations
 
 import hashlib
 import json
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import UserInputError
-from ..paths import atomic_write, cache_dir
-from .mesh import MESHER_VERSION, MeshData, _extract, _gmsh_session, _valid
+from ..paths import cache_dir
+from .mesh import (
+    MESHER_VERSION,
+    MeshData,
+    _extract,
+    _gmsh_session,
+    mesh_surface,
+    read_cached_mesh,
+    write_cached_mesh,
+)
 
 USER_MESHER_VERSION = 1  # bump when the user meshing changes what it produces
 MAX_NODES = 200_000  # estimated from area / h^2; beyond it meshing and the solvers take hours
@@ -269,10 +276,7 @@ def _mesh_polygon(geo: PolygonGeometry) -> MeshData:
         for k, (name, curves) in enumerate(sorted(by_name.items())):
             gmsh.model.addPhysicalGroup(1, curves, 10 + k, name=name)
             names[10 + k] = name
-        gmsh.model.addPhysicalGroup(2, [surf], 2, name="domain")
-        gmsh.option.setNumber("Mesh.MeshSizeMax", h)
-        gmsh.model.mesh.generate(2)
-        points, tris, groups = _extract(gmsh, names)
+        points, tris, groups = mesh_surface(gmsh, surf, h, names)
     finally:
         gmsh.finalize()
     return MeshData(points, tris, groups, {"kind": "user", "h": geo.h, "groups_in_hash": True})
@@ -282,41 +286,18 @@ def _cache_path(digest: str) -> Path:
     return cache_dir("meshes") / f"user-{digest}.npz"
 
 
-def _read_cached(path: Path, params: dict) -> MeshData | None:
-    if not path.exists():
-        return None
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            groups = {k[6:]: z[k] for k in z.files if k.startswith("group_")}
-            mesh = MeshData(z["points"], z["triangles"], groups, params)
-        if _valid(mesh):
-            return mesh
-        raise ValueError("inconsistent arrays")
-    except Exception as exc:  # noqa: BLE001 - any unreadable cache is rebuilt
-        warnings.warn(f"mesh cache {path} is corrupt ({exc}); rebuilding it", stacklevel=3)
-        return None
-
-
 def store_mesh(mesh: MeshData, digest: str) -> None:
     """Write `mesh` to the cache under `digest` (after the caller's checks passed)."""
     path = _cache_path(digest)
-    if path.exists():
-        return
-    arrays = {"points": mesh.points, "triangles": mesh.triangles}
-    arrays.update({f"group_{k}": v for k, v in mesh.edge_groups.items()})
-
-    def write(tmp: str) -> None:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
-
-    atomic_write(path, write)
+    if not path.exists():
+        write_cached_mesh(path, mesh)
 
 
 def polygon_mesh(geo: PolygonGeometry) -> tuple[MeshData, str]:
     """The mesh of a checked floor plan (from the cache when there) and its cache digest."""
     digest = geo.digest()
     params = {"kind": "user", "h": geo.h, "groups_in_hash": True}
-    mesh = _read_cached(_cache_path(digest), params)
+    mesh = read_cached_mesh(_cache_path(digest), params)
     return (mesh if mesh is not None else _mesh_polygon(geo)), digest
 
 
@@ -441,7 +422,7 @@ def read_gmsh_file(path: str | Path, h: float | None = None) -> tuple[MeshData, 
     as is) and its cache digest; the physical groups are checked (`check_groups`)."""
     path = Path(path)
     digest = file_digest_of(path, h)
-    mesh = _read_cached(_cache_path(digest), {})
+    mesh = read_cached_mesh(_cache_path(digest), {})
     if mesh is not None:
         mesh.params.update({"kind": "user", "h": _median_edge(mesh.points, mesh.triangles)})
         mesh.params["groups_in_hash"] = True

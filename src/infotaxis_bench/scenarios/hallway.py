@@ -14,23 +14,18 @@ system is cached in memory as well, so an instance costs two triangular solves.
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 
 from ..errors import UserInputError
 from ..geometry.mesh import HALLWAY_INLETS, HALLWAY_OUTLETS
-from ..paths import atomic_write, cache_dir
+from ..paths import cache_dir
 from ..physics.advection_diffusion import Factorization
-from ..physics.stokes import mean_speed, stokes_velocity
 from .base import SCENARIOS, Flow, Scenario
+from .flows import is_cached, outlet_key, outlet_velocity
 
 FLOW_VERSION = 1  # bump when the flow computation changes what it produces
 N_OUTLETS = len(HALLWAY_OUTLETS)
 N_COMBINATIONS = 2**N_OUTLETS - 1
-
-# process-wide memory cache: (mesh hash, outlet key) -> read-only velocity (n, 2)
-_FLOWS: dict[tuple[str, str], np.ndarray] = {}
 
 
 def outlet_mask(code: int) -> np.ndarray:
@@ -51,10 +46,6 @@ def _as_mask(open_outlets) -> np.ndarray:
     return m
 
 
-def _key(mask: np.ndarray) -> str:
-    return "".join("1" if b else "0" for b in mask)
-
-
 @SCENARIOS.register("hallway")
 class Hallway(Scenario):
     """The paper's complex geometry: flow parameter `open_outlets (6,) bool`."""
@@ -70,59 +61,17 @@ class Hallway(Scenario):
 
     # ---- flows ------------------------------------------------------------------------------
     def _cache_path(self, mask: np.ndarray):
-        return cache_dir("flows") / f"hallway-{self.domain.hash}-{_key(mask)}-v{FLOW_VERSION}.npz"
-
-    def _read_cache(self, path, mask: np.ndarray) -> np.ndarray | None:
-        if not path.exists():
-            return None
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                v = np.array(z["velocity"], dtype=float)
-                stored_hash, stored_mask = str(z["mesh_hash"]), np.asarray(z["open_outlets"])
-            problems = []
-            if v.shape != (self.domain.n, 2) or not np.all(np.isfinite(v)):
-                problems.append(
-                    f"velocity of shape {v.shape} (expected ({self.domain.n}, 2), finite)"
-                )
-            elif abs(mean_speed(self.domain.weights, v) - 1.0) > 1e-8:
-                problems.append("velocity not at unit mean speed")
-            if stored_hash != self.domain.hash or not np.array_equal(stored_mask, mask):
-                problems.append("mesh hash or outlet set does not match the file name")
-            if problems:
-                raise ValueError("; ".join(problems))
-            return v
-        except Exception as exc:  # noqa: BLE001 - any unreadable cache file is rebuilt
-            warnings.warn(f"flow cache {path} is corrupt ({exc}); rebuilding it", stacklevel=3)
-            return None
+        return (
+            cache_dir("flows")
+            / f"hallway-{self.domain.hash}-{outlet_key(mask)}-v{FLOW_VERSION}.npz"
+        )
 
     def velocity(self, open_outlets) -> np.ndarray:
         """Nodal P1 velocity `(n, 2)` (read-only, unit mean speed) for an outlet mask `(6,)`."""
         mask = _as_mask(open_outlets)
-        key = (self.domain.hash, _key(mask))
-        v = _FLOWS.get(key)
-        if v is None:
-            path = self._cache_path(mask)
-            v = self._read_cache(path, mask)
-            if v is None:
-                v = stokes_velocity(
-                    self.domain,
-                    HALLWAY_INLETS,
-                    [name for name, is_open in zip(HALLWAY_OUTLETS, mask, strict=True) if is_open],
-                )
-                arrays = {
-                    "velocity": v,
-                    "mesh_hash": np.array(self.domain.hash),
-                    "open_outlets": mask,
-                }
-
-                def write(tmp: str) -> None:
-                    with open(tmp, "wb") as fh:
-                        np.savez(fh, **arrays)
-
-                atomic_write(path, write)
-            v.setflags(write=False)
-            _FLOWS[key] = v
-        return v
+        return outlet_velocity(
+            self.domain, HALLWAY_INLETS, HALLWAY_OUTLETS, mask, self._cache_path(mask)
+        )
 
     def flow(self, open_outlets) -> Flow:
         mask = _as_mask(open_outlets).copy()
@@ -141,9 +90,9 @@ class Hallway(Scenario):
         """Advection-diffusion solution `(n,)` (or `(b, n)`); the system of each of the 63
         cached flows is assembled and factorised once, any other velocity on the fly."""
         mask = flow.params.get("open_outlets")
-        key = None if mask is None else _key(_as_mask(mask))
-        if key is None or flow.velocity is not _FLOWS.get((self.domain.hash, key)):
+        if mask is None or not is_cached(self.domain, _as_mask(mask), flow.velocity):
             return self.solver.solve(f, flow.velocity)
+        key = outlet_key(mask)
         fac = self._factors.get(key)
         if fac is None:
             fac = self._factors[key] = self.solver.factorize(flow.velocity)

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import hashlib
 import re
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -53,8 +52,9 @@ from ..geometry.user_mesh import (
     segments,
     store_mesh,
 )
-from ..paths import atomic_write, cache_dir, file_digest
+from ..paths import cache_dir, file_digest
 from .base import Flow, Instance, Scenario
+from .flows import is_cached, outlet_key, outlet_velocity
 from .sources import gaussian_sources
 
 SUFFIXES = (".toml", ".geo", ".msh")
@@ -71,9 +71,6 @@ _KEYS = {
     "physics": {"pe", "sigma"},
     "flow": {"family", "file"},
 }
-
-# process-wide memory cache: (mesh hash, outlet key) -> read-only velocity (n, 2)
-_FLOWS: dict[tuple[str, str], np.ndarray] = {}
 
 
 def is_scenario_file(name) -> bool:
@@ -635,53 +632,11 @@ class UserScenario(Scenario):
     def _cache_path(self, key: str) -> Path:
         return cache_dir("flows") / f"user-{self.domain.hash}-{key}-v{FLOW_VERSION}.npz"
 
-    def _read_cache(self, path: Path, mask: np.ndarray) -> np.ndarray | None:
-        from ..physics.stokes import mean_speed
-
-        if not path.exists():
-            return None
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                v = np.array(z["velocity"], dtype=float)
-                same = str(z["mesh_hash"]) == self.domain.hash and np.array_equal(
-                    np.asarray(z["open_outlets"]), mask
-                )
-            if v.shape != (self.domain.n, 2) or not np.all(np.isfinite(v)) or not same:
-                raise ValueError("shape, mesh hash or outlet set does not match")
-            if abs(mean_speed(self.domain.weights, v) - 1.0) > 1e-8:
-                raise ValueError("velocity not at unit mean speed")
-            return v
-        except Exception as exc:  # noqa: BLE001 - any unreadable cache file is rebuilt
-            warnings.warn(f"flow cache {path} is corrupt ({exc}); rebuilding it", stacklevel=3)
-            return None
-
     def velocity(self, open_outlets) -> np.ndarray:
         """Stokes velocity `(n, 2)` (read-only, unit mean speed) for an outlet mask `(k,)`."""
-        from ..physics.stokes import stokes_velocity
-
         mask = self._as_mask(open_outlets)
-        key = "".join("1" if b else "0" for b in mask)
-        v = _FLOWS.get((self.domain.hash, key))
-        if v is None:
-            path = self._cache_path(key)
-            v = self._read_cache(path, mask)
-            if v is None:
-                opened = [n for n, is_open in zip(self.outlet_names, mask, strict=True) if is_open]
-                v = stokes_velocity(self.domain, self.inlet_names, opened)
-                arrays = {
-                    "velocity": v,
-                    "mesh_hash": np.array(self.domain.hash),
-                    "open_outlets": mask,
-                }
-
-                def write(tmp: str) -> None:
-                    with open(tmp, "wb") as fh:
-                        np.savez(fh, **arrays)
-
-                atomic_write(path, write)
-            v.setflags(write=False)
-            _FLOWS[(self.domain.hash, key)] = v
-        return v
+        path = self._cache_path(outlet_key(mask))
+        return outlet_velocity(self.domain, self.inlet_names, self.outlet_names, mask, path)
 
     def solve(self, f: np.ndarray, flow: Flow) -> np.ndarray:
         """As the hallway: one LU per cached flow; other velocities on the fly."""
@@ -691,9 +646,8 @@ class UserScenario(Scenario):
         if self.family == "file" and flow.velocity is self._file_velocity:
             key = "file"
         elif self.family == "stokes" and mask is not None:
-            key = "".join("1" if b else "0" for b in self._as_mask(mask))
-            if flow.velocity is not _FLOWS.get((self.domain.hash, key)):
-                key = None
+            m = self._as_mask(mask)
+            key = outlet_key(m) if is_cached(self.domain, m, flow.velocity) else None
         else:
             key = None
         if key is None:
