@@ -50,6 +50,13 @@ def main() -> None:
         help="a netCDF of an earlier run holding instances 0..FIRST-1 of the same models: the "
         "new instances are added to it (the result is the full n-test run, draw for draw)",
     )
+    ap.add_argument(
+        "--parts",
+        nargs="*",
+        default=[],
+        help="netCDFs of runs with --first (without --extend) on the instances after this run's: "
+        "joined after it in order, so parts of one test set can run side by side",
+    )
     ap.add_argument("--out", default=None, help="netCDF path (default runs/accuracy-SCENARIO.nc)")
     ap.add_argument(
         "--md", default=None, help="markdown path (default reports/accuracy/SCENARIO.md)"
@@ -84,8 +91,11 @@ def main() -> None:
     note = ""
     if args.extend:
         ds, note = _extend(ds, args.extend, args.first)
-    elif args.first:
-        raise SystemExit("--first needs --extend (the run holding the instances before it)")
+    elif args.first:  # a part, to be joined: --extend PART_BEFORE --parts THIS_FILE
+        note = f" Instances {args.first}..{args.n_test - 1} only (a part of the test set)."
+    for part in args.parts:
+        ds, more = _join(ds, part)
+        note += more
     if args.append:
         import xarray as xr
 
@@ -120,7 +130,9 @@ def main() -> None:
             f"Command: `python benchmarks/bench_accuracy.py --scenario {args.scenario} --n-test {args.n_test} "
             f"--m {args.m} --models {args.models}"
             + (f" --draws {args.draws}" if args.draws else "")
-            + (f" --first {args.first} --extend {args.extend}" if args.extend else "")
+            + (f" --first {args.first}" if args.first else "")
+            + (f" --extend {args.extend}" if args.extend else "")
+            + (f" --parts {' '.join(args.parts)}" if args.parts else "")
             + "".join(f" --checkpoint {c}" for c in args.checkpoint)
             + f"`; {platform.node()} ({platform.processor() or platform.machine()}), "
             f"torch threads {args.threads}, {time.strftime('%Y-%m-%d')}, {wall / 60:.1f} min.{note}",
@@ -159,6 +171,32 @@ def _extend(ds, path: str, first: int):
     cfg["first"] = 0
     out.attrs["config"] = json.dumps(cfg)
     return out, f" Instances 0..{first - 1} from the earlier run `{path}` (the same seeds)."
+
+
+def _join(ds, path: str):
+    """`ds` followed by the later instances of the same models in the part at `path`."""
+    import xarray as xr
+
+    part = xr.load_dataset(path)
+    for key in ("scenario", "test_seed", "mesh_hash"):
+        if part.attrs[key] != ds.attrs[key]:
+            raise SystemExit(
+                f"--parts {path}: {key} differs ({part.attrs[key]} vs {ds.attrs[key]})"
+            )
+    nxt = int(ds["test"].values[-1]) + 1
+    if int(part["test"].values[0]) != nxt or list(part["m"].values) != list(ds["m"].values):
+        raise SystemExit(f"--parts {path}: must hold instances from {nxt} on, same sensor counts")
+    labels = [str(v) for v in ds["model"].values]
+    if sorted(labels) != sorted(map(str, part["model"].values)):
+        raise SystemExit(f"--parts {path}: other models")
+    out = xr.concat([ds, part.sel(model=labels)[list(ds.data_vars)]], dim="test", data_vars="all")
+    out = out.assign_coords(model=np.array(labels, dtype=object))
+    out.attrs = ds.attrs
+    last = int(part["test"].values[-1])
+    cfg = json.loads(out.attrs["config"])
+    cfg["n_test"] = last + 1
+    out.attrs["config"] = json.dumps(cfg)
+    return out, f" Instances {nxt}..{last} from the part `{path}` (the same seeds)."
 
 
 if __name__ == "__main__":
