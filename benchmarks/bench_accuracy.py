@@ -51,6 +51,12 @@ def main() -> None:
         "new instances are added to it (the result is the full n-test run, draw for draw)",
     )
     ap.add_argument(
+        "--stored",
+        default=None,
+        help="a netCDF of an earlier run of this script (with --first) to use instead of "
+        "evaluating: only joins it to --extend, --parts and --append",
+    )
+    ap.add_argument(
         "--parts",
         nargs="*",
         default=[],
@@ -76,21 +82,28 @@ def main() -> None:
     from infotaxis_bench.paths import atomic_write
 
     t = time.perf_counter()
-    ds = evaluate(
-        args.scenario,
-        tuple(args.models.split(",")),
-        args.n_test,
-        tuple(int(v) for v in args.m.split(",")),
-        checkpoints=dict(item.split("=", 1) for item in args.checkpoint),
-        progress=True,
-        draws=tuple(int(v) for v in args.draws.split(",")) if args.draws else None,
-        n_heldout=args.heldout,
-        first=args.first,
-    )
-    wall = time.perf_counter() - t
     note = ""
+    if args.stored:  # join stored parts only: nothing is evaluated
+        import xarray as xr
+
+        ds = xr.load_dataset(args.stored)
+        note = f" Instances {args.first}.. from the stored part `{args.stored}`."
+    else:
+        ds = evaluate(
+            args.scenario,
+            tuple(args.models.split(",")),
+            args.n_test,
+            tuple(int(v) for v in args.m.split(",")),
+            checkpoints=dict(item.split("=", 1) for item in args.checkpoint),
+            progress=True,
+            draws=tuple(int(v) for v in args.draws.split(",")) if args.draws else None,
+            n_heldout=args.heldout,
+            first=args.first,
+        )
+    wall = time.perf_counter() - t
     if args.extend:
-        ds, note = _extend(ds, args.extend, args.first)
+        ds, more = _extend(ds, args.extend, args.first)
+        note += more
     elif args.first:  # a part, to be joined: --extend PART_BEFORE --parts THIS_FILE
         note = f" Instances {args.first}..{args.n_test - 1} only (a part of the test set)."
     for part in args.parts:
@@ -133,6 +146,7 @@ def main() -> None:
             + (f" --first {args.first}" if args.first else "")
             + (f" --extend {args.extend}" if args.extend else "")
             + (f" --parts {' '.join(args.parts)}" if args.parts else "")
+            + (f" --stored {args.stored}" if args.stored else "")
             + "".join(f" --checkpoint {c}" for c in args.checkpoint)
             + f"`; {platform.node()} ({platform.processor() or platform.machine()}), "
             f"torch threads {args.threads}, {time.strftime('%Y-%m-%d')}, {wall / 60:.1f} min.{note}",

@@ -180,6 +180,8 @@ def posterior_table(entries: list[Entry]) -> Table | None:
         for mi, m in enumerate(_m_values(ds)):
             for k, name in enumerate(_models(ds)):
                 mm = None if m is None else mi
+                if np.all(np.isnan(_select(ds, "post_w2_sq", k, mm))):
+                    continue  # a model scored without draws (joined from another run)
                 row = [] if len(entries) == 1 else [e.name]
                 row += [f"{name} ({names.get(name, '?')})", "" if m is None else str(m)]
                 for var in ("post_w2_sq", "post_mean_w2_sq", "spread_w2_sq"):
