@@ -165,10 +165,14 @@ def _extend(ds, path: str, first: int):
     """Instances 0..first-1 of `ds`'s models from the earlier run at `path`, then `ds`."""
     import xarray as xr
 
+    from infotaxis_bench.evaluation import other_coverage
+
     prev = xr.load_dataset(path)
     for key in ("scenario", "test_seed", "mesh_hash"):
         if prev.attrs[key] != ds.attrs[key]:
             raise SystemExit(f"--extend: {key} differs ({prev.attrs[key]} vs {ds.attrs[key]})")
+    if other_coverage(prev, ds):
+        raise SystemExit(f"--extend: the earlier run: {other_coverage(prev, ds)}")
     if list(prev["test"].values) != list(range(first)):
         raise SystemExit(f"--extend: the earlier run must hold instances 0..{first - 1}")
     if list(prev["m"].values) != list(ds["m"].values):
@@ -191,12 +195,16 @@ def _join(ds, path: str):
     """`ds` followed by the later instances of the same models in the part at `path`."""
     import xarray as xr
 
+    from infotaxis_bench.evaluation import other_coverage
+
     part = xr.load_dataset(path)
     for key in ("scenario", "test_seed", "mesh_hash"):
         if part.attrs[key] != ds.attrs[key]:
             raise SystemExit(
                 f"--parts {path}: {key} differs ({part.attrs[key]} vs {ds.attrs[key]})"
             )
+    if other_coverage(part, ds):
+        raise SystemExit(f"--parts {path}: {other_coverage(part, ds)}")
     nxt = int(ds["test"].values[-1]) + 1
     if int(part["test"].values[0]) != nxt or list(part["m"].values) != list(ds["m"].values):
         raise SystemExit(f"--parts {path}: must hold instances from {nxt} on, same sensor counts")

@@ -81,12 +81,15 @@ def main(paths: list[str]) -> None:
         "SMC (`exact@smc`, [docs/smc.md](../../docs/smc.md)). Test instances are drawn from that "
         "prior, so the W2 barycenter of the exact posterior is the Bayes-optimal estimate for "
         "W2² loss. `exact` is the Gaussian-prior reference; `cnwf` and `transformer` are the "
-        "shipped learned models. One `evaluate` run per geometry, the same instances and "
-        "sensor sets for every column.",
+        "shipped learned models. The same instances and sensor sets for every column.",
         "",
-        "Command: `python benchmarks/bench_accuracy.py --scenario SCENARIO --models "
-        "cnwf,transformer,exact,exact@smc --draws 32,1 --out runs/accuracy-smc-SCENARIO.nc`, "
-        "then `python benchmarks/smc_limit_table.py runs/accuracy-smc-*.nc`.",
+        "Commands, per geometry S: `python benchmarks/bench_accuracy.py --scenario S "
+        "--models cnwf,transformer,exact` (no draws), and `... --models exact@smc --draws 32,1` "
+        "run in parts of the test set side by side (`--first`, `--stored`, `--extend`, "
+        "`--parts`), joined instance by instance and with the first run (`--append`): "
+        "evaluation is deterministic per instance and sensor set, so the parts score exactly "
+        "what one run would (`tests/test_smc.py` checks it). Then "
+        f"`python benchmarks/smc_limit_table.py {' '.join(paths)}`.",
         "",
     ]
     for p in paths:

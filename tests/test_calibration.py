@@ -47,7 +47,7 @@ def test_fit_recovers_the_inflation_and_discrepancy_that_generated_the_readings(
     assert mean_log_score(pred, d, sigma, cal.inflation, cal.discrepancy) > mean_log_score(
         pred, d, sigma, 1.0, 0.0
     )
-    cover = coverage(pred, d, sigma, cal.inflation, cal.discrepancy, np.random.default_rng(1))
+    cover = coverage(pred, d, sigma, cal.inflation, cal.discrepancy)
     assert 0.87 < cover < 0.93  # calibrated: the 90 % interval holds 90 %
 
 

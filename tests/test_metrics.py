@@ -98,3 +98,26 @@ def test_a_stored_trials_error_is_the_w2_of_its_stored_estimate():
             true = ds["true_source"].values[t]
             w2 = np.sqrt(w2_squared(est, true, dom.points, dom.weights))
             assert ds["w2"].values[a, t, -1] == pytest.approx(w2, rel=1e-4, abs=1e-6)
+
+
+def test_predictive_coverage_of_a_calibrated_predictive_is_its_level():
+    """Readings drawn like the draws (plus noise) fall in the central 90 % of the draws'
+    Gaussian mixture about 90 % of the time, with as few as 32 draws; the sample quantiles of
+    32 noisy draws, the estimator this replaces, hold only about 85 %."""
+    from infotaxis_bench.metrics import predictive_coverage
+
+    gen = np.random.default_rng(0)
+    N, R, K, sigma = 400, 32, 25, 0.02
+    mu = gen.normal(size=(N, 1, K))
+    s = gen.uniform(0.005, 0.1, size=(N, 1, K))
+    pred = mu + s * gen.standard_normal((N, R, K))  # posterior draws of the field
+    d = (mu + s * gen.standard_normal((N, 1, K)))[:, 0] + sigma * gen.standard_normal((N, K))
+    assert 0.88 <= predictive_coverage(pred, d, sigma) <= 0.91
+    many = mu + s * gen.standard_normal((N, 512, K))  # with many draws: the level itself
+    assert predictive_coverage(many, d, sigma) == pytest.approx(0.90, abs=0.01)
+    noisy = pred + sigma * gen.standard_normal(pred.shape)
+    lo, hi = np.quantile(noisy, [0.05, 0.95], axis=-2)
+    assert np.mean((d >= lo) & (d <= hi)) < 0.87  # 0.845 + the noise's smoothing
+    # over-confident draws (half the spread) cover less
+    narrow = mu + 0.5 * (pred - mu)
+    assert predictive_coverage(narrow, d, sigma) < 0.85

@@ -47,6 +47,7 @@ from . import __version__
 from .data import generate
 from .errors import UserInputError
 from .metrics import (
+    COVERAGE_ESTIMATOR,
     cost_matrix,
     mixture_log_density,
     predictive_coverage,
@@ -134,7 +135,17 @@ def mismatched_test_sets(a: xr.Dataset, b: xr.Dataset) -> str | None:
             return f"{key} differs ({a.attrs[key]} vs {b.attrs[key]})"
     if a.sizes["test"] != b.sizes["test"] or list(a["m"].values) != list(b["m"].values):
         return "other test instances or sensor counts"
-    return None
+    return other_coverage(a, b)
+
+
+def other_coverage(a: xr.Dataset, b: xr.Dataset) -> str | None:
+    """Why the predictive coverages of two results are not comparable (None if they are, or if
+    either scored no posteriors): another estimator (`metrics.COVERAGE_ESTIMATOR`; results
+    without the attribute used the sample quantiles of noisy draws)."""
+    if "coverage90" not in a or "coverage90" not in b:
+        return None
+    ea, eb = (ds.attrs.get("coverage_estimator", "sampled-quantiles") for ds in (a, b))
+    return None if ea == eb else f"its coverage90 uses another estimator ({ea} vs {eb})"
 
 
 def _posterior_metrics(
@@ -161,7 +172,7 @@ def _posterior_metrics(
     pred = np.einsum("kv,skv->sk", bary, fld[:, tri])  # (S*T, K)
     sig = ps.sigma
     score = float(np.mean(mixture_log_density(pred, d, sig)))
-    cover = predictive_coverage(pred, d, sig, rng)
+    cover = predictive_coverage(pred, d, sig)
     bary = (
         w2_barycenter_to(ps.source, f_true, dom.points, dom.weights, rng) if barycenter else np.nan
     )
@@ -363,6 +374,7 @@ def evaluate(
             "study_type": "surrogate_evaluation",
             "scenario": scenario,
             "test_seed": int(test_seed),
+            "coverage_estimator": COVERAGE_ESTIMATOR,
             "sigma": sc.sigma,
             "mesh_hash": dom.hash,
             "package_version": __version__,

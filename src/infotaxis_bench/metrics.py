@@ -70,12 +70,29 @@ def mixture_log_density(pred: np.ndarray, d: np.ndarray, sigma: float) -> np.nda
     return logsumexp(logp, axis=-2) - np.log(pred.shape[-2])
 
 
-def predictive_coverage(pred: np.ndarray, d: np.ndarray, sigma: float, rng, level: float = 0.9):
-    """Fraction of readings `d (..., K)` inside the central `level` interval of the sampled
-    predictive: each draw `pred (..., R, K)` plus one `N(0, sigma^2)` noise draw."""
-    noisy = pred + sigma * rng.standard_normal(pred.shape)
-    lo, hi = np.quantile(noisy, [(1 - level) / 2, (1 + level) / 2], axis=-2)
-    return float(np.mean((d >= lo) & (d <= hi)))
+#: which estimator `predictive_coverage` is (stored with evaluation results: runs with another
+#: estimator are not joined)
+COVERAGE_ESTIMATOR = "mixture-pit"
+
+
+def predictive_coverage(pred: np.ndarray, d: np.ndarray, sigma: float, level: float = 0.9):
+    """Fraction of readings `d (..., K)` inside the central `level` interval of the predictive
+    mixture `(1/R) sum_r N(pred_r, sigma^2)` of the draws `pred (..., R, K)`: the mixture's CDF
+    at the reading (its probability integral transform) lies in `[(1 - level)/2, (1 + level)/2]`.
+
+    The interval is the mixture's own, not the sample quantiles of R noisy draws: those cover a
+    new draw of the same law only about `(R - 1) level / (R + 1)` of the time (0.845 for R = 32
+    at level 0.9), so a calibrated posterior read as over-confident. The mixture's interval is
+    exact where the noise dominates the draws' spread; where the spread dominates it tends to
+    the share of the R + 1 ranks of a new draw inside it (0.88 for R = 32), so with few draws a
+    calibrated posterior scores slightly under `level` (`tests/test_metrics.py` checks 0.88 to
+    0.91 for R = 32).
+    """
+    from scipy.special import ndtr
+
+    cdf = ndtr((np.asarray(d)[..., None, :] - pred) / sigma).mean(-2)
+    lo, hi = (1 - level) / 2, (1 + level) / 2
+    return float(np.mean((cdf >= lo) & (cdf <= hi)))
 
 
 def w2_barycenter(

@@ -121,11 +121,10 @@ def calibrate(
     table = {m: fit(p, q, sc.sigma) for m, (p, q) in per_m.items()}
     scores = {}
     for m, (p, q) in per_m.items():
-        rng = np.random.default_rng(0)
         row = {}
         for key, c in (("raw", Calibration()), ("pooled", cal), ("by_m", table[m])):
             row[f"log_score_{key}"] = mean_log_score(p, q, sc.sigma, c.inflation, c.discrepancy)
-            row[f"coverage90_{key}"] = coverage(p, q, sc.sigma, c.inflation, c.discrepancy, rng)
+            row[f"coverage90_{key}"] = coverage(p, q, sc.sigma, c.inflation, c.discrepancy)
         scores[str(m)] = row
     ms = sorted(table)
     return {

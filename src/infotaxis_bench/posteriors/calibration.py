@@ -176,10 +176,10 @@ def mean_log_score(pred, d, sigma: float, inflation: float, discrepancy: float) 
     return float(np.mean(mixture_log_density(_inflated(pred, inflation), d, s)))
 
 
-def coverage(pred, d, sigma: float, inflation: float, discrepancy: float, rng, level=0.9) -> float:
+def coverage(pred, d, sigma: float, inflation: float, discrepancy: float, level=0.9) -> float:
     """Fraction of readings inside the central `level` interval of the calibrated predictive."""
     s = math.sqrt(sigma**2 + discrepancy**2)
-    return predictive_coverage(_inflated(pred, inflation), d, s, rng, level)
+    return predictive_coverage(_inflated(pred, inflation), d, s, level)
 
 
 def fit(pred: np.ndarray, d: np.ndarray, sigma: float) -> Calibration:

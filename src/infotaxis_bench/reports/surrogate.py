@@ -204,6 +204,20 @@ def posterior_table(entries: list[Entry]) -> Table | None:
         "log score (nats/reading)",
         "90 % coverage",
     ]
+    old = [
+        e.name for e in entries if "log_score" in e.ds and "coverage_estimator" not in e.ds.attrs
+    ]
+    caveat = (
+        ""
+        if not old
+        else (
+            " Coverage in these results" if len(entries) == 1 else f" Coverage in {', '.join(old)}"
+        )
+        + " (made before `coverage_estimator` was recorded) is the share inside the sample "
+        "quantiles of the noisy draws, which a calibrated "
+        "posterior with R draws fills only about (R - 1) 0.9 / (R + 1) of the time (0.85 for "
+        "R = 32); newer results use the draws' Gaussian mixture (`metrics.predictive_coverage`)."
+    )
     return Table(
         title="Posteriors",
         columns=cols,
@@ -213,7 +227,8 @@ def posterior_table(entries: list[Entry]) -> Table | None:
             "mean to the true source, and the draws' own spread about their mean. For a "
             "calibrated posterior mean/spread is near 1 (much larger: over-confident). Log "
             "score and coverage are for held-out noisy readings at random points under the "
-            "sampled predictive (higher log score is better; coverage 0.90 when calibrated)."
+            "draws' Gaussian-mixture predictive (higher log score is better; coverage near "
+            "0.90 when calibrated)." + caveat
         ),
         key="posterior",
     )
