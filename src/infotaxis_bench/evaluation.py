@@ -26,8 +26,9 @@ learned ones) or the one named as `NAME@POSTERIOR` (e.g. `cnwf_vi=cnwf@variation
 * `log_score`: mean log predictive density (nats per reading) of `n_heldout` held-out noisy
   readings at uniform random points, under the sample mixture `1/(ST) sum N(u_st(x), sigma^2)`
   (the same held-out points and noise for every model);
-* `coverage90`: the fraction of those readings inside the central 90 % interval of the
-  sampled predictive (`u_st(x)` plus one noise draw each).
+* `coverage90`: the fraction of those readings inside the central 90 % interval of that
+  mixture (its CDF at the reading in [0.05, 0.95], `metrics.predictive_coverage`; the
+  estimator is recorded in the attrs as `coverage_estimator`).
 
 Errors are relative M-norm errors (not squared). Results: an xarray Dataset with dims
 `model`, `test`, `m` and attrs `study_type = "surrogate_evaluation"`.
