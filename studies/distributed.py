@@ -25,8 +25,13 @@ study = Study(
     scenario="circle",
     arms=[
         Arm("centralised", surrogate=SURROGATE, acquisition="bald", controller="gradient_ascent"),
-        Arm("gossip", surrogate=SURROGATE, acquisition="bald", controller="gossip",
-            controller_config={"policy": "gradient_ascent"}),
+        Arm(
+            "gossip",
+            surrogate=SURROGATE,
+            acquisition="bald",
+            controller="gossip",
+            controller_config={"policy": "gradient_ascent"},
+        ),
     ],
     n_robots=5,
     n_iterations=10,
