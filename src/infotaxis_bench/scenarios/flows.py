@@ -16,11 +16,32 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import UserInputError
 from ..paths import atomic_write
 from ..physics.stokes import mean_speed
 
 # process-wide memory cache: (mesh hash, outlet key) -> read-only velocity (n, 2)
 _FLOWS: dict[tuple[str, str], np.ndarray] = {}
+
+
+def code_mask(code: int, k: int) -> np.ndarray:
+    """Outlet set number `code` in 1..2^k - 1 as a bool mask `(k,)` (bit i opens outlet i)."""
+    if not 1 <= int(code) <= 2**k - 1:
+        raise UserInputError(f"outlet combination must be in 1..{2**k - 1}, got {code}")
+    return (int(code) >> np.arange(k)) & 1 == 1
+
+
+def checked_mask(open_outlets, k: int) -> np.ndarray:
+    """`open_outlets` as a bool mask `(k,)` with at least one outlet open (else a
+    `UserInputError` saying what was wrong)."""
+    m = np.asarray(open_outlets)
+    if m.dtype != bool or m.shape != (k,):
+        raise UserInputError(
+            f"open_outlets must be a bool array of shape ({k},), got {m.dtype} {m.shape}"
+        )
+    if not m.any():
+        raise UserInputError("at least one outlet must be open (the inflow needs a way out)")
+    return m
 
 
 def outlet_key(mask: np.ndarray) -> str:

@@ -16,12 +16,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import UserInputError
 from ..geometry.mesh import HALLWAY_INLETS, HALLWAY_OUTLETS
 from ..paths import cache_dir
 from ..physics.advection_diffusion import Factorization
 from .base import SCENARIOS, Flow, Scenario
-from .flows import is_cached, outlet_key, outlet_velocity
+from .flows import checked_mask, code_mask, is_cached, outlet_key, outlet_velocity
 
 FLOW_VERSION = 1  # bump when the flow computation changes what it produces
 N_OUTLETS = len(HALLWAY_OUTLETS)
@@ -30,20 +29,11 @@ N_COMBINATIONS = 2**N_OUTLETS - 1
 
 def outlet_mask(code: int) -> np.ndarray:
     """Outlet set number `code` in 1..63 as a bool mask `(6,)` (bit i opens `outlet_i`)."""
-    if not 1 <= int(code) <= N_COMBINATIONS:
-        raise UserInputError(f"outlet combination must be in 1..{N_COMBINATIONS}, got {code}")
-    return (int(code) >> np.arange(N_OUTLETS)) & 1 == 1
+    return code_mask(code, N_OUTLETS)
 
 
 def _as_mask(open_outlets) -> np.ndarray:
-    m = np.asarray(open_outlets)
-    if m.dtype != bool or m.shape != (N_OUTLETS,):
-        raise UserInputError(
-            f"open_outlets must be a bool array of shape ({N_OUTLETS},), got {m.dtype} {m.shape}"
-        )
-    if not m.any():
-        raise UserInputError("at least one outlet must be open (the inflow needs a way out)")
-    return m
+    return checked_mask(open_outlets, N_OUTLETS)
 
 
 @SCENARIOS.register("hallway")

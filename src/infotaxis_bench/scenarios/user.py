@@ -54,7 +54,7 @@ from ..geometry.user_mesh import (
 )
 from ..paths import cache_dir, file_digest
 from .base import Flow, Instance, Scenario
-from .flows import is_cached, outlet_key, outlet_velocity
+from .flows import checked_mask, code_mask, is_cached, outlet_key, outlet_velocity
 from .sources import gaussian_sources
 
 SUFFIXES = (".toml", ".geo", ".msh")
@@ -597,21 +597,10 @@ class UserScenario(Scenario):
 
     def outlet_mask(self, code: int) -> np.ndarray:
         """Outlet set `code` in 1..2^k - 1 as a bool mask `(k,)` (bit i opens outlet i)."""
-        k = self.n_outlets
-        if not 1 <= int(code) <= 2**k - 1:
-            raise UserInputError(f"outlet combination must be in 1..{2**k - 1}, got {code}")
-        return (int(code) >> np.arange(k)) & 1 == 1
+        return code_mask(code, self.n_outlets)
 
     def _as_mask(self, open_outlets) -> np.ndarray:
-        m = np.asarray(open_outlets)
-        k = self.n_outlets
-        if m.dtype != bool or m.shape != (k,):
-            raise UserInputError(
-                f"open_outlets must be a bool array of shape ({k},), got {m.dtype} {m.shape}"
-            )
-        if not m.any():
-            raise UserInputError("at least one outlet must be open (the inflow needs a way out)")
-        return m
+        return checked_mask(open_outlets, self.n_outlets)
 
     def sample_flow(self, rng: np.random.Generator) -> Flow:
         if self.family == "constant":
