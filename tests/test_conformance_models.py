@@ -14,6 +14,8 @@ is reported as skipped, with the loader's message.
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -98,18 +100,55 @@ def _posterior(name):
     return get_posterior(name, **FAST.get(name, {}))
 
 
+#: what each built-in pair must do: None = draws, else the refusal's message (a regex), from
+#: `check` up front and from `sample` alike. A pair not listed (a plug-in) must be consistent:
+#: refused by both, or draws.
+COMPATIBLE = {
+    ("exact", "exact"): None,
+    ("exact", "cnwf"): "posterior 'exact' needs the exact-physics reference surrogate",
+    ("exact", "transformer"): "posterior 'exact' needs the exact-physics reference surrogate",
+    ("mc_dropout", "cnwf"): None,
+    ("mc_dropout", "transformer"): None,
+    ("mc_dropout", "exact"): "posterior needs a learned surrogate",
+    ("refined", "cnwf"): None,
+    ("refined", "transformer"): "posterior 'refined' corrects sources through the surrogate's "
+    "forward model; 'transformer' has none",
+    ("refined", "exact"): "posterior needs a learned surrogate",
+    ("smc", "exact"): None,
+    ("smc", "cnwf"): "posterior 'smc' needs the exact-physics surrogate",
+    ("smc", "transformer"): "posterior 'smc' needs the exact-physics surrogate",
+    ("variational", "cnwf"): None,
+    ("variational", "transformer"): None,
+    ("variational", "exact"): "posterior needs a learned surrogate",
+}
+
+
+def _refusal(name, surrogate, post, s):
+    """The expected refusal message of the pair (None: it draws); a plug-in pair's is what
+    its `check` says (re-escaped), or None when `check` lets it through."""
+    if (name, surrogate) in COMPATIBLE:
+        return COMPATIBLE[name, surrogate]
+    try:
+        post.check(s)
+    except UserInputError as exc:
+        return re.escape(str(exc))
+    return None
+
+
 @pytest.mark.parametrize("surrogate", SURR)
 @pytest.mark.parametrize("name", POST)
 def test_posterior_draws_or_refuses_up_front(name, surrogate, surrogates, obs, tiny_circle):
     s = _surrogate(surrogates, surrogate)
     post = _posterior(name)
-    try:
-        post.check(s)
-    except UserInputError:
-        # a refused pair is refused by sample too, never half-run
-        with pytest.raises(UserInputError):
+    refusal = _refusal(name, surrogate, post, s)
+    if refusal is not None:
+        with pytest.raises(UserInputError, match=refusal):
+            post.check(s)
+        # a refused pair is refused by sample too (for the same reason), never half-run
+        with pytest.raises(UserInputError, match=refusal):
             post.sample(s, obs, 2, 2, np.random.default_rng(0))
         return
+    post.check(s)  # a served pair passes the check
     n = tiny_circle.domain.n
     ps = post.sample(s, obs, 3, 2, np.random.default_rng(7))
     assert ps.source.shape == (3, n)
@@ -129,21 +168,60 @@ def test_posterior_refuses_bad_draw_counts_and_readings_outside_the_domain(
 ):
     s = _surrogate(surrogates, surrogate)
     post = _posterior(name)
-    try:
-        post.check(s)
-    except UserInputError:
-        pytest.skip(f"{name} does not serve {surrogate}")
-    for S, T in ((0, 1), (1, 0), (2.5, 1)):
-        with pytest.raises(UserInputError):
+    if _refusal(name, surrogate, post, s) is not None:
+        pytest.skip(f"{name} does not serve {surrogate} (checked above)")
+    for S, T, what in ((0, 1, "n_source"), (1, 0, "n_field"), (2.5, 1, "n_source")):
+        with pytest.raises(UserInputError, match=f"{what} must be a positive integer"):
             post.sample(s, obs, S, T, np.random.default_rng(0))
     outside = Observations(np.array([[5.0, 5.0], [0.0, 0.0]]), np.array([0.1, 0.2]), obs.sigma)
     with pytest.raises(UserInputError, match="outside"):
         post.sample(s, outside, 2, 1, np.random.default_rng(0))
 
 
-def test_every_posterior_declares_check():
+def test_every_refusal_is_declared_in_check_and_stops_a_study_before_any_trial(surrogates):
+    """A posterior that cannot serve a surrogate says so in its own `check` (the base class'
+    serves every surrogate), and a study naming the pair is refused by `validate` with that
+    message, before any trial runs. The conformance surrogates are lent to the study through
+    registered loaders (their shipped checkpoints are for other meshes)."""
     from infotaxis_bench.posteriors import Posterior
+    from infotaxis_bench.studies import Arm, Study
 
-    for name in POST:
-        cls = POSTERIORS.get(name)
-        assert issubclass(cls, Posterior) and callable(cls.check)
+    assert Posterior.check(None, object()) is None  # the base serves all
+    lent = {}
+    for name in SURR:
+        if not isinstance(surrogates[name], Exception):
+            lent[name] = f"conformance_{name}"
+            SURROGATES.register(lent[name])(lambda scenario, s=surrogates[name]: s)
+    refused = 0
+    try:
+        for name in POST:
+            cls = POSTERIORS.get(name)
+            for surrogate, reg in lent.items():
+                s = surrogates[surrogate]
+                refusal = _refusal(name, surrogate, _posterior(name), s)
+                if refusal is None:
+                    continue
+                refused += 1
+                assert cls.check is not Posterior.check, f"{name} refuses {surrogate} unseen"
+                study = Study(
+                    name="pair",
+                    arms=[
+                        Arm(
+                            "a",
+                            surrogate=reg,
+                            posterior=name,
+                            posterior_config=FAST.get(name, {}),
+                            acquisition="variance",  # BALD's own refusal would come first
+                        )
+                    ],
+                    scenario="circle",
+                    scenario_kwargs={"h": 0.2},
+                    n_trials=1,
+                )
+                with pytest.raises(UserInputError, match=f"arm 'a': {refusal}"):
+                    study.validate()
+    finally:
+        for reg in lent.values():
+            SURROGATES.unregister(reg)
+    expected = [k for k, v in COMPATIBLE.items() if v is not None and k[1] in lent]
+    assert refused >= len(expected)  # every refusal of the table was tried
