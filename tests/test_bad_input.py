@@ -150,7 +150,7 @@ CASES = [
     case(
         "train-model-config-key",
         'train --model-config {"bogus":1} --out r',
-        "--model-config: unknown key(s) bogus; known: d_model",
+        "--model-config: unknown key(s) bogus; known: arch, d_model",
     ),
     case(
         "train-model-config-list",

@@ -154,7 +154,13 @@ def test_lazy_context_repeat_equals_eager(trained):
     with torch.no_grad():
         ctx = model.context(*model.tensors([obs, obs]))
         lazy = ctx.repeat(3)
-        eager = Context(ctx.h.repeat_interleave(3, 0), ctx.zbar.repeat_interleave(3, 0))
+        eager = Context(
+            ctx.h.repeat_interleave(3, 0),
+            ctx.zbar.repeat_interleave(3, 0),
+            1,
+            ctx.tok.repeat_interleave(3, 0),
+            ctx.pad.repeat_interleave(3, 0),
+        )
         f = model.source(eager)
         u_lazy, _ = model.field_from_context(lazy, f)
         u_eager, _ = model.field_from_context(eager, f)
@@ -465,7 +471,7 @@ def test_source_coupling_scales_only_the_field_gradient_into_the_source_head(tra
     tr, _, _ = trained
     model = tr.model
     idx = np.arange(4)
-    x, d, mask = (a[idx] for a in tr.val_obs)
+    x, d, mask = (a[idx] for a in tr.val_obs[20])
     t = tr._tensors(x, d, mask, idx, tr.vf, tr.vu)
     grads, values = {}, {}
     for c in (0.0, 0.5, 1.0):

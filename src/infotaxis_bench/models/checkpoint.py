@@ -17,7 +17,7 @@ from ..errors import UserInputError
 from ..paths import atomic_write
 from .cnwf import CNWF
 from .fine import FineMesh
-from .learned import LearnedSurrogate, SurrogateConfig
+from .learned import LEGACY_CONFIG, LEGACY_EXTRA, LearnedSurrogate, SurrogateConfig
 from .transformer import TransformerBaseline
 
 MODEL_CLASSES = {"cnwf": CNWF, "transformer": TransformerBaseline}
@@ -36,6 +36,17 @@ def build_model(
     return MODEL_CLASSES[name](
         FineMesh(scenario.domain), config or SurrogateConfig(), domain=scenario.domain
     )
+
+
+def stored_config(config: dict) -> dict:
+    """A checkpoint's `SurrogateConfig` dict, completed with what the model was built with
+    when the file predates a key: per-node masks before `dropout_masks`, the arch-1 design
+    (one dropout rate, single-scale features, MLP basis head, legacy flux bound) before `arch`."""
+    config = dict(config)
+    if "arch" not in config:
+        config = {**LEGACY_CONFIG, **config}
+        config["extra"] = {**LEGACY_EXTRA, **dict(config.get("extra") or {})}
+    return config
 
 
 def save_checkpoint(path: str | os.PathLike, model: LearnedSurrogate, scenario, **extra) -> None:
@@ -90,8 +101,7 @@ def load_checkpoint(
             f"but scenario {scenario.name!r} uses mesh {scenario.domain.hash} (h={scenario.domain.mesh.params['h']}); "
             "train a model for this mesh or use the matching mesh size"
         )
-    # a checkpoint that predates the dropout_masks option was trained with per-node masks
-    model = build_model(blob["model"], scenario, {"dropout_masks": "independent", **blob["config"]})
+    model = build_model(blob["model"], scenario, stored_config(blob["config"]))
     # the fine-mesh buffers are rebuilt from the scenario's mesh, never read from a file
     model.load_state_dict({k: v for k, v in blob["state"].items() if not k.startswith("mesh.")})
     model.eval()

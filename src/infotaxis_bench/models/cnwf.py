@@ -5,7 +5,15 @@ Shaffer et al., paper section "Structure Preserving Reduced Order Model"):
 
 * Partition of unity: `W (B, P+1, n)`, rows 0..P-1 = softmax over P of node logits (zero on
   Dirichlet nodes), row P = indicator of the Dirichlet nodes (pinned coarse value 0). Columns
-  sum to 1 at every fine node and W >= 0.
+  sum to 1 at every fine node and W >= 0. Two basis heads (`extra["basis"]`):
+    - "attention" (arch 2, the default): P coarse functions, each with a learned centre c_p
+      (initialised by weighted k-means of the interior nodes) and width w_p, and its own query
+      that attends to the readings' tokens (two cross-attention blocks). Logits
+      l_np = -|x_n - c_p|^2 / (2 w_p^2) + <k_n, q_p> / sqrt(d), with k_n from the node features.
+      The geometric term makes the initial basis a soft Voronoi partition of full rank; the
+      attention term adapts it to the readings (plumes) without a pooled bottleneck.
+    - "mlp" (arch 1): logits = MLP([h_n, zbar]), which collapsed to an effective rank of 7-13
+      of 32 in the arch-1 models (reports/benchmarks.md).
 * Coarse operators from the fine ones, cell by cell: K_hat = W K W^T.
 * Learned flux on the complete coarse graph, entering only through delta0^T (conservation by
   construction: 1^T delta0^T = 0):
@@ -17,9 +25,17 @@ Shaffer et al., paper section "Structure Preserving Reduced Order Model"):
       coarse model of advection-diffusion when v is the true velocity; the edge-velocity MLP
       of the design note is the special case of a fixed coarse graph velocity.)
     - learned diffusion: F_diff = -a_e (u_j - u_i), a_e = softplus(...) >= 0;
-    - nonlinear: F_nl = gamma * tanh(alpha_e s_e + beta_e d_e + c_e), |alpha|,|beta| <= 1, with
-      gamma capped at `gamma_frac * lambda_min(eta K_hat_II) / Lip` so the residual stays
-      strongly monotone (diffusion dominates the perturbation; unique solution).
+    - nonlinear: F_nl = gamma * tanh(alpha_e s_e + beta_e d_e + c_e). Two bounds
+      (`extra["flux_bound"]`):
+        - "sharp" (arch 2): alpha in (-1, 1), beta in (-1, 0). The beta part then adds a
+          positive semi-definite (diffusive) term to the Jacobian's symmetric part and needs no
+          bound; only the alpha part does: gamma = gamma_frac * lambda_min(sym(L_II)) /
+          (||delta0|| ||Avg||), with L the whole linear part (eta K_hat + learned diffusion; the
+          advection is skew). Then sym(J) >= (1 - gamma_frac) lambda_min(sym(L_II)) > 0.
+        - "legacy" (arch 1): |alpha|, |beta| <= 1 and gamma = gamma_frac * lambda_min(eta
+          K_hat_II) / (||delta0|| (||delta0|| + ||Avg||)), which a collapsed basis rounded to
+          about 1e-8.
+      Either way the residual stays strongly monotone (unique solution, Newton well posed).
 * Residual on interior coarse rows: eta K_hat u - delta0^T F(u) - W M f = 0, u_B = 0;
   eta = 1/Pe. Solved by batched Newton (models/newton.py) with an IFT backward.
 * Forward operator G(f) = W_I^T u*: `field_from_context(ctx, f)`.
@@ -29,13 +45,84 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import nn
 
+from ..errors import UserInputError
 from .fine import FineMesh
 from .learned import Context, LearnedSurrogate, SurrogateConfig
-from .newton import NewtonOptions, incidence, lipschitz_bound, solve
-from .nn import mlp
+from .newton import NewtonOptions, alpha_lipschitz_bound, incidence, lipschitz_bound, solve
+from .nn import Block, FourierFeatures, mlp
+
+BASIS_HEADS = ("attention", "mlp")
+FLUX_BOUNDS = ("sharp", "legacy")
+
+
+def kmeans_centres(points: np.ndarray, weights: np.ndarray, k: int, iters: int = 50) -> np.ndarray:
+    """Weighted k-means (Lloyd, deterministic farthest-point start) of `points (n, 2)` -> `(k, 2)`."""
+    if len(points) < k:
+        raise UserInputError(
+            f"the CNWF needs at least n_coarse = {k} interior mesh nodes, the mesh has {len(points)}"
+        )
+    c0 = np.average(points, axis=0, weights=weights)
+    idx = [int(np.argmin(((points - c0) ** 2).sum(1)))]
+    dist = ((points - points[idx[0]]) ** 2).sum(1)
+    for _ in range(k - 1):
+        idx.append(int(np.argmax(dist)))
+        dist = np.minimum(dist, ((points - points[idx[-1]]) ** 2).sum(1))
+    c = points[idx].copy()
+    for _ in range(iters):
+        lab = np.argmin(((points[:, None] - c[None]) ** 2).sum(-1), axis=1)
+        new = c.copy()
+        for j in range(k):
+            sel = lab == j
+            if sel.any():
+                new[j] = np.average(points[sel], axis=0, weights=weights[sel])
+        if np.allclose(new, c):
+            break
+        c = new
+    return c
+
+
+class AttentionBasis(nn.Module):
+    """The arch-2 basis head (see the module docstring): logits `(B, n, P)`."""
+
+    def __init__(self, mesh: FineMesh, P: int, d: int, heads: int, dropout: float, ff) -> None:
+        super().__init__()
+        nodes = mesh.nodes_normalised.double().numpy()
+        interior = ~mesh.boundary.numpy()
+        w = mesh.weights.double().numpy()
+        c = kmeans_centres(nodes[interior], w[interior], P)
+        area = float(w[interior].sum()) / mesh.length_scale**2  # in normalised units
+        width = 0.5 * np.sqrt(area / P)  # half the typical cell spacing
+        self.centre = nn.Parameter(torch.as_tensor(c, dtype=torch.float32))
+        self.log_width = nn.Parameter(torch.full((P,), float(np.log(width))))
+        self.ff = ff
+        self.query_embed = mlp(ff.out_dim, d, d, depth=2)
+        self.blocks = nn.ModuleList(Block(d, heads, 0.0) for _ in range(2))
+        self.query_out = mlp(d, 2 * d, d, depth=2, dropout=dropout)
+        self.key = mlp(2 * d, 2 * d, d, depth=2, dropout=dropout)
+        # the attention term starts small: the initial basis is the soft Voronoi partition
+        for head in (self.key, self.query_out):
+            nn.init.normal_(head[-1].weight, std=0.1 / np.sqrt(head[-1].in_features))
+            nn.init.zeros_(head[-1].bias)
+
+    def forward(self, model: LearnedSurrogate, ctx: Context) -> torch.Tensor:
+        x = model.mesh.nodes_normalised.to(self.centre)
+        geo = -((x[:, None, :] - self.centre[None]) ** 2).sum(-1) / (
+            2 * torch.exp(2 * self.log_width)[None]
+        )  # (n, P)
+        if ctx.tok is None:
+            raise ValueError("the attention basis head needs the encoder's tokens in the context")
+        B0 = ctx.tok.shape[0]
+        q = self.query_embed(self.ff(self.centre)).expand(B0, -1, -1)  # (B0, P, d)
+        for blk in self.blocks:
+            q = blk(q, ctx.tok, ctx.pad)
+        q = self.query_out(ctx.expand(q))  # (B, P, d)
+        k = model._head(self.key, ctx)  # (B, n, d)
+        att = torch.einsum("bnd,bpd->bnp", k, q) / np.sqrt(q.shape[-1])
+        return geo[None] + att
 
 
 @dataclass
@@ -70,17 +157,43 @@ class CNWF(LearnedSurrogate):
     def __init__(self, mesh: FineMesh, config: SurrogateConfig, domain=None) -> None:
         super().__init__(mesh, config, domain)
         c = config
-        ex = {"n_coarse": 32, "eta": 0.1, "nonlinear": True, "gamma_frac": 0.5, "basis_depth": 2}
+        ex = {
+            "n_coarse": 32,
+            "eta": 0.1,
+            "nonlinear": True,
+            "gamma_frac": 0.5,
+            "basis_depth": 2,
+            "basis": "attention",
+            "flux_bound": "sharp",
+        }
         ex.update(c.extra)
         c.extra = ex
+        for key, known in (("basis", BASIS_HEADS), ("flux_bound", FLUX_BOUNDS)):
+            if ex[key] not in known:
+                raise UserInputError(
+                    f"CNWF extra[{key!r}] must be one of {', '.join(known)}, got {ex[key]!r}"
+                )
         self.P = int(ex["n_coarse"])
         self.eta = float(ex["eta"])
         self.nonlinear = bool(ex["nonlinear"])
         self.gamma_frac = float(ex["gamma_frac"])
+        if not 0.0 <= self.gamma_frac < 1.0:
+            raise UserInputError(f"CNWF gamma_frac must be in [0, 1), got {self.gamma_frac}")
+        self.flux_bound = ex["flux_bound"]
         d = c.d_model
-        self.basis_head = mlp(2 * d, d, self.P, depth=int(ex["basis_depth"]), dropout=c.dropout)
-        self.stream_head = mlp(2 * d, d, 1, depth=3, dropout=c.dropout)
-        self.edge_head = mlp(2 * 3 + d, d, 4, depth=3, dropout=c.dropout)
+        if ex["basis"] == "attention":
+            ff = FourierFeatures(
+                c.n_fourier, c.fourier_scale, seed=3, scales=c.fourier_scales or None
+            )
+            self.basis_head = AttentionBasis(
+                self.mesh, self.P, d, c.heads, c.rate("basis_head"), ff
+            )
+        else:
+            self.basis_head = mlp(
+                2 * d, d, self.P, depth=int(ex["basis_depth"]), dropout=c.rate("basis_head")
+            )
+        self.stream_head = mlp(2 * d, d, 1, depth=3, dropout=c.rate("stream_head"))
+        self.edge_head = mlp(2 * 3 + d, d, 4, depth=3, dropout=c.rate("edge_head"))
         self.newton_options = NewtonOptions()
         self._set_dropout_masks()
 
@@ -89,7 +202,10 @@ class CNWF(LearnedSurrogate):
 
     def basis(self, ctx: Context) -> torch.Tensor:
         """Partition of unity `W (B, P+1, n)`."""
-        logits = self._head(self.basis_head, ctx)  # (B, n, P)
+        if isinstance(self.basis_head, AttentionBasis):
+            logits = self.basis_head(self, ctx)  # (B, n, P)
+        else:
+            logits = self._head(self.basis_head, ctx)
         w = torch.softmax(logits, dim=-1).transpose(1, 2)
         bnd = self.mesh.boundary.to(w.dtype)
         w = w * (1.0 - bnd)
@@ -122,13 +238,20 @@ class CNWF(LearnedSurrogate):
         d0 = d0.to(W)
         D = torch.einsum("ep,be,eq->bpq", d0, a_diff, d0)
         L = (self.eta * K_hat + A_adv + D)[:, :P, :P]
-        alpha, beta, c = torch.tanh(e[..., 1]), torch.tanh(e[..., 2]), e[..., 3]
+        alpha, c = torch.tanh(e[..., 1]), e[..., 3]
+        sharp = self.flux_bound == "sharp"
+        beta = -torch.sigmoid(e[..., 2]) if sharp else torch.tanh(e[..., 2])
         if self.nonlinear:
             with torch.no_grad():
-                lam = torch.linalg.eigvalsh(self.eta * K_hat[:, :P, :P])[:, 0].clamp_min(0.0)
-            gamma = self.gamma_frac * lam / lipschitz_bound(P + 1)
+                if sharp:  # symmetric part of the linear part (the advection is skew there)
+                    sym = (self.eta * K_hat + D)[:, :P, :P]
+                    lam = torch.linalg.eigvalsh(sym)[:, 0].clamp_min(0.0)
+                    gamma = self.gamma_frac * lam / alpha_lipschitz_bound(P + 1)
+                else:
+                    lam = torch.linalg.eigvalsh(self.eta * K_hat[:, :P, :P])[:, 0].clamp_min(0.0)
+                    gamma = self.gamma_frac * lam / lipschitz_bound(P + 1)
         else:
-            gamma = torch.zeros(B, dtype=W.dtype)
+            gamma = torch.zeros(B, dtype=W.dtype, device=W.device)
         return CoarseOperator(W, L, alpha, beta, c, gamma, K_hat, A_adv, a_diff, psi)
 
     def load(self, op: CoarseOperator, f: torch.Tensor) -> torch.Tensor:

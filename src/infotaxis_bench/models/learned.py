@@ -20,18 +20,52 @@ from ..sensing import Observations, pad
 from .fine import FineMesh
 from .nn import Dropout, Encoder, NodeDecoder, mlp
 
+# per-module dropout of the current architecture (arch 2): none in the encoder's attention,
+# 0.05 at the source level (node features and source head: the source draws), 0.01 in the
+# field-level heads (the forward-model draws BALD's second term needs). The reference
+# Whitney-form code uses 0-0.01; a single 0.1 everywhere underfitted and blurred the source.
+DROPOUT_RATES = {
+    "encoder": 0.0,
+    "decoder": 0.05,
+    "source_head": 0.05,
+    "basis_head": 0.01,
+    "stream_head": 0.01,
+    "edge_head": 0.01,
+    "field_head": 0.01,
+}
+# multi-scale positional features (normalised coordinates, domain about [-1, 1]): the
+# largest scale resolves a source of width 0.1 (shortest wavelength about 0.04 x the diameter)
+FOURIER_SCALES = (1.0, 2.0, 4.0, 8.0)
+# what a checkpoint written before `arch` existed was built with (arch 1)
+LEGACY_CONFIG = {
+    "arch": 1,
+    "dropout_masks": "independent",
+    "fourier_scales": None,
+    "dropout_rates": {},
+    "n_fourier": 32,
+}
+LEGACY_EXTRA = {"basis": "mlp", "flux_bound": "legacy"}
+
 
 @dataclass
 class SurrogateConfig:
+    """The learned surrogates' architecture. `arch` 2 (the default) is the current design:
+    multi-scale Fourier features, per-module dropout (`dropout_rates`, falling back to
+    `dropout`), and for the CNWF the attention basis head and the sharp flux bound (its
+    `extra`). Checkpoints written before `arch` existed load as arch 1 (`LEGACY_CONFIG`)."""
+
     d_model: int = 48
     heads: int = 4
     enc_depth: int = 2
     dec_depth: int = 1
-    dropout: float = 0.1
-    n_fourier: int = 32
+    dropout: float = 0.05
+    n_fourier: int = 64
     fourier_scale: float = 1.0
     d_scale: float = 1.0  # readings are divided by this (set from the training data)
     extra: dict = field(default_factory=dict)
+    fourier_scales: list | None = field(default_factory=lambda: list(FOURIER_SCALES))
+    dropout_rates: dict = field(default_factory=lambda: dict(DROPOUT_RATES))
+    arch: int = 2
     # training-time dropout masks: "independent" (per node and feature, torch's default) or
     # "shared" (one mask per sample over the feature axis, the same at every node: channel
     # dropout, so the training noise is a smooth function perturbation, as MC-dropout draws are)
@@ -42,6 +76,32 @@ class SurrogateConfig:
             raise UserInputError(
                 f"dropout_masks must be 'independent' or 'shared', got {self.dropout_masks!r}"
             )
+        rates = {**{k: self.dropout for k in DROPOUT_RATES}, **dict(self.dropout_rates or {})}
+        unknown = sorted(set(rates) - set(DROPOUT_RATES))
+        if unknown:
+            raise UserInputError(
+                f"unknown module(s) {', '.join(map(repr, unknown))} in dropout_rates; "
+                f"known: {', '.join(DROPOUT_RATES)}"
+            )
+        for k, v in [("dropout", self.dropout), *rates.items()]:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v < 1.0:
+                raise UserInputError(f"dropout rate {k!r} must be a number in [0, 1), got {v!r}")
+        if self.fourier_scales is not None:
+            sc = list(self.fourier_scales)
+            if not sc or any(
+                isinstance(v, bool) or not isinstance(v, (int, float)) or v <= 0 for v in sc
+            ):
+                raise UserInputError(
+                    f"fourier_scales must be a non-empty list of positive numbers, got {self.fourier_scales!r}"
+                )
+            if self.n_fourier < len(sc):
+                raise UserInputError(
+                    f"n_fourier ({self.n_fourier}) must be at least the number of fourier_scales ({len(sc)})"
+                )
+
+    def rate(self, module: str) -> float:
+        """The dropout rate of one module (`dropout_rates`, else `dropout`)."""
+        return float((self.dropout_rates or {}).get(module, self.dropout))
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -58,10 +118,12 @@ class Context:
     h: torch.Tensor
     zbar: torch.Tensor
     rep: int = 1
+    tok: torch.Tensor | None = None  # the encoder's tokens (B0, K, d), for heads that attend
+    pad: torch.Tensor | None = None  # their padding mask (B0, K), True for padding
 
     def repeat(self, t: int) -> Context:
         """Each context repeated t times consecutively: (B,) -> (B*t,) (lazily)."""
-        return Context(self.h, self.zbar, self.rep * t)
+        return Context(self.h, self.zbar, self.rep * t, self.tok, self.pad)
 
     @property
     def batch(self) -> int:
@@ -92,13 +154,27 @@ class LearnedSurrogate(nn.Module):
         self.domain = domain
         self.checkpoint_path = None
         c = config
+        scales = tuple(c.fourier_scales) if c.fourier_scales else None
         self.encoder = Encoder(
-            c.d_model, c.heads, c.enc_depth, c.dropout, c.n_fourier, c.fourier_scale, c.d_scale
+            c.d_model,
+            c.heads,
+            c.enc_depth,
+            c.rate("encoder"),
+            c.n_fourier,
+            c.fourier_scale,
+            c.d_scale,
+            fourier_scales=scales,
         )
         self.decoder = NodeDecoder(
-            c.d_model, c.heads, c.dec_depth, c.dropout, c.n_fourier, c.fourier_scale
+            c.d_model,
+            c.heads,
+            c.dec_depth,
+            c.rate("decoder"),
+            c.n_fourier,
+            c.fourier_scale,
+            fourier_scales=scales,
         )
-        self.source_head = mlp(2 * c.d_model, c.d_model, 1, depth=3, dropout=c.dropout)
+        self.source_head = mlp(2 * c.d_model, c.d_model, 1, depth=3, dropout=c.rate("source_head"))
 
     def _set_dropout_masks(self) -> None:
         """Apply `config.dropout_masks` to every dropout (call at the end of `__init__`)."""
@@ -132,7 +208,7 @@ class LearnedSurrogate(nn.Module):
         """Encode sensor sets: `x (B, K, 2)` normalised coordinates, `d (B, K)`, `mask (B, K)`."""
         tok, zbar, padm = self.encoder(x, d, mask)
         h = self.decoder(self.mesh.nodes_normalised, tok, zbar, padm)
-        return Context(h, zbar)
+        return Context(h, zbar, 1, tok, padm)
 
     @staticmethod
     def _head(head: nn.Sequential, ctx: Context) -> torch.Tensor:

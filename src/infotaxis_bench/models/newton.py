@@ -43,6 +43,14 @@ def lipschitz_bound(n_nodes: int) -> float:
     return n_nodes**0.5 * (n_nodes**0.5 + (2 * (n_nodes - 1)) ** 0.5 / 2)
 
 
+def alpha_lipschitz_bound(n_nodes: int) -> float:
+    """Bound on the norm of the part of the nonlinear flux's Jacobian that can break
+    monotonicity when beta <= 0: ||delta0^T S diag(alpha) Avg|| <= ||delta0|| ||Avg|| for
+    |alpha| <= 1, |S| <= 1 (the beta part, -delta0^T S diag(beta) delta0, is then positive
+    semi-definite)."""
+    return n_nodes**0.5 * (2 * (n_nodes - 1)) ** 0.5 / 2
+
+
 @dataclass
 class NewtonOptions:
     rtol: float = 1e-5
@@ -85,7 +93,7 @@ def newton(L, alpha, beta, c, gamma, b, opts: NewtonOptions | None = None):
         tol = opts.atol + opts.rtol * b.norm(dim=1)
         r = residual(u, L, alpha, beta, c, gamma, b)
         rn = r.norm(dim=1)
-        iters = torch.zeros(len(b), dtype=torch.long)
+        iters = torch.zeros(len(b), dtype=torch.long, device=b.device)
         for _ in range(opts.max_iter):
             active = rn > tol
             if not active.any():

@@ -62,12 +62,39 @@ def shared_dropout(module: nn.Module, shared: bool = True):
 
 
 class FourierFeatures(nn.Module):
-    """x (..., 2) -> [sin(2 pi x B), cos(2 pi x B), x] (..., 2F + 2), B fixed ~ N(0, scale^2)."""
+    """x (..., 2) -> [sin(2 pi x B), cos(2 pi x B), x] (..., 2F + 2), B fixed ~ N(0, scale^2).
 
-    def __init__(self, n_features: int = 32, scale: float = 1.0, seed: int = 0) -> None:
+    `scales` (multi-scale features): the F columns of B are split evenly over the scales, the
+    columns of group k drawn from N(0, scales[k]^2), so one set of features resolves both the
+    domain (scale ~1 in normalised coordinates) and a source's width (the shortest wavelength
+    is about 1 / (3 max(scales)))."""
+
+    def __init__(
+        self,
+        n_features: int = 32,
+        scale: float = 1.0,
+        seed: int = 0,
+        scales: tuple[float, ...] | list[float] | None = None,
+    ) -> None:
         super().__init__()
         g = torch.Generator().manual_seed(seed)
-        self.register_buffer("B", torch.randn(2, n_features, generator=g) * scale)
+        if not scales:
+            B = torch.randn(2, n_features, generator=g) * scale
+        else:
+            if n_features < len(scales):
+                raise ValueError(
+                    f"{n_features} Fourier features cannot be split over {len(scales)} scales"
+                )
+            counts = [n_features // len(scales)] * len(scales)
+            counts[-1] += n_features - sum(counts)
+            B = torch.cat(
+                [
+                    torch.randn(2, k, generator=g) * float(s)
+                    for k, s in zip(counts, scales, strict=True)
+                ],
+                dim=1,
+            )
+        self.register_buffer("B", B)
         self.out_dim = 2 * n_features + 2
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -128,9 +155,10 @@ class Encoder(nn.Module):
         n_fourier: int = 32,
         fourier_scale: float = 1.0,
         d_scale: float = 1.0,
+        fourier_scales: tuple[float, ...] | None = None,
     ) -> None:
         super().__init__()
-        self.ff = FourierFeatures(n_fourier, fourier_scale, seed=1)
+        self.ff = FourierFeatures(n_fourier, fourier_scale, seed=1, scales=fourier_scales)
         self.embed = mlp(self.ff.out_dim + 1, d, d, depth=2, dropout=dropout)
         self.blocks = nn.ModuleList(Block(d, heads, dropout) for _ in range(depth))
         self.norm = nn.LayerNorm(d)
@@ -164,9 +192,10 @@ class NodeDecoder(nn.Module):
         dropout: float = 0.1,
         n_fourier: int = 32,
         fourier_scale: float = 1.0,
+        fourier_scales: tuple[float, ...] | None = None,
     ) -> None:
         super().__init__()
-        self.ff = FourierFeatures(n_fourier, fourier_scale, seed=2)
+        self.ff = FourierFeatures(n_fourier, fourier_scale, seed=2, scales=fourier_scales)
         self.embed = mlp(self.ff.out_dim, d, d, depth=2)
         # one dropout on the node features instead of one per block: per-node tensors are
         # large (B x n x d) and the random masks dominated the step time

@@ -23,7 +23,7 @@ class TransformerBaseline(LearnedSurrogate):
     def __init__(self, mesh: FineMesh, config: SurrogateConfig, domain=None) -> None:
         super().__init__(mesh, config, domain)
         d = config.d_model
-        self.field_head = mlp(2 * d, d, 1, depth=3, dropout=config.dropout)
+        self.field_head = mlp(2 * d, d, 1, depth=3, dropout=config.rate("field_head"))
         self._set_dropout_masks()
 
     def field_modules(self) -> list[nn.Module]:
@@ -32,4 +32,4 @@ class TransformerBaseline(LearnedSurrogate):
     def field_from_context(self, ctx: Context, f: torch.Tensor | None = None):
         u = self._head(self.field_head, ctx)[..., 0] * self.config.d_scale
         u = u * (~self.mesh.boundary).to(u.dtype)  # the Dirichlet data is known: u = 0 there
-        return u, torch.ones(u.shape[0], dtype=torch.bool)
+        return u, torch.ones(u.shape[0], dtype=torch.bool, device=u.device)

@@ -21,6 +21,14 @@ def velocity_error(mesh, stream: torch.Tensor, v_true: torch.Tensor) -> torch.Te
     return num / (mesh.area * (v_ref**2).sum(-1)).sum(-1).clamp_min(1e-12)
 
 
+def effective_rank(mesh, W: torch.Tensor, rtol: float = 1e-3) -> torch.Tensor:
+    """Effective rank `(B,)` of the coarse mass matrices W M W^T of bases `W (B, P, n)`: the
+    number of eigenvalues above `rtol` times the largest."""
+    Mc = W @ mesh.mass_apply(W).transpose(1, 2)
+    ev = torch.linalg.eigvalsh(0.5 * (Mc + Mc.transpose(1, 2)).double())
+    return (ev > rtol * ev[:, -1:]).sum(-1)
+
+
 def scale_grad(x: torch.Tensor, c: float) -> torch.Tensor:
     """`x` in value, with its gradient scaled by `c` (0 = detached)."""
     if c == 1.0:

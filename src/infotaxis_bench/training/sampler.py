@@ -1,6 +1,8 @@
 """Training-time observation sets drawn from dataset fields.
 
-Defaults (documented in docs/models.md): m ~ U{5..40} sensors per set, positions uniform in
+Defaults (documented in docs/models.md): m log-uniform over 5..150 sensors per set (`m_dist`
+"loguniform": every decade of sensor counts equally often, so sets of 100 readings are seen as
+well as sets of 10; "uniform" draws U{lo..hi}, the arch-1 models' U{5..40}), positions uniform in
 Omega (a cell with probability proportional to its area, then a uniform point in it), readings
 `u(x) + N(0, sigma^2)` with sigma = 0.02 in field units (the scenario's sensor noise).
 
@@ -23,11 +25,13 @@ from ..geometry import Domain
 @dataclass
 class ObservationSampler:
     domain: Domain
-    m_range: tuple[int, int] = (5, 40)
+    m_range: tuple[int, int] = (5, 150)
     sigma: float = 0.02
     layout: str = "uniform"
+    m_dist: str = "loguniform"
 
     LAYOUTS = ("uniform", "mixed")
+    M_DISTS = ("uniform", "loguniform")
     CLUSTER_RADIUS = 0.08  # x the domain's diameter
     MAX_CLUSTERS = 3
 
@@ -36,8 +40,20 @@ class ObservationSampler:
             raise UserInputError(
                 f"sensor layout must be one of {self.LAYOUTS}, got {self.layout!r}"
             )
+        if self.m_dist not in self.M_DISTS:
+            raise UserInputError(
+                f"sensor-count distribution must be one of {self.M_DISTS}, got {self.m_dist!r}"
+            )
         area = self.domain.space.geometry.detJ / 2
         self._p = area / area.sum()
+
+    def counts(self, rng: np.random.Generator, size: int) -> np.ndarray:
+        """Sensor counts `(size,)` in `m_range`, from `m_dist`."""
+        lo, hi = self.m_range
+        if self.m_dist == "uniform":
+            return rng.integers(lo, hi + 1, size=size)
+        m = np.floor(np.exp(rng.uniform(np.log(lo), np.log(hi + 1), size=size))).astype(int)
+        return np.clip(m, lo, hi)
 
     def points(self, rng: np.random.Generator, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """`k` uniform points in Omega: coordinates `(k, 2)`, cells `(k,)`, barycentric `(k, 3)`."""
@@ -64,7 +80,7 @@ class ObservationSampler:
         """Sensor sets for fields `u (B, n)`: padded `x (B, K, 2)`, `d (B, K)`, `mask (B, K)`."""
         B = len(u)
         if m is None:
-            m = rng.integers(self.m_range[0], self.m_range[1] + 1, size=B)
+            m = self.counts(rng, B)
         m = np.broadcast_to(np.asarray(m), (B,))
         K = int(m.max())
         x = np.zeros((B, K, 2))

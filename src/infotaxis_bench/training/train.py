@@ -10,10 +10,15 @@ The teacher-forced term is our addition to the paper's loss: BALD ranks sites by
 predicts from posterior source draws, so the forward model must be accurate for sources other
 than its own estimate. The transformer baseline has a field head instead of G (no teacher term).
 
-Runs are time- or step-limited, write `last.pt` (every `checkpoint_every` steps) and `best.pt`
-(best validation score) atomically, resume from `last.pt`, stop early when the validation
-score has not improved for `patience` evaluations, and log curves to `curves.csv`. Batches
-are drawn from `default_rng([seed, step])`, so a resumed run sees the same batches.
+Runs are step-limited (the learning-rate schedule is in steps: warm-up, then `wsd` — constant,
+then a cosine decay over the last `decay_frac` of `max_steps` — or `cosine` over all of them),
+may stop earlier at this sitting's `max_minutes`, write `last.pt` (every `checkpoint_every`
+steps) and `best.pt` (best validation score) atomically, resume from `last.pt` (or, in a fresh
+run folder, from the committed checkpoint `init_from`), stop early when the validation score
+has not improved for `patience` evaluations, and log curves to `curves.csv`. Batches and dropout
+masks are drawn from `default_rng([seed, step])`, so a resumed run takes the same steps as an
+uninterrupted one. Validation runs at every sensor count of `val_m` (default m = 20 and 100); the score is the
+mean over them. The CNWF's curves also log its basis' effective rank.
 
 Size: the trainer's run, checkpoint, resume and early-stopping logic is one state machine; its losses are in `losses.py`.
 """
@@ -38,7 +43,7 @@ from ..models.learned import SurrogateConfig
 from ..models.ot import SinkhornLoss
 from ..scenarios import get_scenario
 from ..scenarios.base import scenario_label
-from .losses import loss_terms
+from .losses import effective_rank, loss_terms
 from .sampler import ObservationSampler
 
 
@@ -53,12 +58,17 @@ class TrainConfig:
     data_seed: int = 0
     n_val: int = 64
     val_seed: int = 1
-    val_sensors: int = 20
+    val_m: tuple[int, ...] = (20, 100)
     batch: int = 16
     lr: float = 1e-3
     weight_decay: float = 1e-4
-    max_steps: int = 100_000
-    max_minutes: float = 30.0
+    max_steps: int = 20_000
+    max_minutes: float | None = None  # this sitting's wall-clock budget (None: none)
+    schedule: str = "wsd"
+    decay_frac: float = 0.2
+    warmup_steps: int = 200
+    device: str = "cpu"
+    init_from: str | None = None
     lambda_ot: float = 2.0
     teacher: float = 1.0
     # CNWF: supervise the learned velocity with the data's flow; None = 1.0 for the CNWF, 0 otherwise
@@ -69,10 +79,14 @@ class TrainConfig:
     source_coupling: float = 1.0
     eval_every: int = 250
     checkpoint_every: int = 250
+    # every this many steps also keep the weights as `snapshots/step-NNNNNN.pt` (the learning
+    # curve's points; 0 = none)
+    keep_every: int = 0
     patience: int = 12
     seed: int = 0
     workers: int = 2
-    m_range: tuple[int, int] = (5, 40)
+    m_range: tuple[int, int] = (5, 150)
+    m_dist: str = "loguniform"
     # training sensor sets: "uniform" (positions uniform in Omega) or "mixed" (half of the sets
     # clustered, as active sensing places readings; training/sampler.py)
     sensor_layout: str = "uniform"
@@ -83,13 +97,36 @@ class TrainConfig:
             self.velocity_weight = 1.0 if self.model == "cnwf" else 0.0
         if self.model not in ("cnwf", "transformer"):
             raise UserInputError(f"unknown model {self.model!r}; known: cnwf, transformer")
+        if self.keep_every < 0:
+            raise UserInputError(f"keep_every must be >= 0, got {self.keep_every}")
         for name in ("n_train", "n_val", "batch", "max_steps", "eval_every", "checkpoint_every"):
             if getattr(self, name) <= 0:
                 raise UserInputError(f"{name} must be positive, got {getattr(self, name)}")
         if not (0.0 <= self.source_coupling <= 1.0):
             raise UserInputError(f"source_coupling must be in [0, 1], got {self.source_coupling}")
-        if self.max_minutes <= 0:
+        if self.max_minutes is not None and self.max_minutes <= 0:
             raise UserInputError(f"max_minutes must be positive, got {self.max_minutes}")
+        if self.schedule not in SCHEDULES:
+            raise UserInputError(
+                f"schedule must be one of {', '.join(SCHEDULES)}, got {self.schedule!r}"
+            )
+        if not 0.0 < self.decay_frac <= 1.0:
+            raise UserInputError(f"decay_frac must be in (0, 1], got {self.decay_frac}")
+        if self.warmup_steps < 0:
+            raise UserInputError(f"warmup_steps must be >= 0, got {self.warmup_steps}")
+        if not self.val_m or any(int(m) < 1 for m in self.val_m):
+            raise UserInputError(f"val_m must list sensor counts >= 1, got {self.val_m}")
+        if self.m_dist not in ObservationSampler.M_DISTS:
+            raise UserInputError(
+                f"m_dist must be one of {ObservationSampler.M_DISTS}, got {self.m_dist!r}"
+            )
+        if self.device not in ("cpu", "cuda"):
+            raise UserInputError(f"device must be 'cpu' or 'cuda', got {self.device!r}")
+        if self.device == "cuda" and not torch.cuda.is_available():
+            raise UserInputError(
+                "device 'cuda' was asked for but torch sees no CUDA GPU (this torch build: "
+                f"{torch.__version__}); train with --device cpu"
+            )
         if not (1 <= self.m_range[0] <= self.m_range[1]):
             raise UserInputError(f"m_range must be 1 <= lo <= hi, got {self.m_range}")
         if self.sensor_layout not in ObservationSampler.LAYOUTS:
@@ -145,8 +182,16 @@ def _load_data(cfg: TrainConfig, scenario, out: Path, progress: bool):
     )
 
 
-# settings a resumed run must share with the stored one (budgets and step caps may change)
+SCHEDULES = ("wsd", "cosine")
+
+# settings a resumed run must share with the stored one (budgets and step caps may change:
+# with the `wsd` schedule a new max_steps set before the decay phase gives the run it would
+# have been from the start)
 RESUME_KEYS = (
+    "m_dist",
+    "schedule",
+    "decay_frac",
+    "warmup_steps",
     "model",
     "scenario",
     "batch",
@@ -187,21 +232,31 @@ class Trainer:
             extra = dict(mc.pop("extra", {}))
             extra.setdefault("eta", 1.0 / self.scenario.pe)
             mc["extra"] = extra
-        self.model = build_model(cfg.model, self.scenario, SurrogateConfig(**mc))
+        self.device = torch.device(cfg.device)
+        torch.manual_seed(cfg.seed)  # the initial weights come from the run's seed
+        self.model = build_model(cfg.model, self.scenario, SurrogateConfig(**mc)).to(self.device)
         self.opt = torch.optim.AdamW(
             self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay
         )
-        self.ot = SinkhornLoss(dom.points, dom.weights)
-        self.sampler = ObservationSampler(dom, cfg.m_range, self.scenario.sigma, cfg.sensor_layout)
-        vrng = np.random.default_rng([cfg.val_seed, 7])
+        self.ot = SinkhornLoss(dom.points, dom.weights).to(self.device)
+        self.sampler = ObservationSampler(
+            dom, cfg.m_range, self.scenario.sigma, cfg.sensor_layout, cfg.m_dist
+        )
         # validation sets stay uniform whatever the training layout, so that runs compare
         uniform = ObservationSampler(dom, cfg.m_range, self.scenario.sigma)
-        self.val_obs = uniform.sample(vrng, self.vu, m=cfg.val_sensors)
+        self.val_obs = {
+            int(m): uniform.sample(
+                np.random.default_rng([cfg.val_seed, 7, int(m)]), self.vu, m=int(m)
+            )
+            for m in cfg.val_m
+        }
         self.step, self.elapsed, self.best, self.bad_evals = 0, 0.0, math.inf, 0
         self.history: list[dict] = []
         last = self.out / "last.pt"
         if last.exists():
             self._resume(last)
+        elif cfg.init_from:
+            self._resume(Path(cfg.init_from))
 
     # ---- state ----------------------------------------------------------------------------
     def _resume(self, path: Path) -> None:
@@ -221,6 +276,11 @@ class Trainer:
                 f"{path} was trained with other settings ({diffs}); resuming would mix two runs. "
                 "Use another --out, or the same settings"
             )
+        if int(blob["step"]) > self.cfg.max_steps:
+            raise UserInputError(
+                f"{path} is at step {blob['step']}, past max_steps {self.cfg.max_steps}; "
+                "raise --max-steps to continue it"
+            )
         stored_masks = blob.get("config", {}).get("dropout_masks", "independent")
         if stored_masks != self.model.config.dropout_masks:
             # a run started before the default changed keeps the masks it was trained with
@@ -230,6 +290,10 @@ class Trainer:
             {k: v for k, v in blob["state"].items() if not k.startswith("mesh.")}
         )
         self.opt.load_state_dict(blob["optimizer"])
+        for state in self.opt.state.values():  # a checkpoint is read on the CPU
+            for k, v in state.items():
+                if torch.is_tensor(v) and k != "step":
+                    state[k] = v.to(self.device)
         self.step = int(blob["step"])
         self.elapsed = float(blob["elapsed"])
         self.best = float(blob["best"])
@@ -250,19 +314,31 @@ class Trainer:
             train_config=json.loads(json.dumps(asdict(self.cfg))),
         )
 
+    def _snapshot(self) -> None:
+        """The weights at this step, stripped like a shipped model (`snapshots/`)."""
+        (self.out / "snapshots").mkdir(exist_ok=True)
+        tmp = self.out / "snapshots" / f".step-{self.step:06d}.full.pt"
+        self._save(tmp.relative_to(self.out))
+        try:
+            export_default(tmp, self.out / "snapshots" / f"step-{self.step:06d}.pt")
+        finally:
+            tmp.unlink(missing_ok=True)
+
     def _tensors(self, x, d, mask, idx, f, u):
-        dt = torch.float32
+        dt, dev = torch.float32, self.device
         return (
-            self.model.mesh.normalise(torch.as_tensor(x, dtype=dt)),
-            torch.as_tensor(d, dtype=dt),
-            torch.as_tensor(mask),
-            torch.as_tensor(f[idx], dtype=dt),
-            torch.as_tensor(u[idx], dtype=dt),
+            self.model.mesh.normalise(torch.as_tensor(x, dtype=dt, device=dev)),
+            torch.as_tensor(d, dtype=dt, device=dev),
+            torch.as_tensor(mask, device=dev),
+            torch.as_tensor(f[idx], dtype=dt, device=dev),
+            torch.as_tensor(u[idx], dtype=dt, device=dev),
         )
 
     def _loss(self, x, d, mask, idx, f, u, v):
         t = self._tensors(x, d, mask, idx, f, u)
-        v_true = torch.as_tensor(v[idx]) if self.cfg.velocity_weight > 0 else None
+        v_true = (
+            torch.as_tensor(v[idx], device=self.device) if self.cfg.velocity_weight > 0 else None
+        )
         return loss_terms(
             self.model,
             self.ot,
@@ -275,24 +351,32 @@ class Trainer:
     # ---- loop -------------------------------------------------------------------------------
     @torch.no_grad()
     def evaluate(self) -> dict:
+        """Validation metrics at each sensor count of `val_m` (suffix `_m<m>`) and their mean
+        over the counts (no suffix); for the CNWF also its basis' effective rank."""
         self.model.eval()
-        x, d, mask = self.val_obs
+        out: dict = {}
+        names = ("val_field", "val_forward", "val_ot", "val_converged", "val_velocity")
         idx = np.arange(len(self.vu))
-        parts = [[], [], [], [], []]
-        for s in range(0, len(idx), 32):
-            sl = idx[s : s + 32]
-            out = self._loss(x[sl], d[sl], mask[sl], sl, self.vf, self.vu, self.vv)
-            for p, v in zip(parts, out, strict=True):
-                p.append(v.float())
+        for m, (x, d, mask) in self.val_obs.items():
+            parts = [[], [], [], [], []]
+            for s in range(0, len(idx), 32):
+                sl = idx[s : s + 32]
+                res = self._loss(x[sl], d[sl], mask[sl], sl, self.vf, self.vu, self.vv)
+                for p, v in zip(parts, res, strict=True):
+                    p.append(v.float().cpu())
+            for name, p in zip(names, parts, strict=True):
+                out[f"{name}_m{m}"] = float(torch.cat(p).mean())
+        for name in names:
+            out[name] = float(np.mean([out[f"{name}_m{m}"] for m in self.val_obs]))
+        if hasattr(self.model, "basis"):
+            m0 = min(self.val_obs)
+            x, d, mask = self.val_obs[m0]
+            sl = idx[:32]
+            t = self._tensors(x[sl], d[sl], mask[sl], sl, self.vf, self.vu)
+            W = self.model.basis(self.model.context(*t[:3]))[:, :-1]
+            out["val_basis_rank"] = float(effective_rank(self.model.mesh, W).float().mean())
         self.model.train()
-        fe, fw, ot, conv, vel = (torch.cat(p) for p in parts)
-        return {
-            "val_field": float(fe.mean()),
-            "val_forward": float(fw.mean()),
-            "val_ot": float(ot.mean()),
-            "val_converged": float(conv.float().mean()),
-            "val_velocity": float(vel.mean()),
-        }
+        return out
 
     def score(self, m: dict) -> float:
         """Model selection on what users rely on (fields and source); the velocity
@@ -302,16 +386,22 @@ class Trainer:
         )
 
     def lr_at(self) -> float:
-        frac = max(self.step / self.cfg.max_steps, self.elapsed / (60 * self.cfg.max_minutes))
-        warm = min(1.0, (self.step + 1) / 200)
-        return self.cfg.lr * warm * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
+        """The learning rate at the current step (a schedule in steps, not wall clock)."""
+        cfg, s = self.cfg, self.step
+        warm = min(1.0, (s + 1) / cfg.warmup_steps) if cfg.warmup_steps else 1.0
+        start = 0 if cfg.schedule == "cosine" else (1.0 - cfg.decay_frac) * cfg.max_steps
+        frac = min(1.0, max(0.0, (s - start) / max(cfg.max_steps - start, 1)))
+        return cfg.lr * warm * 0.5 * (1 + math.cos(math.pi * frac))
 
-    def run(self) -> dict:
+    def run(self, until: int | None = None) -> dict:
+        """Train to `max_steps` (or to step `until` in this sitting, or this sitting's
+        `max_minutes`); the run can be resumed from where it stopped."""
         from tqdm.auto import tqdm
 
         cfg = self.cfg
         self.model.train()
-        budget = 60 * cfg.max_minutes
+        budget = math.inf if cfg.max_minutes is None else 60 * cfg.max_minutes
+        sitting = 0.0
         bar = tqdm(
             total=cfg.max_steps,
             initial=self.step,
@@ -320,13 +410,16 @@ class Trainer:
             unit="step",
         )
         run_acc = {"loss": [], "field": [], "forward": [], "ot": [], "velocity": []}
-        stop_reason = "max_steps"
+        end = cfg.max_steps if until is None else min(int(until), cfg.max_steps)
+        stop_reason = "max_steps" if end == cfg.max_steps else "until"
         t_last = time.perf_counter()
-        while self.step < cfg.max_steps:
-            if self.elapsed >= budget:
+        while self.step < end:
+            if sitting >= budget:
                 stop_reason = "time budget"
                 break
             rng = np.random.default_rng([cfg.seed, self.step])
+            # dropout masks too come from (seed, step): a resumed run takes the same steps
+            torch.manual_seed(int(rng.integers(2**62)))
             idx = rng.integers(0, len(self.u), size=cfg.batch)
             x, d, mask = self.sampler.sample(rng, self.u[idx])
             for g in self.opt.param_groups:
@@ -344,6 +437,7 @@ class Trainer:
             self.step += 1
             now = time.perf_counter()
             self.elapsed += now - t_last
+            sitting += now - t_last
             t_last = now
             for k, v in zip(
                 run_acc, (loss, fe.mean(), fw.mean(), ot.mean(), vel.mean()), strict=True
@@ -380,6 +474,9 @@ class Trainer:
                     break
             if self.step % cfg.checkpoint_every == 0:
                 self._save("last.pt")
+                t_last = time.perf_counter()
+            if cfg.keep_every and self.step % cfg.keep_every == 0:
+                self._snapshot()
                 t_last = time.perf_counter()
         bar.close()
         self._save("last.pt")
