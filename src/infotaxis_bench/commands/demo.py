@@ -149,6 +149,16 @@ def _stored_config(path: Path) -> tuple[str | None, str | None]:
         return None, None
 
 
+def _check_intact(path: Path) -> None:
+    """Refuse a stored demo result that no longer matches its checksum (edited or damaged)."""
+    import xarray as xr
+
+    from ..studies.results import verify_checksum
+
+    ds = xr.load_dataset(path, engine="netcdf4")
+    verify_checksum(ds, path, fix="pass --rerun to run the demo again")
+
+
 def _is_demo_config(config: str | None) -> bool:
     """Whether a stored config is a demo study's (`demo_study` names it "demo")."""
     import json
@@ -210,6 +220,8 @@ def run_demo(
             f"{results} exists and was not written by the demo; choose another --out, or "
             "move that file away (the demo replaces only its own results)"
         )
+    if stored[1] == study.trial_hash() and not rerun:  # its trials will be reused: intact?
+        _check_intact(results)
     reused = stored == (study.to_json(), study.trial_hash()) and not rerun
     # the same trials under another trial count are kept (fewer) or extended (more) by the
     # runner; the demo's results of another configuration are replaced

@@ -43,36 +43,28 @@ def add_parser(sub):
 def run(args) -> int:
     from pathlib import Path
 
-    from ..reports import write_report
+    from ..reports import load_entries, write_report
 
-    for path in args.results:
-        _check_errors_finite(path)
+    entries = load_entries(args.results)  # read once and checked (their checksums too)
+    for e in entries:
+        _check_errors_finite(e.ds, e.path)
     out = Path(args.out) if args.out else Path("reports") / Path(args.results[0]).stem
-    files = write_report(args.results, out, trial=args.trial, title=args.title)
+    files = write_report(entries, out, trial=args.trial, title=args.title)
     if not args.quiet:
         print(files.report.summary or files.report.title)
         print(f"wrote {files.markdown} and {files.html} ({len(files.figures)} figures)")
     return 0
 
 
-def _check_errors_finite(path) -> None:
-    """Refuse an active-sensing file whose data do not match their checksum (damaged after it
-    was written), or with no finite final W2 in any arm (nothing to rank: the report would
-    fail on an all-NaN slice). Unreadable files are left to `write_report`."""
+def _check_errors_finite(ds, path) -> None:
+    """Refuse an active-sensing result with no finite final W2 in any arm (nothing to rank:
+    the report would fail on an all-NaN slice)."""
     import numpy as np
-    import xarray as xr
 
     from ..errors import UserInputError
-    from ..studies.results import verify_checksum
 
-    try:
-        with xr.open_dataset(path, engine="netcdf4") as ds:
-            if ds.attrs.get("study_type") != "active_sensing" or "w2" not in ds:
-                return
-            ds = ds.load()
-    except Exception:  # not readable here: write_report says what is wrong with it
+    if ds.attrs.get("study_type") != "active_sensing":
         return
-    verify_checksum(ds, path)
     w2 = ds["w2"]
     if "iteration" not in w2.dims or w2.sizes["iteration"] == 0:
         return

@@ -30,6 +30,7 @@ import xarray as xr
 from .. import __version__
 from ..errors import UserInputError
 from ..paths import atomic_write
+from ..studies.results import verify_checksum
 from . import figures as F
 from . import tables as T
 from .tables import Entry, Table
@@ -52,7 +53,8 @@ NOT_RESULTS = (
 
 # ---- reading -------------------------------------------------------------------------------------
 def open_results(path: str | Path) -> Entry:
-    """Read and check one result file; a mistake of the caller raises `UserInputError`."""
+    """Read and check one result file (its `data_checksum` too: an edited or damaged file is
+    refused); a mistake of the caller raises `UserInputError`."""
     p = Path(path)
     if not p.exists():
         raise UserInputError(f"no such file: {p}")
@@ -79,6 +81,7 @@ def open_results(path: str | Path) -> Entry:
             f"{p} is a {kind} file without {', '.join(missing)}; it cannot be reported "
             "(written by an older version, or truncated?)"
         )
+    verify_checksum(ds, p)
     return Entry(name=p.stem, ds=ds, path=str(p))
 
 

@@ -39,9 +39,12 @@ Coordinates on `arm` (non-dimension): label, acquisition, posterior, surrogate, 
 Attributes: study (name), study_type = "active_sensing", config (the study as JSON;
 `Study.from_config(ds.attrs["config"])` rebuilds it), config_hash (hash of what trials depend
 on), package_version, git_commit (when the package runs from a git checkout), seed, scenario,
-mesh_hash, error_metric = "W2 (not squared), exact emd2", schema_version, data_checksum (of every
-data variable but `wall_time`, which differs between otherwise identical runs:
-`verify_checksum` tells a file damaged after it was written).
+mesh_hash, error_metric = "W2 (not squared), exact emd2", schema_version, data_checksum
+(`v2:` + 16 hex digits: of every data variable but `wall_time`, which differs between
+otherwise identical runs, of every coordinate — arm labels, node coordinates — and of every
+other attribute; `verify_checksum` tells a file damaged or edited after it was written, and
+every reader of a results file calls it. Files written before coordinates and attributes were
+covered carry 16 bare hex digits, checked on their data variables alone).
 
 Iteration-0 measurements are identical across arms of a trial (common random numbers).
 """
@@ -50,6 +53,8 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import json
+import re
 import subprocess
 from pathlib import Path
 
@@ -147,36 +152,90 @@ def build_dataset(study: Study, domain, trials: list[dict[str, np.ndarray]]) -> 
 
 
 CHECKSUM_SKIPS = ("wall_time",)  # timings differ between runs that are otherwise identical
+CHECKSUM_VERSION = 2
+# checksum version -> what it covers (files keep the version they were written with)
+CHECKSUM_COVERS = {
+    1: "every data variable but wall_time",
+    2: "every data variable but wall_time, every coordinate and every attribute",
+}
 
 
-def data_checksum(ds: xr.Dataset) -> str:
-    """First 16 hex digits of a SHA-256 over every data variable but `CHECKSUM_SKIPS` (name,
-    dtype, shape, values; NaNs counted as one bit pattern, as a netCDF round trip gives)."""
+def _canonical(a: np.ndarray) -> tuple[str, bytes]:
+    """`(dtype tag, bytes)` of an array as a netCDF round trip gives it back: NaNs as one bit
+    pattern, booleans as bytes, strings (fixed-width, object or bytes) as their text."""
+    if a.dtype.kind in "USO":
+        text = [v.decode() if isinstance(v, bytes) else str(v) for v in a.ravel().tolist()]
+        return "str", json.dumps(text).encode()
+    if a.dtype.kind == "f":
+        a = np.where(np.isnan(a), np.nan, a).astype(a.dtype, copy=False)
+    elif a.dtype.kind == "b":
+        a = a.astype(np.uint8)
+    return a.dtype.str, np.ascontiguousarray(a).tobytes()
+
+
+def _attr_value(v):
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def data_checksum(ds: xr.Dataset, version: int = CHECKSUM_VERSION) -> str:
+    """The checksum a results file carries in `data_checksum`: SHA-256 (first 16 hex digits)
+    over what `CHECKSUM_COVERS[version]` says (name, dimensions, dtype, shape and values of
+    each array; the attributes but `data_checksum` itself as sorted JSON). Version 2 is
+    written as `v2:` + digits; version 1 (files written before coordinates and attributes were
+    covered) as the bare digits."""
+    if version not in CHECKSUM_COVERS:
+        raise ValueError(f"unknown checksum version {version}")
     h = hashlib.sha256()
-    for name in sorted(ds.data_vars):
+    arrays = [("", name) for name in sorted(ds.data_vars)]
+    if version >= 2:
+        arrays += [("coord ", name) for name in sorted(map(str, ds.coords))]
+    for kind, name in arrays:
         if name in CHECKSUM_SKIPS:
             continue
-        a = np.asarray(ds[name].values)
-        if a.dtype.kind == "f":
-            a = np.where(np.isnan(a), np.nan, a).astype(a.dtype, copy=False)
-        elif a.dtype.kind == "b":
-            a = a.astype(np.uint8)
-        h.update(f"{name}:{a.dtype.str}:{a.shape};".encode())
-        h.update(np.ascontiguousarray(a).tobytes())
-    return h.hexdigest()[:16]
+        var = ds[name]
+        tag, blob = _canonical(np.asarray(var.values))
+        dims = f":{','.join(map(str, var.dims))}" if version >= 2 else ""
+        h.update(f"{kind}{name}{dims}:{tag}:{var.shape};".encode())
+        h.update(blob)
+    if version == 1:
+        return h.hexdigest()[:16]
+    attrs = {str(k): _attr_value(v) for k, v in ds.attrs.items() if k != "data_checksum"}
+    h.update(json.dumps(attrs, sort_keys=True, default=str).encode())
+    return f"v{version}:{h.hexdigest()[:16]}"
 
 
-def verify_checksum(ds: xr.Dataset, path) -> None:
-    """Refuse a results file whose data no longer match the checksum written with them
-    (files without one, written before checksums, are accepted)."""
+def _checksum_version(stored) -> int | None:
+    """The version of a stored checksum (`v2:` + 16 hex digits, or 16 bare digits: 1)."""
+    text = str(stored)
+    m = re.fullmatch(r"(?:v(\d+):)?([0-9a-f]{16})", text)
+    if m is None:
+        return None
+    return int(m.group(1)) if m.group(1) else 1
+
+
+def verify_checksum(ds: xr.Dataset, path, fix: str = "re-run the study") -> None:
+    """Refuse a results file whose content no longer matches the checksum written with it
+    (one line; `fix` says what to do). A file of checksum version 1 is checked on what it
+    covers, its data variables; a file without a checksum (written before checksums) is
+    accepted."""
     stored = ds.attrs.get("data_checksum")
     if stored is None:
         return
-    if data_checksum(ds) != stored:
+    version = _checksum_version(stored)
+    if version not in CHECKSUM_COVERS:
+        raise UserInputError(
+            f"{path}: its data_checksum {stored!r} is not one this version of infotaxis_bench "
+            f"knows (versions {', '.join(map(str, CHECKSUM_COVERS))}); {fix}"
+        )
+    if data_checksum(ds, version) != stored:
         raise UserInputError(
             f"{path}: its data do not match the checksum written with them (data_checksum "
-            f"{stored}): the file was damaged, or edited, after it was written; re-run the "
-            "study (or delete the attribute of a file you edited on purpose)"
+            f"{stored}, over {CHECKSUM_COVERS[version]}): the file was damaged, or edited, "
+            f"after it was written; {fix}"
         )
 
 

@@ -8,6 +8,8 @@ With `out`, nothing stored is destroyed without `overwrite=True` (docs/faults.md
 
 - `out` is locked while the run writes it (`PATH.nc.lock`): a second run into the same output
   fails at once; the lock of a killed run (its PID is gone) is taken over.
+- A finished output is checked against its `data_checksum` before anything of it is reused:
+  a damaged or edited file is refused (never carried into a new file with a fresh checksum).
 - A finished output of the same trials holding M >= N = `n_trials` trials is left untouched;
   the run returns its first N trials (the dataset an N-trial run gives) and warns that it
   holds M. One holding fewer trials is extended: only the new trials run.
@@ -53,7 +55,7 @@ import xarray as xr
 
 from ..errors import UserInputError
 from ..plugins import Plugins, load_entry_points
-from .results import build_dataset, trial_arrays
+from .results import build_dataset, trial_arrays, verify_checksum
 from .spec import Study
 from .storage import OutputLock, StorageWarning, TrialStore, remove_stale_temporaries
 from .trial import Context, build_context, run_trial
@@ -154,8 +156,9 @@ def _existing_output(
     """What a finished output at `out` gives this run: `(dataset, reused trials, keep)`;
     `keep`: the file already holds every trial asked for and is not written again.
 
-    The same study (config and trial hash, which includes the package version) -> the stored
-    dataset, returned as is. The same trials (trial hash) under another name, or M >= N =
+    A file whose content does not match its `data_checksum` is refused (nothing of it is
+    reused). The same study (config and trial hash, which includes the package version) -> the
+    stored dataset, returned as is. The same trials (trial hash) under another name, or M >= N =
     `study.n_trials` of them -> its first N trials, rebuilt as this study's dataset; the file
     is left untouched (a warning says it holds M when M > N). The same trials, M < N of them
     -> those M, reused (only the new trials run; the file then holds N). Anything else -> a
@@ -174,6 +177,10 @@ def _existing_output(
         raise UserInputError(
             f"{out} exists and is not a readable dataset ({exc}); remove it"
         ) from None
+    if loaded is not None:  # its trials are reused: never carry damaged data into a new file
+        verify_checksum(
+            loaded, out, fix="remove it, or pass overwrite=True (--overwrite) to run it again"
+        )
     if loaded is None:
         from .. import __version__
 
