@@ -21,6 +21,7 @@ from infotaxis_bench.errors import UserInputError
 from infotaxis_bench.reports import open_results
 from infotaxis_bench.studies import Arm, Study
 from infotaxis_bench.studies.results import data_checksum, verify_checksum
+from infotaxis_bench.studies.storage import StorageWarning
 
 
 def tiny(**changes) -> Study:
@@ -184,6 +185,112 @@ def test_the_checksum_survives_a_netcdf_round_trip_of_every_dtype(tmp_path, writ
     assert ds["label"].dtype.kind == "U" and ds["converged"].dtype == bool
     as_objects = ds.assign_coords(label=("arm", np.asarray(ds["label"].values, dtype=object)))
     assert data_checksum(as_objects) == ds.attrs["data_checksum"]
+
+
+# ---- stored parts: trial index and content checksum --------------------------------------------
+class Stop(Exception):
+    pass
+
+
+def _stop_after(trial: int):
+    def on_trial(t, result):
+        if t == trial:
+            raise Stop
+
+    return on_trial
+
+
+@pytest.fixture(scope="module")
+def uninterrupted() -> xr.Dataset:
+    return tiny(n_trials=3).run(progress=False)
+
+
+def _parts_of_three(tmp_path) -> tuple[Path, Path]:
+    """An output whose run was interrupted after storing trials 0, 1 and 2."""
+    out = tmp_path / "x.nc"
+    with pytest.raises(Stop):
+        tiny(n_trials=3).run(out=out, progress=False, on_trial=_stop_after(2))
+    parts = out.with_name(out.name + ".parts")
+    assert sorted(p.name for p in parts.glob("trial-*.npz")) == [
+        f"trial-0000{i}.npz" for i in range(3)
+    ]
+    return out, parts
+
+
+def _resave(part: Path, change) -> None:
+    """Load a part, let `change(dict)` edit its arrays and save it again (the old checksum
+    kept unless `change` sets another)."""
+    with np.load(part) as z:
+        blob = {k: z[k] for k in z.files}
+    change(blob)
+    with open(part, "wb") as fh:
+        np.savez(fh, **blob)
+
+
+def _copied_from_trial_0(parts: Path) -> None:
+    shutil.copy(parts / "trial-00000.npz", parts / "trial-00002.npz")
+
+
+def _edited_w2(parts: Path) -> None:
+    def change(b):
+        b["w2"] = b["w2"] * 0.5
+
+    _resave(parts / "trial-00002.npz", change)
+
+
+def _no_checksum(parts: Path) -> None:
+    _resave(parts / "trial-00002.npz", lambda b: b.pop("checksum"))
+
+
+def _wrong_shape_with_its_checksum(parts: Path) -> None:
+    from infotaxis_bench.studies.results import TRIAL_KEYS
+    from infotaxis_bench.studies.storage import part_checksum
+
+    def change(b):
+        b["w2"] = b["w2"][:, :1]  # one iteration of two
+        b["checksum"] = np.array(part_checksum(str(b["config_hash"]), 2, b))
+        assert set(TRIAL_KEYS) <= set(b)
+
+    _resave(parts / "trial-00002.npz", change)
+
+
+PART_DAMAGE = {
+    "copied from trial 0": (_copied_from_trial_0, "holds trial 0, not trial 2"),
+    "w2 edited and re-saved": (_edited_w2, "does not match its checksum"),
+    "no checksum": (_no_checksum, "has no content checksum"),
+    "w2 of another shape": (_wrong_shape_with_its_checksum, r"its w2 has shape \(2, 1\)"),
+}
+
+
+@pytest.mark.parametrize("damage", list(PART_DAMAGE), ids=list(PART_DAMAGE))
+def test_an_untrusted_part_is_skipped_and_its_trial_recomputed(tmp_path, uninterrupted, damage):
+    out, parts = _parts_of_three(tmp_path)
+    damage_it, why = PART_DAMAGE[damage]
+    damage_it(parts)
+    ran = []
+    with pytest.warns(StorageWarning, match=rf"damaged part .*trial-00002\.npz \(.*{why}"):
+        ds = tiny(n_trials=3).run(out=out, progress=False, on_trial=lambda t, r: ran.append(t))
+    assert ran == [2]  # only that trial ran again; 0 and 1 were reused
+    xr.testing.assert_identical(
+        ds.drop_vars("wall_time"), uninterrupted.drop_vars("wall_time").assign_attrs(ds.attrs)
+    )
+
+
+def test_cli_an_edited_part_is_one_warning_line(tmp_path, capsys):
+    out, parts = _parts_of_three(tmp_path)
+    _edited_w2(parts)
+    study = tmp_path / "s.py"
+    study.write_text(
+        "from infotaxis_bench.studies import Arm, Study\n"
+        "study = Study(name='tiny', arms=[Arm('bald'), Arm('random', acquisition='random')], "
+        "scenario='circle', scenario_kwargs={'h': 0.2}, n_robots=2, n_iterations=1, "
+        "n_trials=3, n_source=4, n_field=2, seed=3)\n"
+    )
+    assert cli.main(["run", str(study), "--quiet", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert err.startswith("infotaxis-bench run: warning: skipping the damaged part ")
+    assert "trial-00002.npz" in err and "does not match its checksum" in err
 
 
 # ---- the bad-input table's invariant (one line, exit 2, the folder unchanged) ------------------

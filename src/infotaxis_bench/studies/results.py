@@ -63,7 +63,7 @@ import xarray as xr
 
 from .. import __version__
 from ..errors import UserInputError
-from .spec import SCHEMA_VERSION, Study
+from .spec import MAX_TRUE_SOURCES, SCHEMA_VERSION, Study
 
 STUDY_TYPE = "active_sensing"
 ERROR_METRIC = "W2 (not squared), exact emd2"
@@ -86,6 +86,17 @@ TRIAL_VARIABLES: dict[str, tuple[str, ...]] = {
     "source_xy": ("source", "xy"),
 }
 TRIAL_KEYS = (*ARM_VARIABLES, *TRIAL_VARIABLES)
+
+
+def trial_shapes(study: Study, n_nodes: int) -> dict[str, tuple[int, ...]]:
+    """The shape of each of one trial's arrays (`run_trial` output) for `study` on a mesh of
+    `n_nodes` nodes: what a stored part must hold."""
+    K1 = study.n_iterations + 1
+    sizes = {"iteration": K1, "lag": K1, "robot": study.n_robots, "xy": 2, "node": n_nodes}
+    sizes["source"] = MAX_TRUE_SOURCES
+    out = {k: (len(study.arms), *(sizes[d] for d in dims)) for k, dims in ARM_VARIABLES.items()}
+    out.update({k: tuple(sizes[d] for d in dims) for k, dims in TRIAL_VARIABLES.items()})
+    return out
 
 
 @functools.lru_cache(maxsize=1)

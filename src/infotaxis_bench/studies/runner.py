@@ -55,7 +55,7 @@ import xarray as xr
 
 from ..errors import UserInputError
 from ..plugins import Plugins, load_entry_points
-from .results import build_dataset, trial_arrays, verify_checksum
+from .results import build_dataset, trial_arrays, trial_shapes, verify_checksum
 from .spec import Study
 from .storage import OutputLock, StorageWarning, TrialStore, remove_stale_temporaries
 from .trial import Context, build_context, run_trial
@@ -256,10 +256,8 @@ def run_study(
             import shutil
 
             shutil.rmtree(store.parts)
-        results = dict(reused)
-        results.update(
-            {k: v for k, v in store.finished(study.n_trials).items() if k not in results}
-        )
+        stored = store.finished(study.n_trials, trial_shapes(study, ctx.domain.n))
+        results = {**stored, **reused}  # trials of the finished file first
         store.start()
         try:
             return _run(

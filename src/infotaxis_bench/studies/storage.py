@@ -1,15 +1,18 @@
 """Trials stored as they finish, so an interrupted study resumes where it stopped.
 
 With `out=PATH.nc`, trial i is written atomically to `PATH.nc.parts/trial-0000i.npz` with the
-study's `trial_hash()`; `PATH.nc.parts/study.json` holds the config (written with the first
-part, so a run that stored no trial leaves nothing). A re-run of the same study loads the
-finished trials and runs only the rest; parts of a different configuration are refused; a
-damaged part (truncated, empty, not an `.npz`) is skipped with a `StorageWarning` naming it and
-its trial runs again. When every trial is there the dataset is written atomically to PATH.nc
-and the parts it holds are removed; parts of trials beyond it (left by an interrupted run with
-more trials) are kept for a later run. Parts are plain `.npz` arrays, so a resumed dataset is
-bit-identical to an uninterrupted one (the final dataset is always assembled from the stored
-arrays).
+study's `trial_hash()`, its trial index and a content checksum (`part_checksum`);
+`PATH.nc.parts/study.json` holds the config (written with the first part, so a run that stored
+no trial leaves nothing). A re-run of the same study loads the finished trials and runs only
+the rest; parts of a different configuration are refused. A part that cannot be trusted is
+skipped with a `StorageWarning` naming it and its trial runs again: damaged (truncated, empty,
+not an `.npz`), edited and re-saved (its content no longer matches its checksum), copied under
+another trial's name (its recorded index differs), stored without a checksum (an older
+version) or holding arrays of another shape. When every trial is there the dataset is written
+atomically to PATH.nc and the parts it holds are removed; parts of trials beyond it (left by
+an interrupted run with more trials) are kept for a later run. Parts are plain `.npz` arrays,
+so a resumed dataset is bit-identical to an uninterrupted one (the final dataset is always
+assembled from the stored arrays).
 
 `OutputLock` marks `PATH.nc` as being written (`PATH.nc.lock`, holding the writer's host and
 PID), so a second run into the same output fails at once; the lock of a run that died (its PID
@@ -20,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import glob
+import hashlib
 import json
 import os
 import re
@@ -97,8 +101,14 @@ class TrialStore:
         except Exception:  # a damaged part: `finished` warns about it
             return None
 
-    def finished(self, n_trials: int) -> dict[int, dict[str, np.ndarray]]:
-        """Stored results of trials < n_trials; unreadable parts are skipped (re-run)."""
+    def finished(
+        self, n_trials: int, shapes: dict[str, tuple[int, ...]] | None = None
+    ) -> dict[int, dict[str, np.ndarray]]:
+        """Stored results of trials < n_trials. A part that cannot be trusted is skipped with a
+        `StorageWarning` (its trial runs again): unreadable (truncated, empty, not a zip),
+        without a content checksum or not matching it (edited after it was stored), holding
+        another trial than its name says (copied or renamed), or, given `shapes`
+        (`results.trial_shapes`), with an array of another shape."""
         done = {}
         for trial, path in sorted(self._files().items()):
             if trial >= n_trials:
@@ -106,14 +116,15 @@ class TrialStore:
             try:
                 with np.load(path, allow_pickle=False) as z:
                     stored = str(z["config_hash"])
+                    index = int(z["trial"])
+                    checksum = str(z["checksum"]) if "checksum" in z.files else None
                     arrays = {k: z[k] for k in TRIAL_KEYS}
             except Exception as exc:  # truncated, empty, not a zip (BadZipFile, EOFError, ...)
-                why = " ".join(str(exc).split()) or type(exc).__name__
-                warnings.warn(
-                    f"skipping the damaged part {path} ({why}); trial {trial} runs again",
-                    StorageWarning,
-                    stacklevel=2,
-                )
+                _skip(path, trial, " ".join(str(exc).split()) or type(exc).__name__)
+                continue
+            why = _untrusted(trial, stored, index, checksum, arrays, shapes)
+            if why is not None:
+                _skip(path, trial, why)
                 continue
             if stored != self.config_hash:
                 raise UserInputError(
@@ -153,13 +164,16 @@ class TrialStore:
             self._write_meta()
             self._meta_written = True
 
+        arrays = {k: np.asarray(result[k]) for k in TRIAL_KEYS}
+
         def save(tmp):
             with open(tmp, "wb") as fh:  # a file object: np.savez would append ".npz" to a name
                 np.savez(
                     fh,
                     config_hash=np.array(self.config_hash),
                     trial=np.array(trial),
-                    **{k: result[k] for k in TRIAL_KEYS},
+                    checksum=np.array(part_checksum(self.config_hash, trial, arrays)),
+                    **arrays,
                 )
 
         atomic_write(self.part_path(trial), save)
@@ -186,6 +200,41 @@ class TrialStore:
             StorageWarning,
             stacklevel=2,
         )
+
+
+def part_checksum(config_hash: str, trial: int, arrays: dict[str, np.ndarray]) -> str:
+    """SHA-256 (first 16 hex digits) of a part's content: the study hash, the trial index and
+    each array's name, dtype, shape and bytes."""
+    h = hashlib.sha256(f"{config_hash}:{int(trial)};".encode())
+    for k in TRIAL_KEYS:
+        a = np.ascontiguousarray(arrays[k])
+        h.update(f"{k}:{a.dtype.str}:{a.shape};".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()[:16]
+
+
+def _untrusted(trial, stored, index, checksum, arrays, shapes) -> str | None:
+    """Why a readable part cannot be reused (None: it can)."""
+    if checksum is None:
+        return "it has no content checksum (stored by an older version)"
+    if checksum != part_checksum(stored, index, arrays):
+        return (
+            "its content does not match its checksum: it was edited or damaged after it was stored"
+        )
+    if index != trial:
+        return f"it holds trial {index}, not trial {trial}: copied or renamed from another part"
+    for k, shape in (shapes or {}).items():
+        if arrays[k].shape != shape:
+            return f"its {k} has shape {arrays[k].shape}, this study's trials have {shape}"
+    return None
+
+
+def _skip(path: Path, trial: int, why: str) -> None:
+    warnings.warn(
+        f"skipping the damaged part {path} ({why}); trial {trial} runs again",
+        StorageWarning,
+        stacklevel=3,
+    )
 
 
 def remove_stale_temporaries(out: str | os.PathLike) -> list[Path]:
