@@ -52,13 +52,22 @@ def test_attention_basis_has_full_rank_where_the_mlp_basis_collapses(tiny_circle
 
 
 def test_attention_basis_depends_on_the_readings(tiny_circle):
-    """The basis adapts to the readings through its own attention (not a constant partition)."""
+    """The basis adapts to the readings through its own attention (not a constant partition):
+    through the logits' attention term, and by moving the functions' centres."""
     model = _model(tiny_circle)
     for head in (model.basis_head.key, model.basis_head.query_out):
         head[-1].weight.data.mul_(30.0)  # make the (small at start) attention term visible
     with torch.no_grad():
         W = model.basis(_ctx(model, tiny_circle.domain, B=2))
     assert float((W[0] - W[1]).abs().max()) > 1e-3
+    model = _model(tiny_circle)
+    torch.nn.init.normal_(model.basis_head.move[-1].weight, std=1.0)  # zero at start
+    with torch.no_grad():
+        ctx = _ctx(model, tiny_circle.domain, B=2)
+        c = model.basis_head.centres(ctx)
+        W = model.basis(ctx)
+    assert float((c[0] - c[1]).abs().max()) > 1e-2
+    assert float((W[0] - W[1]).abs().max()) > 1e-2
 
 
 def test_the_sharp_flux_bound_keeps_the_residual_strongly_monotone(tiny_circle):

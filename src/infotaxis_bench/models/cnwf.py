@@ -8,10 +8,12 @@ Shaffer et al., paper section "Structure Preserving Reduced Order Model"):
   sum to 1 at every fine node and W >= 0. Two basis heads (`extra["basis"]`):
     - "attention" (arch 2, the default): P coarse functions, each with a learned centre c_p
       (initialised by weighted k-means of the interior nodes) and width w_p, and its own query
-      that attends to the readings' tokens (two cross-attention blocks). Logits
-      l_np = -|x_n - c_p|^2 / (2 w_p^2) + <k_n, q_p> / sqrt(d), with k_n from the node features.
-      The geometric term makes the initial basis a soft Voronoi partition of full rank; the
-      attention term adapts it to the readings (plumes) without a pooled bottleneck.
+      q_p that attends to the readings' tokens (two cross-attention blocks). Per reading set the
+      query moves its centre (c_p + 0.5 tanh(.), normalised units) and scales its width
+      (w_p e^{tanh(.)}), so the coarse space follows the plume like an adaptive mesh. Logits
+      l_np = -|x_n - c_p(z)|^2 / (2 w_p(z)^2) + <k_n, q_p> / sqrt(d), with k_n from the node
+      features. The geometric term makes the initial basis a soft Voronoi partition of full
+      rank; the moves and the attention term adapt it without a pooled bottleneck.
     - "mlp" (arch 1): logits = MLP([h_n, zbar]), which collapsed to an effective rank of 7-13
       of 32 in the arch-1 models (reports/benchmarks.md).
 * Coarse operators from the fine ones, cell by cell: K_hat = W K W^T.
@@ -103,26 +105,47 @@ class AttentionBasis(nn.Module):
         self.blocks = nn.ModuleList(Block(d, heads, 0.0) for _ in range(2))
         self.query_out = mlp(d, 2 * d, d, depth=2, dropout=dropout)
         self.key = mlp(2 * d, 2 * d, d, depth=2, dropout=dropout)
-        # the attention term starts small: the initial basis is the soft Voronoi partition
+        # per reading set, each function's centre moves (up to MOVE normalised units) and its
+        # width scales (by up to e^{+-1}): the coarse space follows the plume like an adaptive
+        # mesh, while distinct centres keep it at full rank
+        self.move = mlp(d, d, 3, depth=2, dropout=dropout)
+        # the attention terms start at zero moves and small logits: the initial basis is the
+        # soft Voronoi partition of the k-means centres
         for head in (self.key, self.query_out):
             nn.init.normal_(head[-1].weight, std=0.1 / np.sqrt(head[-1].in_features))
             nn.init.zeros_(head[-1].bias)
+        nn.init.zeros_(self.move[-1].weight)
+        nn.init.zeros_(self.move[-1].bias)
+
+    MOVE = 0.5
 
     def forward(self, model: LearnedSurrogate, ctx: Context) -> torch.Tensor:
-        x = model.mesh.nodes_normalised.to(self.centre)
-        geo = -((x[:, None, :] - self.centre[None]) ** 2).sum(-1) / (
-            2 * torch.exp(2 * self.log_width)[None]
-        )  # (n, P)
         if ctx.tok is None:
             raise ValueError("the attention basis head needs the encoder's tokens in the context")
+        x = model.mesh.nodes_normalised.to(self.centre)
         B0 = ctx.tok.shape[0]
         q = self.query_embed(self.ff(self.centre)).expand(B0, -1, -1)  # (B0, P, d)
         for blk in self.blocks:
             q = blk(q, ctx.tok, ctx.pad)
-        q = self.query_out(ctx.expand(q))  # (B, P, d)
+        q = ctx.expand(q)  # (B, P, d)
+        mv = self.move(q)  # (B, P, 3)
+        centre = self.centre[None] + self.MOVE * torch.tanh(mv[..., :2])
+        log_w = self.log_width[None] + torch.tanh(mv[..., 2])
+        geo = -((x[None, :, None, :] - centre[:, None]) ** 2).sum(-1) / (
+            2 * torch.exp(2 * log_w)[:, None, :]
+        )  # (B, n, P)
+        qo = self.query_out(q)
         k = model._head(self.key, ctx)  # (B, n, d)
-        att = torch.einsum("bnd,bpd->bnp", k, q) / np.sqrt(q.shape[-1])
-        return geo[None] + att
+        att = torch.einsum("bnd,bpd->bnp", k, qo) / np.sqrt(qo.shape[-1])
+        return geo + att
+
+    @torch.no_grad()
+    def centres(self, ctx: Context) -> torch.Tensor:
+        """The coarse functions' centres `(B, P, 2)` for encoded readings (normalised units)."""
+        q = self.query_embed(self.ff(self.centre)).expand(ctx.tok.shape[0], -1, -1)
+        for blk in self.blocks:
+            q = blk(q, ctx.tok, ctx.pad)
+        return self.centre[None] + self.MOVE * torch.tanh(self.move(ctx.expand(q))[..., :2])
 
 
 @dataclass
