@@ -6,7 +6,9 @@ mask for batched encoders. Units: `x` in the domain's length units, `d` in field
 
 An `Observations` is immutable: `x` and `d` are read-only copies of what it was given (so a
 NaN written into the caller's arrays later never reaches a posterior), every value is finite
-and `sigma` is a finite positive number.
+and `sigma` is a finite positive number. Shapes must match exactly (`x (k, 2)`, `d (k,)`;
+nothing is reshaped: an `[xs, ys]` array of shape (2, k) is refused, not scrambled into
+points) and booleans are not numbers.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .config import has_bool, is_number
 from .errors import UserInputError
 
 
@@ -25,27 +28,36 @@ class Observations:
     sigma: float = 0.02
 
     def __post_init__(self) -> None:
-        try:
-            x = (
-                np.array(self.x, dtype=float).reshape(-1, 2)
-                if np.size(self.x)
-                else np.zeros((0, 2))
+        if has_bool(self.x) or has_bool(self.d):
+            raise UserInputError(
+                "observations need points x and readings d as numbers, not booleans"
             )
-            d = np.array(self.d, dtype=float).reshape(-1)
+        try:
+            x = np.array(self.x, dtype=float)
+            d = np.array(self.d, dtype=float)
         except (TypeError, ValueError) as exc:
             raise UserInputError(
                 f"observations need points x (k, 2) and readings d (k,) as numbers ({exc})"
             ) from None
+        if x.shape == (0,):  # `[]`: no points
+            x = x.reshape(0, 2)
+        if x.ndim != 2 or x.shape[1] != 2:
+            hint = "; for an [xs, ys] array pass its transpose" if x.shape[:1] == (2,) else ""
+            raise UserInputError(
+                f"observations need points x of shape (k, 2), one row [x, y] per point, got "
+                f"shape {x.shape}{hint}"
+            )
+        if d.ndim != 1:
+            raise UserInputError(
+                f"observations need readings d of shape (k,), one per point, got shape {d.shape}"
+            )
         if len(x) != len(d):
             raise UserInputError(
                 f"observations need one reading per point: {len(x)} points, {len(d)} readings"
             )
         if not np.all(np.isfinite(x)) or not np.all(np.isfinite(d)):
             raise UserInputError("observations contain NaN or infinite values")
-        try:
-            sigma = float(self.sigma)
-        except (TypeError, ValueError):
-            sigma = float("nan")
+        sigma = float(self.sigma) if is_number(self.sigma) else float("nan")
         if not (np.isfinite(sigma) and sigma > 0):
             raise UserInputError(
                 f"sensor noise sigma must be positive and finite, got {self.sigma!r}"

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import has_bool
 from ..errors import UserInputError
 from ..paths import cache_dir
 from .mesh import (
@@ -88,6 +89,8 @@ def _segments_touch(s: np.ndarray, t: np.ndarray, tol: float) -> np.ndarray:
 
 def as_polygon(what: str, value) -> np.ndarray:
     """Vertices `(m, 2)` of a polygon given as `[[x, y], ...]` (closing vertex optional)."""
+    if has_bool(value):
+        raise UserInputError(f"{what} must be a list of [x, y] pairs of numbers, not booleans")
     try:
         poly = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
@@ -366,7 +369,7 @@ def _read_gmsh(path: Path, h: float | None) -> MeshData:
             raise UserInputError(
                 f"{path.name}: gmsh cannot read it ({' '.join(str(exc).split())[:200]})"
             ) from None
-        if path.suffix == ".geo":
+        if path.suffix.lower() == ".geo":
             if h is not None:
                 gmsh.option.setNumber("Mesh.MeshSizeMax", float(h))
             try:

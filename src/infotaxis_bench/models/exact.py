@@ -60,6 +60,7 @@ import numpy as np
 import scipy.linalg as sla
 from scipy.special import logsumexp
 
+from ..config import is_integer, is_number
 from ..errors import UserInputError
 from ..sensing import Observations
 from .base import SURROGATES
@@ -205,15 +206,15 @@ class ExactPhysicsModel:
         self.domain = scenario.domain
         self.mesh_hash = scenario.domain.hash
         n = self.domain.n
-        if not (isinstance(n_modes, int | np.integer) and 1 <= n_modes <= n):
+        if not (is_integer(n_modes) and 1 <= n_modes <= n):
             raise UserInputError(
                 f"n_modes must be an integer in 1..{n} (the number of mesh nodes), got {n_modes!r}"
             )
-        if length_scale is not None and not length_scale > 0:
+        if length_scale is not None and not (is_number(length_scale) and length_scale > 0):
             raise UserInputError(f"length_scale must be positive, got {length_scale}")
-        if prior_std is not None and not prior_std > 0:
+        if prior_std is not None and not (is_number(prior_std) and prior_std > 0):
             raise UserInputError(f"prior_std must be positive, got {prior_std}")
-        if not (isinstance(n_angles, int | np.integer) and n_angles >= 1):
+        if not (is_integer(n_angles) and n_angles >= 1):
             raise UserInputError(f"n_angles must be a positive integer, got {n_angles!r}")
         self.n_modes = int(n_modes)
         ls = np.sqrt(2.0) * scenario.width if length_scale is None else length_scale

@@ -15,6 +15,7 @@ from functools import cached_property
 
 import numpy as np
 
+from ..config import is_integer, is_number
 from ..errors import UserInputError
 from ..geometry import Domain
 from ..physics import AdvectionDiffusion
@@ -75,20 +76,31 @@ class Scenario(ABC):
         width: float | None = None,
         amplitude_range: tuple[float, float] = (0.5, 1.5),
     ) -> None:
-        if not (isinstance(max_sources, int | np.integer) and 1 <= max_sources <= 5):
+        def finite(v) -> bool:  # a number (never a boolean), finite
+            return is_number(v) and bool(np.isfinite(v))
+
+        if h is not None and not (finite(h) and h > 0):
+            raise UserInputError(f"mesh size h must be a finite positive number, got {h!r}")
+        if not (is_integer(max_sources) and 1 <= max_sources <= 5):
             raise UserInputError(f"max_sources must be an integer in 1..5, got {max_sources!r}")
-        if not pe > 0:
-            raise UserInputError(f"Peclet number must be positive, got {pe}")
-        if not sigma >= 0:
-            raise UserInputError(f"sensor noise sigma must be >= 0, got {sigma}")
+        if not (finite(pe) and pe > 0):
+            raise UserInputError(f"Peclet number must be a finite positive number, got {pe!r}")
+        if not (finite(sigma) and sigma >= 0):
+            raise UserInputError(f"sensor noise sigma must be a finite number >= 0, got {sigma!r}")
+        if width is not None and not (finite(width) and width > 0):
+            raise UserInputError(f"source width must be a finite positive number, got {width!r}")
+        amp = tuple(amplitude_range) if isinstance(amplitude_range, list | tuple) else ()
+        if not (len(amp) == 2 and all(finite(a) for a in amp) and 0 < amp[0] <= amp[1]):
+            raise UserInputError(
+                f"amplitude_range must be two finite numbers 0 < min <= max, got "
+                f"{amplitude_range!r}"
+            )
         self.h = h
         self.pe = float(pe)
         self.sigma = float(sigma)
         self.max_sources = int(max_sources)
         self.width = float(self.default_width if width is None else width)
-        if not self.width > 0:
-            raise UserInputError(f"source width must be positive, got {self.width}")
-        self.amplitude_range = amplitude_range
+        self.amplitude_range = (float(amp[0]), float(amp[1]))
 
     @cached_property
     def domain(self) -> Domain:

@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 import tomllib
 
+from ..config import has_bool
 from ..errors import UserInputError
 from ..geometry import Domain
 from ..geometry.user_mesh import (
@@ -61,7 +62,11 @@ SUFFIXES = (".toml", ".geo", ".msh")
 FAMILIES = ("constant", "stokes", "file")
 MAX_OUTLETS = 6  # 63 outlet sets, as the hallway: each is one Stokes solve
 FLOW_VERSION = 1  # bump when a flow computation changes what it produces
+SPEED_RANGE = (1e-100, 1e100)  # largest velocity component of a velocity file
 DEFAULTS = {"pe": 10.0, "sigma": 0.02, "count": (1, 5), "amplitude": (0.5, 1.5)}
+
+# a scenario's label names files in the current folder: no path separators, no control characters
+_SAFE_LABEL = re.compile(r"[^/\\\x00-\x1f\x7f]+")
 
 _KEYS = {
     "": {"name", "geometry", "boundary", "sources", "physics", "flow"},
@@ -146,7 +151,7 @@ def _segment_index(what: str, entry, outer: np.ndarray, tol: float) -> int:
             )
         return entry
     try:
-        ends = np.asarray(entry, dtype=float)
+        ends = np.zeros(0) if has_bool(entry) else np.asarray(entry, dtype=float)
     except (TypeError, ValueError):
         ends = np.zeros(0)
     if ends.shape != (2, 2):
@@ -290,8 +295,14 @@ def _read_spec(path: Path, h: float | None) -> Spec:
         if family == "stokes" and not any(n.startswith("inlet_") for n in names):
             raise UserInputError("a stokes flow needs at least one inlet ([boundary])")
     label = raw.get("name", path.stem)
-    if not isinstance(label, str) or not label:
+    if not isinstance(label, str) or not label.strip():
         raise UserInputError("name must be a non-empty string")
+    if not _SAFE_LABEL.fullmatch(label) or set(label) == {"."}:
+        raise UserInputError(
+            f"name {label!r} must be a plain label (it names files, e.g. the picture "
+            f"NAME-check.png in the current folder): no '/' or '\\', no control characters, "
+            "not '.' or '..'"
+        )
     return Spec(
         path, label, geometry, mesh_file, hh, count, width, margin, amplitude, region, pe,
         sigma, family, velocity_file, files,
@@ -414,9 +425,16 @@ def read_velocity(path: Path, domain: Domain) -> tuple[np.ndarray, dict]:
         vel = vel[_match_nodes(pts, domain, path.name)]
     if vel.shape != (domain.n, 2) or not np.all(np.isfinite(vel)):
         raise UserInputError(f"velocity file {path.name}: velocity must be finite, shape (n, 2)")
-    speed = mean_speed(domain.weights, vel)
-    if not speed > 0:
+    peak = float(np.abs(vel).max(initial=0.0))
+    if peak == 0:
         raise UserInputError(f"velocity file {path.name}: the velocity is zero everywhere")
+    if not SPEED_RANGE[0] <= peak <= SPEED_RANGE[1]:  # |v| would overflow or lose its digits
+        raise UserInputError(
+            f"velocity file {path.name}: velocity components up to {peak:.3g} are outside "
+            f"{SPEED_RANGE[0]:g}..{SPEED_RANGE[1]:g}; give the field in units near 1 (it is "
+            "scaled to unit mean speed)"
+        )
+    speed = mean_speed(domain.weights, vel)
     vel = vel / speed
     g = domain.space.grad[:, 0]  # (c, 3, 2) P1 gradients
     vt = vel[domain.triangles]  # (c, 3, 2)
