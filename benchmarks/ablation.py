@@ -6,6 +6,7 @@ schedule compressed to those steps):
 
 * `arch 2`        — the recipe as it is;
 * `basis mlp`     — the arch-1 basis head (MLP of node features and pooled latent);
+* `static centres` — the attention basis without its per-reading centre moves;
 * `flux legacy`   — the arch-1 bound on the nonlinear flux;
 * `fourier 1x32`  — the arch-1 positional features (32 features at scale 1);
 * `dropout 0.1`   — the arch-1 dropout (0.1 in every module);
@@ -28,6 +29,7 @@ import tomllib
 ROWS = {
     "arch 2": ({}, {}),
     "basis mlp": ({"extra": {"basis": "mlp"}}, {}),
+    "static centres": ({"extra": {"basis_moves": False}}, {}),
     "flux legacy": ({"extra": {"flux_bound": "legacy"}}, {}),
     "fourier 1x32": ({"fourier_scales": None, "n_fourier": 32}, {}),
     "dropout 0.1": ({"dropout": 0.1, "dropout_rates": {}}, {}),
@@ -47,7 +49,9 @@ def main() -> None:
     ap.add_argument("--recipe", default="models/cnwf-circle/recipe.toml")
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--out", default="runs/ablation")
-    ap.add_argument("--only", default="", help="comma-separated: basis, flux, fourier, dropout, m")
+    ap.add_argument(
+        "--only", default="", help="comma-separated: basis, moves, flux, fourier, dropout, m"
+    )
     ap.add_argument("--device", default="cpu")
     args = ap.parse_args()
     import torch

@@ -90,7 +90,9 @@ def kmeans_centres(points: np.ndarray, weights: np.ndarray, k: int, iters: int =
 class AttentionBasis(nn.Module):
     """The arch-2 basis head (see the module docstring): logits `(B, n, P)`."""
 
-    def __init__(self, mesh: FineMesh, P: int, d: int, heads: int, dropout: float, ff) -> None:
+    def __init__(
+        self, mesh: FineMesh, P: int, d: int, heads: int, dropout: float, ff, moves: bool = True
+    ) -> None:
         super().__init__()
         nodes = mesh.nodes_normalised.double().numpy()
         interior = ~mesh.boundary.numpy()
@@ -108,14 +110,15 @@ class AttentionBasis(nn.Module):
         # per reading set, each function's centre moves (up to MOVE normalised units) and its
         # width scales (by up to e^{+-1}): the coarse space follows the plume like an adaptive
         # mesh, while distinct centres keep it at full rank
-        self.move = mlp(d, d, 3, depth=2, dropout=dropout)
+        self.move = mlp(d, d, 3, depth=2, dropout=dropout) if moves else None
         # the attention terms start at zero moves and small logits: the initial basis is the
         # soft Voronoi partition of the k-means centres
         for head in (self.key, self.query_out):
             nn.init.normal_(head[-1].weight, std=0.1 / np.sqrt(head[-1].in_features))
             nn.init.zeros_(head[-1].bias)
-        nn.init.zeros_(self.move[-1].weight)
-        nn.init.zeros_(self.move[-1].bias)
+        if self.move is not None:
+            nn.init.zeros_(self.move[-1].weight)
+            nn.init.zeros_(self.move[-1].bias)
 
     MOVE = 0.5
 
@@ -128,9 +131,12 @@ class AttentionBasis(nn.Module):
         for blk in self.blocks:
             q = blk(q, ctx.tok, ctx.pad)
         q = ctx.expand(q)  # (B, P, d)
-        mv = self.move(q)  # (B, P, 3)
-        centre = self.centre[None] + self.MOVE * torch.tanh(mv[..., :2])
-        log_w = self.log_width[None] + torch.tanh(mv[..., 2])
+        if self.move is None:  # static centres (ablation)
+            centre, log_w = self.centre[None], self.log_width[None]
+        else:
+            mv = self.move(q)  # (B, P, 3)
+            centre = self.centre[None] + self.MOVE * torch.tanh(mv[..., :2])
+            log_w = self.log_width[None] + torch.tanh(mv[..., 2])
         geo = -((x[None, :, None, :] - centre[:, None]) ** 2).sum(-1) / (
             2 * torch.exp(2 * log_w)[:, None, :]
         )  # (B, n, P)
@@ -145,6 +151,8 @@ class AttentionBasis(nn.Module):
         q = self.query_embed(self.ff(self.centre)).expand(ctx.tok.shape[0], -1, -1)
         for blk in self.blocks:
             q = blk(q, ctx.tok, ctx.pad)
+        if self.move is None:
+            return self.centre[None].expand(ctx.batch, -1, -1)
         return self.centre[None] + self.MOVE * torch.tanh(self.move(ctx.expand(q))[..., :2])
 
 
@@ -187,6 +195,7 @@ class CNWF(LearnedSurrogate):
             "gamma_frac": 0.5,
             "basis_depth": 2,
             "basis": "attention",
+            "basis_moves": True,
             "flux_bound": "sharp",
         }
         ex.update(c.extra)
@@ -209,7 +218,7 @@ class CNWF(LearnedSurrogate):
                 c.n_fourier, c.fourier_scale, seed=3, scales=c.fourier_scales or None
             )
             self.basis_head = AttentionBasis(
-                self.mesh, self.P, d, c.heads, c.rate("basis_head"), ff
+                self.mesh, self.P, d, c.heads, c.rate("basis_head"), ff, bool(ex["basis_moves"])
             )
         else:
             self.basis_head = mlp(
