@@ -32,6 +32,7 @@ import numpy as np
 from ..config import has_bool
 from ..errors import UserInputError
 from ..paths import cache_dir
+from .gmsh_script import check_gmsh_file
 from .mesh import (
     MESHER_VERSION,
     MeshData,
@@ -407,24 +408,30 @@ def _median_edge(points: np.ndarray, tris: np.ndarray) -> float:
     return float(np.median(np.linalg.norm(p - np.roll(p, 1, axis=1), axis=-1)))
 
 
-def file_digest_of(path: Path, h: float | None) -> str:
-    """Digest of a gmsh file's bytes, `h` and the mesher and gmsh versions."""
+def file_digest_of(files: list[Path], h: float | None) -> str:
+    """Digest of a gmsh file's bytes and those of the files it includes or merges, `h` and
+    the mesher and gmsh versions."""
     try:
         import gmsh
 
         gv = gmsh.__version__
     except ImportError:  # pragma: no cover
         gv = "none"
-    d = hashlib.sha256(path.read_bytes())
+    d = hashlib.sha256(Path(files[0]).read_bytes())
+    for f in files[1:]:  # a file alone keeps the digest it had before includes were hashed
+        d.update(hashlib.sha256(Path(f).read_bytes()).digest())
     d.update(json.dumps({"h": h, "v": [MESHER_VERSION, USER_MESHER_VERSION], "g": gv}).encode())
     return d.hexdigest()[:16]
 
 
 def read_gmsh_file(path: str | Path, h: float | None = None) -> tuple[MeshData, str]:
     """Mesh of a `.geo` (meshed, `h` overriding its sizes if given) or `.msh` file (read
-    as is) and its cache digest; the physical groups are checked (`check_groups`)."""
+    as is) and its cache digest; the file is first checked as the program it is
+    (`gmsh_script.check_gmsh_file`: no shell commands, no files written, no reads outside its
+    folder), then its physical groups (`check_groups`)."""
     path = Path(path)
-    digest = file_digest_of(path, h)
+    files = check_gmsh_file(path)  # before gmsh, or a mesh cached for it, is used
+    digest = file_digest_of(files, h)
     mesh = read_cached_mesh(_cache_path(digest), {})
     if mesh is not None:
         mesh.params.update({"kind": "user", "h": _median_edge(mesh.points, mesh.triangles)})

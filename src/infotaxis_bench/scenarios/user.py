@@ -43,6 +43,7 @@ import tomllib
 from ..config import has_bool
 from ..errors import UserInputError
 from ..geometry import Domain
+from ..geometry.gmsh_script import check_gmsh_file
 from ..geometry.user_mesh import (
     PolygonGeometry,
     as_polygon,
@@ -110,7 +111,7 @@ class Spec:
     sigma: float
     family: str | None  # None: decided by the groups (stokes with inlets and outlets)
     velocity_file: Path | None
-    files: list[Path] = field(default_factory=list)  # every file the scenario reads
+    files: list[Path] = field(default_factory=list)  # every file the scenario reads (includes too)
 
 
 def _unknown(table: str, got: dict) -> None:
@@ -193,7 +194,8 @@ def _read_spec(path: Path, h: float | None) -> Spec:
     if suffix in (".geo", ".msh"):
         return Spec(
             path, path.stem, None, path, h, DEFAULTS["count"], None, None,
-            DEFAULTS["amplitude"], None, DEFAULTS["pe"], DEFAULTS["sigma"], None, None, [path],
+            DEFAULTS["amplitude"], None, DEFAULTS["pe"], DEFAULTS["sigma"], None, None,
+            check_gmsh_file(path),  # a program: refused before gmsh sees it if it does more
         )  # fmt: skip
     try:
         raw = tomllib.loads(path.read_text())
@@ -228,7 +230,7 @@ def _read_spec(path: Path, h: float | None) -> Spec:
             raise UserInputError(
                 f"geometry.file {g['file']} is a mesh, used as it is; a mesh size h would be ignored"
             )
-        files.append(mesh_file)
+        files += check_gmsh_file(mesh_file)  # and every file it includes
     else:
         if "outer" not in g:
             raise UserInputError("[geometry] needs outer = [[x, y], ...] (or file = ...)")
