@@ -57,11 +57,31 @@ def test_a_translated_density_is_the_squared_shift(shift):
 
 
 def test_support_tolerance_only_drops_negligible_mass():
+    """`support_tol` drops, on each side, the nodes whose probability is below `support_tol`
+    times that side's largest one, and renormalises. Against a single point mass the W2^2 is
+    the mass-weighted squared distance, so the result says which masses were kept: with
+    tol = 1e-2 a mass at half the tolerance goes (on both sides) and one at twice it stays;
+    with tol = 1e-6 nothing here is dropped."""
     pts, w = _grid()
-    f = _point_mass(pts, w, 50) + 1e-12 * _point_mass(pts, w, 500)
-    g = _point_mass(pts, w, 60)
+    main, keep, drop, far = [30, 31, 54, 55], 400, 570, 99
+    f = sum(_point_mass(pts, w, i) for i in main)
+    f = f + 0.02 * _point_mass(pts, w, keep) + 0.005 * _point_mass(pts, w, drop)
+    g = _point_mass(pts, w, 60) + 0.005 * _point_mass(pts, w, far)
+
+    def to_60(nodes, mass):
+        p = np.asarray(mass, float) / np.sum(mass)
+        return float(p @ np.sum((pts[nodes] - pts[60]) ** 2, 1))
+
+    expect = to_60([*main, keep], [1, 1, 1, 1, 0.02])  # the `drop` and `far` masses gone
+    assert w2_squared(f, g, pts, w, support_tol=1e-2) == pytest.approx(expect, rel=1e-9)
     exact = w2_squared(f, g, pts, w)
+    assert abs(exact - expect) > 1e-3 * expect  # the dropped masses do matter
     assert w2_squared(f, g, pts, w, support_tol=1e-6) == pytest.approx(exact, rel=1e-9)
+    # a negligible mass changes nothing that a tolerance would
+    tiny = _point_mass(pts, w, 50) + 1e-12 * _point_mass(pts, w, 500)
+    assert w2_squared(tiny, _point_mass(pts, w, 60), pts, w, support_tol=1e-6) == pytest.approx(
+        np.sum((pts[50] - pts[60]) ** 2), rel=1e-9
+    )
 
 
 def test_the_barycenter_of_copies_of_a_density_is_that_density():
