@@ -15,6 +15,13 @@ Parts (`--part`, comma list; default all):
   highest-probability sets) over prior instances with m readings.
 * `sbc`: simulation-based calibration ranks (Talts et al. 2018) of n, the flow and a centre
   coordinate, chi-square p-values.
+* `kernels`: the compiled sweeps and the separable lattice product (`kernels="numba"`, the
+  default) against the numpy reference (`kernels="numpy"`: numpy sweeps, dense product) in one
+  process, on the same readings and seeds, the two paths interleaved (the order alternates):
+  the median ratios reference / compiled of the response table, the posterior from scratch
+  with 100 readings, its sweeps alone (without the table) and the update +5 on 100.
+* `compile`: the kernels' one-time compilation, cold (an empty numba cache) and warm (the
+  cache filled), each in a fresh process.
 
 Usage: python benchmarks/bench_smc.py --scenario circle [--part speed,particles] [--n 20]
 Results are printed as markdown rows for `reports/benchmarks.md`.
@@ -69,7 +76,9 @@ def speed(sc, ex, args):
     t = time.perf_counter()
     for j in range(eng.responses.n_flows):
         eng.responses.factor(j)
-    _ = eng.responses._unit_bumps, eng.model.region._raster, eng.model.region.area
+    rm = eng.responses
+    _ = rm._unit_bumps if rm.product == "dense" else rm._separable
+    _ = eng.model.region._raster, eng.model.region.area
     pre = time.perf_counter() - t
     rows = [
         f"| precomputation (LU of {eng.responses.n_flows} flows, lattice, raster) | {pre:.2f} s |"
@@ -259,12 +268,126 @@ def sbc(sc, ex, args):
     return [f"| SBC, {args.n} replications, m = {m}, L = {L} | " + "; ".join(cells) + " |"]
 
 
+def kernels(sc, ex, args):
+    from infotaxis_bench.posteriors import get_posterior
+    from infotaxis_bench.sensing import Observations
+
+    paths = ("numpy", "numba")
+    posts = {k: get_posterior("smc", kernels=k) for k in paths}
+    engs = {k: p.engine(sc) for k, p in posts.items()}
+    ref = engs["numpy"].responses
+    engs["numba"].responses._factors = ref._factors  # one set of LU factors
+    for j in range(ref.n_flows):
+        ref.factor(j)
+    # compile (or load the cached kernels) outside the timings
+    rng = np.random.default_rng(99)
+    warm = _sensors(sc, sc.sample(rng), 5, rng)
+    t = time.perf_counter()
+    get_posterior("smc", kernels="numba", n_particles=16).sample(ex, warm, 1, 1, rng)
+    first = time.perf_counter() - t
+    times = {k: {"table": [], "scratch": [], "inc": []} for k in paths}
+    ratios = {q: [] for q in ("table", "scratch", "sweeps", "inc")}
+    for seed in range(args.n):
+        rng = np.random.default_rng(seed)
+        inst = sc.sample(rng)
+        obs = _sensors(sc, inst, 105, rng)
+        head = Observations(obs.x[:100], obs.d[:100], obs.sigma)
+        got = {}
+        for k in paths if seed % 2 == 0 else paths[::-1]:
+            post, rm = posts[k], engs[k].responses
+            post._kept.clear()
+            t = time.perf_counter()
+            rm.table(head.x)
+            tt = time.perf_counter() - t
+            t = time.perf_counter()
+            post.sample(ex, head, 1, 1, np.random.default_rng(seed))
+            ts = time.perf_counter() - t
+            t = time.perf_counter()
+            post.sample(ex, obs, 1, 1, np.random.default_rng(seed + 1))
+            ti = time.perf_counter() - t
+            got[k] = (tt, ts, ts - tt, ti)
+            for q, v in zip(("table", "scratch", "inc"), (tt, ts, ti), strict=True):
+                times[k][q].append(v)
+        for i, q in enumerate(ratios):
+            ratios[q].append(got["numpy"][i] / got["numba"][i])
+        print(
+            f"<!-- seed {seed}: numpy {np.round(got['numpy'], 2).tolist()} s, numba "
+            f"{np.round(got['numba'], 2).tolist()} s (table, scratch, sweeps, +5) -->",
+            flush=True,
+        )
+    label = {
+        "table": "response table, 100 readings",
+        "scratch": "posterior from scratch, 100 readings (table included)",
+        "sweeps": "its tempering and moves alone (scratch minus table)",
+        "inc": "update +5 readings on 100",
+    }
+    rows = [
+        f"| quantity ({args.n} instances, default settings) | reference / compiled: median "
+        "[min, max] | median times reference, compiled |",
+        "|---|---|---|",
+    ]
+    for q, r in ratios.items():
+        if q == "sweeps":
+            a, b = (np.subtract(times[k]["scratch"], times[k]["table"]) for k in paths)
+        else:
+            a, b = times["numpy"][q], times["numba"][q]
+        rows.append(
+            f"| {label[q]} | {np.median(r):.2f}x [{np.min(r):.2f}, {np.max(r):.2f}] | "
+            f"{np.median(a):.2f} s, {np.median(b):.2f} s |"
+        )
+    rows.append(
+        f"| first compiled call of the process (cache load, tiny posterior) | {first:.2f} s | |"
+    )
+    return rows
+
+
+_PROBE = """
+import time
+t0 = time.perf_counter()
+import numpy as np
+from infotaxis_bench.models import load_surrogate
+from infotaxis_bench.posteriors import get_posterior
+from infotaxis_bench.scenarios import get_scenario
+from infotaxis_bench.sensing import Observations
+sc = get_scenario("circle", h=0.2, width=0.3)
+ex = load_surrogate("exact", sc, n_angles=4)
+x = np.array([[0.1, 0.2], [-0.3, 0.1], [0.2, -0.4]])
+obs = Observations(x, np.array([0.1, 0.2, 0.1]), sc.sigma)
+t1 = time.perf_counter()
+get_posterior("smc", kernels=KIND, n_particles=16, n_angles=8).sample(ex, obs, 1, 1,
+    np.random.default_rng(0))
+print(time.perf_counter() - t1)
+"""
+
+
+def compile_cost(sc, ex, args):
+    import subprocess
+    import sys
+    import tempfile
+
+    out = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        for key, kind in (("numpy", "numpy"), ("cold", "numba"), ("warm", "numba")):
+            code = _PROBE.replace("KIND", repr(kind))
+            run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True)
+            out[key] = float(run.stdout.decode().split()[-1])
+    return [
+        f"| first posterior of a process, tiny mesh: numpy {out['numpy']:.2f} s; compiled with an "
+        f"empty cache {out['cold']:.2f} s; with the cache filled {out['warm']:.2f} s | "
+        f"compile {out['cold'] - out['warm']:.1f} s once per machine; cache load "
+        f"{out['warm'] - out['numpy']:.1f} s per process |"
+    ]
+
+
 PARTS = {
     "speed": speed,
     "interp": interp,
     "particles": particles,
     "calibration": calibration,
     "sbc": sbc,
+    "kernels": kernels,
+    "compile": compile_cost,
 }
 
 

@@ -14,6 +14,17 @@ Continuous centres: `r_{h,i}` is tabulated on a regular lattice of centres of sp
 `r(c)` is the bump-smoothed adjoint field, smooth on the scale w; the interpolation error is
 measured by `benchmarks/bench_smc.py` and checked against the sensor noise in the tests.
 
+The lattice product `sum_j g_j(c) y_j` at every lattice centre (`product`): `"separable"`
+(the default) spreads the nodal values `y_j` onto a regular grid of step `spacing / 2` (or
+finer: at most w / 4) with the
+tensor-product Lagrange weights of degree 7 (the quadrature is then exact for a bump that is a
+polynomial of degree 7 in each coordinate over 8 grid steps), and applies the Gaussian, which is
+separable, along each axis of the grid as two matrix products. The bump is smooth on the grid's
+scale (4 steps per width), so this agrees with the dense product of the nodal bumps to about
+1e-6 of the table's largest value (tested), far under the cubic interpolation's error, at a
+fraction of its cost (`reports/benchmarks.md`). `"dense"` is that product, `(L, n) @ (n, k)`,
+the reference.
+
 Flows: a scenario with a continuous angle (`flow_param == "theta"`, the circle) is tabulated
 on `n_angles` equispaced angles and interpolated linearly in the angle (periodic); a scenario
 with a finite family (the hallway's 63 outlet sets) uses its `flow_hypotheses()` exactly.
@@ -37,6 +48,21 @@ from ..errors import UserInputError
 
 #: Keys' cubic-convolution parameter (a = -1/2: third-order accurate for smooth data)
 _KEYS_A = -0.5
+#: the lattice products of `ResponseMap.table`
+PRODUCTS = ("separable", "dense")
+#: the separable product's grid: at most this fraction of the bump width per step (and an
+#: integer number of steps per lattice step), and points per axis of the spreading
+_GRID_STEP, _SPREAD = 0.25, 8
+
+
+def _lagrange(t: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Lagrange weights `(P, len(offsets))` at fractions `t (P,)` of the integer `offsets`."""
+    w = np.ones((len(t), len(offsets)))
+    for a, oa in enumerate(offsets):
+        for b, ob in enumerate(offsets):
+            if a != b:
+                w[:, a] *= (t - ob) / (oa - ob)
+    return w
 
 
 def _keys(t: np.ndarray) -> np.ndarray:
@@ -52,10 +78,22 @@ class ResponseMap:
     """Tabulated readings of unit bumps for one scenario (see the module docstring).
 
     `spacing` the lattice step (default `scenario.width / 2`), `n_angles` the angle grid of a
-    continuous flow (ignored for a finite family).
+    continuous flow (ignored for a finite family), `product` the lattice product
+    (`"separable"` or the reference `"dense"`).
     """
 
-    def __init__(self, scenario, spacing: float | None = None, n_angles: int = 144) -> None:
+    def __init__(
+        self,
+        scenario,
+        spacing: float | None = None,
+        n_angles: int = 144,
+        product: str = "separable",
+    ) -> None:
+        if product not in PRODUCTS:
+            raise UserInputError(
+                f"lattice product must be one of {', '.join(PRODUCTS)}, got {product!r}"
+            )
+        self.product = product
         self.scenario = scenario
         self.domain = scenario.domain
         self.width = float(scenario.width)
@@ -104,6 +142,49 @@ class ResponseMap:
         g = self.bumps(self.lattice[self._active])
         z = g @ self.domain.weights
         return (g / np.maximum(z, 1e-300)[:, None]).astype(np.float32)
+
+    @cached_property
+    def _separable(self) -> tuple:
+        """The spreading matrix `S (Gx * Gy, n)` onto the grid of step `spacing / r` and the
+        Gaussian's factors `Kx (nx, Gx)`, `Ky (ny, Gy)` (float32)."""
+        nx, ny = self.shape
+        r = max(2, int(np.ceil(self.spacing / (_GRID_STEP * self.width) - 1e-9)))
+        h = self.spacing / r
+        gx, gy = r * (nx - 1) + 1, r * (ny - 1) + 1
+        pts = self.domain.points
+        u = (pts - self.origin) / h
+        i0 = np.floor(u).astype(np.int64)
+        t = u - i0
+        off = np.arange(1 - _SPREAD // 2, _SPREAD // 2 + 1)
+        ix, iy = i0[:, 0:1] + off, i0[:, 1:2] + off
+        # the lattice's margin of two steps keeps every node's spreading on the grid
+        assert ix.min() >= 0 and iy.min() >= 0 and ix.max() < gx and iy.max() < gy
+        wx, wy = _lagrange(t[:, 0], off), _lagrange(t[:, 1], off)
+        rows = (ix[:, :, None] * gy + iy[:, None, :]).ravel()
+        vals = (wx[:, :, None] * wy[:, None, :]).ravel()
+        cols = np.repeat(np.arange(len(pts)), _SPREAD * _SPREAD)
+        S = sp.csr_matrix((vals.astype(np.float32), (rows, cols)), shape=(gx * gy, len(pts)))
+        g = -0.5 * (h / self.width) ** 2
+        Kx = np.exp(g * (r * np.arange(nx)[:, None] - np.arange(gx)[None]) ** 2)
+        Ky = np.exp(g * (r * np.arange(ny)[:, None] - np.arange(gy)[None]) ** 2)
+        return S, Kx.astype(np.float32), Ky.astype(np.float32)
+
+    def _product(self, Y: np.ndarray) -> np.ndarray:
+        """`G^ Y (L_active, c)`: the unit bumps at the active lattice centres against nodal
+        columns `Y (n, c)` (float32)."""
+        if self.product == "dense":
+            return self._unit_bumps @ Y
+        S, Kx, Ky = self._separable
+        (nx, gx), (ny, gy), c = Kx.shape, Ky.shape, Y.shape[1]
+        V = (S @ Y).reshape(gx, gy, c)
+        if nx * gy * (gx + ny) <= ny * gx * (gy + nx):  # the cheaper order: x first
+            A = (Kx @ V.reshape(gx, gy * c)).reshape(nx, gy, c)
+            R = np.matmul(Ky[None], A)  # (nx, ny, c)
+        else:
+            A = np.matmul(Ky[None], V)  # (gx, ny, c)
+            R = (Kx @ A.reshape(gx, ny * c)).reshape(nx, ny, c)
+        z = self.mass_table[self._active].astype(np.float32)
+        return R.reshape(nx * ny, c)[self._active] / z[:, None]
 
     @cached_property
     def mass_table(self) -> np.ndarray:
@@ -160,7 +241,8 @@ class ResponseMap:
 
     def table(self, x: np.ndarray) -> np.ndarray:
         """Responses `(F, L, k)` (float32) of unit bumps at every lattice centre, read at sensors
-        `x (k, 2)` under every tabulated flow. Raises `UserInputError` for points outside Omega."""
+        `x (k, 2)` under every tabulated flow (the lattice product by `self.product`). Raises
+        `UserInputError` for points outside Omega."""
         x = np.asarray(x, dtype=float).reshape(-1, 2)
         k = len(x)
         out = np.zeros((self.n_flows, len(self.lattice), k), dtype=np.float32)
@@ -171,8 +253,9 @@ class ResponseMap:
         I = solver.interior
         HI = sp.csc_matrix(Hm[:, I].T).toarray()  # (nI, k)
         MI = solver._M_I  # (nI, n)
-        # flows in chunks of about 2048 columns: one large matrix product per chunk
-        per = max(1, 2048 // k)
+        # flows in chunks of about 2048 columns (512 for the separable product, whose grid
+        # holds 4x the lattice): one large matrix product per chunk
+        per = max(1, (2048 if self.product == "dense" else 512) // k)
         for j0 in range(0, self.n_flows, per):
             js = range(j0, min(self.n_flows, j0 + per))
             Y = np.empty((self.domain.n, len(js) * k), dtype=np.float32)
@@ -183,7 +266,7 @@ class ResponseMap:
                 if fac.perm is not None:
                     z[fac.perm] = z.copy()
                 Y[:, q * k : (q + 1) * k] = MI.T @ z  # (n, k)
-            R = self._unit_bumps @ Y  # (L_active, chunk k)
+            R = self._product(Y)  # (L_active, chunk k)
             out[j0 : j0 + len(js), self._active] = R.reshape(-1, len(js), k).transpose(1, 0, 2)
         return out
 

@@ -56,6 +56,8 @@ from ..sensing import Observations
 from .base import POSTERIORS, Posterior, PosteriorSamples, _systematic, check_request
 
 TARGET_ACCEPT = 0.3
+#: implementations of the sweeps: compiled (the default) and the numpy reference
+KERNELS = ("numba", "numpy")
 _MOVES = ("centre", "amplitude", "flow")
 
 
@@ -67,7 +69,10 @@ class SMCConfig:
     the source counts (a uniform prior over them; default the scenario's `min_sources`, 1
     unless it narrows it, to `max_sources`) and `flow` fixes a known flow (the circle's
     angle, or the index of the hallway's outlet set in `flow_hypotheses()`): the prior
-    becomes conditional on it."""
+    becomes conditional on it. `kernels`: `"numba"` runs the sweeps' gathers, likelihoods
+    and kernel densities in the compiled kernels of `models/kernels.py` and builds the response
+    tables by the separable lattice product; `"numpy"` is the reference path they are tested
+    against (numpy sweeps, the dense product: the sampler as it was before the kernels)."""
 
     n_particles: int = 512
     ess: float = 0.5
@@ -78,8 +83,13 @@ class SMCConfig:
     cache: int = 8
     counts: tuple[int, ...] | None = None
     flow: float | None = None
+    kernels: str = "numba"
 
     def __post_init__(self) -> None:
+        if self.kernels not in KERNELS:
+            raise UserInputError(
+                f"smc: kernels must be one of {', '.join(KERNELS)}, got {self.kernels!r}"
+            )
         if self.counts is not None:
             c = tuple(self.counts)
             if not c or any(not (isinstance(v, int | np.integer) and 1 <= v <= 5) for v in c):
@@ -196,8 +206,14 @@ class SMCEngine:
         self.scenario, self.cfg = scenario, cfg
         self.domain = scenario.domain
         self.model = GenerativeModel(scenario)
-        self.responses = ResponseMap(scenario, cfg.spacing, cfg.n_angles)
+        product = "separable" if cfg.kernels == "numba" else "dense"
+        self.responses = ResponseMap(scenario, cfg.spacing, cfg.n_angles, product)
         self.K = scenario.max_sources
+        self.fast = cfg.kernels == "numba"
+        if self.fast:
+            from ..models import kernels  # compiles (or loads the cached kernels) on first use
+
+            self._k = kernels
         lo = self.model.min_sources
         self.counts = cfg.counts or tuple(range(lo, self.K + 1))
         if max(self.counts) > self.K or min(self.counts) < lo:
@@ -212,11 +228,54 @@ class SMCEngine:
                 )
 
     # ---- likelihood -----------------------------------------------------------------------
-    def _resp(self, table, flow, centres) -> np.ndarray:
-        """`(N, n, k)` responses of centres `(N, n, 2)` under flows `(N,)`."""
+    def _resp(self, table, flow, centres, c0: int = 0) -> np.ndarray:
+        """`(N, n, k - c0)` responses of centres `(N, n, 2)` under flows `(N,)` at the table's
+        sensors `c0:`."""
         N, n, _ = centres.shape
-        r = self.responses.responses(table, np.repeat(flow, n), centres.reshape(-1, 2))
+        if self.fast:
+            flat, L = self._flat(table)
+            r = self._k.responses(
+                flat, L, c0, flat.shape[1], np.repeat(flow, n), _c2(centres), *self._geo
+            )
+        else:
+            r = self.responses.responses(
+                table[:, :, c0:], np.repeat(flow, n), centres.reshape(-1, 2)
+            )
         return r.reshape(N, n, -1)
+
+    @staticmethod
+    def _flat(table) -> tuple[np.ndarray, int]:
+        F, L, k = table.shape
+        return np.ascontiguousarray(table, dtype=np.float32).reshape(F * L, k), L
+
+    @cached_property
+    def _geo(self) -> tuple:
+        """The lattice and flow-grid arguments of the compiled kernels."""
+        rm = self.responses
+        return (
+            np.asarray(rm.origin, dtype=float),
+            float(rm.spacing),
+            int(rm.shape[0]),
+            int(rm.shape[1]),
+            int(rm.n_flows),
+            bool(rm.continuous),
+        )
+
+    def _mass(self, centres) -> np.ndarray:
+        """Bump masses `(P,)` of centres `(P, 2)`."""
+        if not self.fast:
+            return self.responses.mass(centres)
+        origin, step, nx, ny = self._geo[:4]
+        return self._k.mass(self.responses.mass_table, _c2(centres), origin, step, nx, ny)
+
+    def _contains(self, c) -> np.ndarray:
+        """`region.contains`, compiled for the built-in raster test."""
+        region = self.model.region
+        if not self.fast or not _builtin_region(region):
+            return region.contains(c)
+        return self._k.raster_contains(
+            _c2(c), region._raster, region.lo, region.hi, float(region.step), region.width
+        )
 
     @staticmethod
     def _loglik(beta, R, d, sigma) -> np.ndarray:
@@ -230,7 +289,7 @@ class SMCEngine:
         flow, c, a = self.model.sample_prior(n, N, rng)
         if self.cfg.flow is not None:
             flow = np.full(N, float(self.cfg.flow))
-        Z = self.responses.mass(c.reshape(-1, 2)).reshape(N, n)
+        Z = self._mass(c.reshape(-1, 2)).reshape(N, n)
         w = self.scenario.width
         steps = {"centre": 0.5 * w, "amplitude": 0.2, "flow": 0.3}
         return Population(n, flow, c, a, Z, np.zeros((N, n, 0)), np.zeros(N), 0.0, steps)
@@ -242,11 +301,15 @@ class SMCEngine:
         N = len(pop.flow)
         m = len(d)
         if m > m0:
-            Rn = self._resp(table[:, :, m0:], pop.flow, pop.centres)
+            Rn = self._resp(table, pop.flow, pop.centres, m0)
             pop.R = np.concatenate([pop.R, Rn], axis=2)
-        beta = pop.beta()
         ll_o = pop.ll
-        ll_n = self._loglik(beta, pop.R[:, :, m0:], d[m0:], sigma) if m > m0 else np.zeros(N)
+        if m <= m0:
+            ll_n = np.zeros(N)
+        elif self.fast:
+            ll_n = self._k.loglik(pop.amp, pop.Z, pop.R, d, m0, float(sigma))[1]
+        else:
+            ll_n = self._loglik(pop.beta(), pop.R[:, :, m0:], d[m0:], sigma)
         phi, stages = 0.0, 0
         pop.schedule = [0.0]
         while phi < 1.0:
@@ -262,7 +325,8 @@ class SMCEngine:
             for name in ("flow", "centres", "amp", "Z", "R"):
                 setattr(pop, name, getattr(pop, name)[idx])
             ll_o, ll_n = ll_o[idx], ll_n[idx]
-            ll_o, ll_n = self._move(pop, table, d, m0, sigma, phi, ll_o, ll_n, rng)
+            move = self._move_compiled if self.fast else self._move
+            ll_o, ll_n = move(pop, table, d, m0, sigma, phi, ll_o, ll_n, rng)
             stages += 1
             pop.stages += 1
             if limit is not None and stages > limit and phi < 1.0:
@@ -366,6 +430,90 @@ class SMCEngine:
         pop.accept = tuple(float(np.mean(acc[k])) if acc[k] else np.nan for k in _MOVES)
         return ll_o, ll_n
 
+    def _move_compiled(self, pop, table, d, m0, sigma, phi, ll_o, ll_n, rng):
+        """`_move` with the gathers, masses, likelihoods, kernel densities and the raster test
+        in the compiled kernels; the same proposals and random numbers, in the same order."""
+        N, n = pop.amp.shape
+        model, rm, K = self.model, self.responses, self._k
+        flat, L = self._flat(table)
+        geo, d, sigma = self._geo, np.ascontiguousarray(d, dtype=float), float(sigma)
+        lo_a, hi_a = self.scenario.amplitude_range
+        acc = {k: [] for k in _MOVES}
+        walks = {k: [] for k in _MOVES}
+        kc = _CentreProposal(pop.centres, pop.steps["centre"], model.region, rng, K)
+        kf = _FlowProposal(pop.flow, pop.steps["flow"], rm, rng, K)
+        kde_c = kc.log_kde(pop.centres.reshape(-1, 2)).reshape(N, n)
+        # the flows' kernel density at the current flows, kept up to date like kde_c
+        kde_f = kf.log_kde(pop.flow) if rm.continuous and self.cfg.flow is None else None
+
+        def accept(name, ok, lo_new, ln_new, log_q=0.0, walk=None):
+            cur = ll_o + phi * ll_n
+            prop = np.where(ok, lo_new + phi * ln_new + log_q, -np.inf)
+            a = np.log(rng.random(N)) < prop - cur
+            acc[name].append(a.mean())
+            walks[name].append(
+                a.mean() if walk is None else a[walk].mean() if walk.any() else np.nan
+            )
+            return a
+
+        for sweep in range(self.cfg.n_moves):
+            if sweep:
+                for key in _MOVES:
+                    r = np.nanmean(walks[key]) if np.any(np.isfinite(walks[key])) else np.nan
+                    if np.isfinite(r):
+                        f = np.exp(2.0 * (r - TARGET_ACCEPT))
+                        pop.steps[key] = float(np.clip(pop.steps[key] * f, 1e-4, 10))
+                    walks[key].clear()
+            for k in range(n):
+                c_k, log_q, kde_k = kc.propose(
+                    pop.centres[:, k], kde_c[:, k], pop.steps["centre"], rng
+                )
+                ok = self._contains(c_k)
+                r_k, z_k, lo, ln = K.centre_move(
+                    flat, L, rm.mass_table, pop.flow, c_k, ok, k, pop.amp, pop.Z, pop.R,
+                    d, m0, sigma, *geo,
+                )  # fmt: skip
+                a = accept("centre", ok, lo, ln, log_q, kc.walk)
+                pop.centres[a, k], pop.R[a, k], pop.Z[a, k] = c_k[a], r_k[a], z_k[a]
+                kde_c[a, k] = kde_k[a]
+                ll_o, ll_n = np.where(a, lo, ll_o), np.where(a, ln, ll_n)
+            a_new = pop.amp + pop.steps["amplitude"] * rng.standard_normal((N, n))
+            ok = self._contains(pop.centres.reshape(-1, 2)).reshape(N, n).all(1)
+            ok &= np.all((a_new >= lo_a) & (a_new <= hi_a), axis=1)
+            lo, ln = K.loglik(a_new, pop.Z, pop.R, d, m0, sigma)
+            a = accept("amplitude", ok, lo, ln)
+            pop.amp[a] = a_new[a]
+            ll_o, ll_n = np.where(a, lo, ll_o), np.where(a, ln, ll_n)
+            if self.cfg.flow is not None:
+                continue
+            f_new, log_q = kf.propose(pop.flow, rng, kde_f)
+            ok = np.isfinite(f_new)
+            R_new, lo, ln = K.flow_move(
+                flat, L, f_new, ok, pop.centres, pop.amp, pop.Z, d, m0, sigma, *geo
+            )
+            a = accept("flow", ok, lo, ln, log_q, kf.walk)
+            pop.flow[a], pop.R[a] = f_new[a], R_new[a]
+            if kde_f is not None:
+                kde_f[a] = kf.kde_new[a]
+            ll_o, ll_n = np.where(a, lo, ll_o), np.where(a, ln, ll_n)
+        pop.accept = tuple(float(np.mean(acc[k])) if acc[k] else np.nan for k in _MOVES)
+        return ll_o, ll_n
+
+
+def _builtin_region(region) -> bool:
+    """Whether `region` tests membership by the built-in raster (compiled in the kernels)."""
+    from ..models.generative import AdmissibleRegion
+
+    return (
+        type(region).contains is AdmissibleRegion.contains
+        and type(region).sample is AdmissibleRegion.sample
+    )
+
+
+def _c2(c) -> np.ndarray:
+    """Centres as a C-contiguous float64 `(P, 2)` array (the compiled kernels' layout)."""
+    return np.ascontiguousarray(np.asarray(c, dtype=float).reshape(-1, 2))
+
 
 #: proposal mixture weights: random walk, population kernel density, prior
 P_WALK, P_KDE = 0.6, 0.3
@@ -383,16 +531,25 @@ class _CentreProposal:
     particles' centres, the rest uniform on A. `propose` returns the proposal and the
     Hastings term `log q(c | c') - log q(c' | c)`."""
 
-    def __init__(self, centres, step, region, rng):
+    def __init__(self, centres, step, region, rng, kernels=None):
         pts = centres.reshape(-1, 2)
         if len(pts) > _KDE_POINTS:
             pts = pts[rng.choice(len(pts), _KDE_POINTS, replace=False)]
-        self.pts, self.h, self.region = pts, float(step), region
+        self.pts, self.h, self.region = _c2(pts), float(step), region
         self.log_u = -np.log(region.area)
+        self.kernels = kernels
+
+    def _sample_region(self, shape, rng):
+        r = self.region
+        if self.kernels is None or not _builtin_region(r):
+            return r.sample(shape, rng)
+        return self.kernels.region_sample(r, shape, rng)
 
     def log_kde(self, c):
         """Log kernel density `(P,)` at `c (P, 2)` (-inf where every kernel underflows: the
         mixture's other terms carry those points)."""
+        if self.kernels is not None:
+            return self.kernels.log_kde(_c2(c), self.pts, self.h)
         p = self.pts
         d2 = (c * c).sum(1)[:, None] + (p * p).sum(1)[None] - 2.0 * (c @ p.T)
         with np.errstate(divide="ignore"):
@@ -418,7 +575,7 @@ class _CentreProposal:
         new[kde] = self.pts[j] + self.h * rng.standard_normal((len(j), 2))
         prior = u >= P_WALK + P_KDE
         if prior.any():
-            new[prior] = self.region.sample((int(prior.sum()),), rng)
+            new[prior] = self._sample_region((int(prior.sum()),), rng)
         walk = -0.5 * np.sum((new - c) ** 2, 1) / step**2 - np.log(2 * np.pi * step**2)
         kde_new = self.log_kde(new)
         return new, self._log_q(kde_c, walk) - self._log_q(kde_new, walk), kde_new
@@ -430,11 +587,11 @@ class _FlowProposal:
     family (outlet sets): flip one outlet (symmetric), or a draw from the particles'
     empirical distribution smoothed by one count per set."""
 
-    def __init__(self, flow, step, rm, rng):
-        self.rm, self.step = rm, float(step)
+    def __init__(self, flow, step, rm, rng, kernels=None):
+        self.rm, self.step, self.kernels = rm, float(step), kernels
         if rm.continuous:
             pts = flow if len(flow) <= _KDE_POINTS else rng.choice(flow, _KDE_POINTS, False)
-            self.pts = np.asarray(pts, dtype=float)
+            self.pts = np.ascontiguousarray(pts, dtype=float)
         else:
             counts = np.bincount(flow.astype(np.int64), minlength=rm.n_flows) + 1.0
             self.pmf = counts / counts.sum()
@@ -444,20 +601,29 @@ class _FlowProposal:
     def _wrap(d):
         return np.mod(d + np.pi, 2 * np.pi) - np.pi
 
-    def _log_q(self, to, walk):
+    def log_kde(self, to):
+        """The wrapped kernel density `(P,)` at angles `to (P,)`."""
         h = self.step
+        if self.kernels is not None:
+            return self.kernels.log_kde_wrapped(np.ascontiguousarray(to, dtype=float), self.pts, h)
         d = self._wrap(to[:, None] - self.pts[None]) / h
         with np.errstate(divide="ignore"):
-            kde = np.log(np.exp(-0.5 * d * d).sum(1)) - np.log(
+            return np.log(np.exp(-0.5 * d * d).sum(1)) - np.log(
                 len(self.pts) * np.sqrt(2 * np.pi) * h
             )
+
+    def _log_q(self, to, walk, kde=None):
+        kde = self.log_kde(to) if kde is None else kde
         return _lse3(
             np.log(P_WALK) + walk,
             np.log(P_KDE) + kde,
             np.log(1 - P_WALK - P_KDE) - np.log(2 * np.pi),
         )
 
-    def propose(self, flow, rng):
+    def propose(self, flow, rng, kde_flow=None):
+        """Proposals and Hastings terms for flows `flow (N,)`. For a continuous flow,
+        `kde_flow` (the kernel density at `flow`, if known) is used, and the proposals'
+        kernel densities are kept in `self.kde_new`."""
         N, h = len(flow), self.step
         u = rng.random(N)
         if self.rm.continuous:
@@ -472,7 +638,8 @@ class _FlowProposal:
             new = np.mod(new, 2 * np.pi)
             dd = self._wrap(new - flow) / h
             walk = -0.5 * dd * dd - np.log(np.sqrt(2 * np.pi) * h)
-            return new, self._log_q(flow, walk) - self._log_q(new, walk)
+            self.kde_new = self.log_kde(new)
+            return new, self._log_q(flow, walk, kde_flow) - self._log_q(new, walk, self.kde_new)
         # outlet sets: index j is set code j + 1
         code = flow.astype(np.int64) + 1
         flip = self.walk = u < P_WALK

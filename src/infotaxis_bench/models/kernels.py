@@ -1,0 +1,356 @@
+"""Compiled kernels (numba) of the SMC engine's hot paths, one loop per particle.
+
+Each kernel fuses what the reference path (`ResponseMap.responses`, `ResponseMap.mass`,
+`SMCEngine._loglik`, the proposals' kernel densities, `AdmissibleRegion.contains` in numpy)
+does in several array passes with temporaries: the 4 x 4 cubic stencil of a centre and the
+two-point flow stencil, the gather of the table rows, the bump mass, the simplex weights and
+the Gaussian log-likelihood split into the assimilated and the new readings. The random numbers
+are drawn by the caller in numpy, in the reference's order, so both paths consume the same
+stream; the kernels accumulate in float64 (the reference's gather in float32), which is where
+the two paths differ (`tests/test_smc_kernels.py` bounds it).
+
+Compilation is cached on disk (`cache=True`), so it is paid once per machine and source
+version, not per process or dask worker. The cache is numba's own beside this file
+(`models/__pycache__`) when that folder is writable (an editable install); for a read-only
+install it goes under the project's cache (`paths.cache_dir("numba")`, which follows
+`INFOTAXIS_BENCH_CACHE`), since numba's fallback, the user-wide cache, may be unwritable too;
+a `NUMBA_CACHE_DIR` the user set wins. The kernels take fixed dtypes and layouts (float32
+tables, C-contiguous float64 arrays), so each compiles once. The one-time cost is in
+`reports/benchmarks.md`.
+
+Shapes: `N` particles, `n` sources, `m` readings (`m0` of them assimilated), `F x L` table
+rows (flows x lattice centres), `P` queries.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+import numba
+import numpy as np
+
+from ..errors import UserInputError
+
+
+def _place_cache(here: str | None = None) -> str:
+    """Where the compiled kernels are cached (see the module docstring): numba's in-tree
+    `__pycache__` (`here`) when writable, else a folder under the project's cache, set as
+    numba's `CACHE_DIR` (numba's own fallback, the user-wide cache, may be unwritable too,
+    and then `cache=True` fails)."""
+    if numba.config.CACHE_DIR:  # the user's NUMBA_CACHE_DIR
+        return numba.config.CACHE_DIR
+    if here is None:
+        here = os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__")
+    try:
+        os.makedirs(here, exist_ok=True)
+        tempfile.TemporaryFile(dir=here).close()
+        return here
+    except OSError:
+        pass
+    from ..paths import cache_dir
+
+    try:
+        path = str(cache_dir("numba"))
+        tempfile.TemporaryFile(dir=path).close()
+    except OSError:
+        path = os.path.join(tempfile.gettempdir(), "infotaxis_bench-numba")
+        os.makedirs(path, exist_ok=True)
+    numba.config.CACHE_DIR = path
+    return path
+
+
+CACHE_DIR = _place_cache()
+
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+_KEYS_A = -0.5
+_TWO_PI = 2.0 * np.pi
+
+
+@_jit
+def _keys4(t, out):
+    """Keys' cubic-convolution weights of offsets -1, 0, 1, 2 at fraction `t` in [0, 1)."""
+    a = _KEYS_A
+    for q in range(4):
+        s = 1.0 + t - q if q < 2 else q - 1.0 - t
+        if s <= 1.0:
+            out[q] = ((a + 2.0) * s - (a + 3.0)) * s * s + 1.0
+        else:
+            out[q] = ((a * s - 5.0 * a) * s + 8.0 * a) * s - 4.0 * a
+
+
+@_jit
+def _stencil(cx, cy, ox, oy, step, nx, ny, idx, w, wx, wy):
+    """The 16 lattice indices `idx` and cubic weights `w` of centre (cx, cy)."""
+    ux = (cx - ox) / step
+    uy = (cy - oy) / step
+    ix = np.floor(ux)
+    iy = np.floor(uy)
+    _keys4(ux - ix, wx)
+    _keys4(uy - iy, wy)
+    i0, j0 = int(ix), int(iy)
+    q = 0
+    for a in range(4):
+        i = min(max(i0 + a - 1, 0), nx - 1)
+        for b in range(4):
+            j = min(max(j0 + b - 1, 0), ny - 1)
+            idx[q] = i * ny + j
+            w[q] = wx[a] * wy[b]
+            q += 1
+
+
+@_jit
+def _flow_stencil(flow, n_flows, continuous):
+    """(j0, j1, w0, w1): the tabulated flows and weights of a flow parameter."""
+    if not continuous:
+        j = int(flow)
+        return j, j, 1.0, 0.0
+    u = (flow % _TWO_PI) * n_flows / _TWO_PI
+    fl = np.floor(u)
+    j0 = int(fl) % n_flows
+    t = u - fl
+    return j0, (j0 + 1) % n_flows, 1.0 - t, t
+
+
+@_jit
+def _gather(table, L, c0, c1, j0, j1, fw0, fw1, idx, w, out):
+    """`out[:] = sum over the 2 x 16 stencil rows of table[row, c0:c1]` (float64)."""
+    k = c1 - c0
+    for c in range(k):
+        out[c] = 0.0
+    for f in range(2):
+        fw = fw0 if f == 0 else fw1
+        if fw == 0.0:
+            continue
+        base = (j0 if f == 0 else j1) * L
+        for q in range(16):
+            ww = fw * w[q]
+            row = base + idx[q]
+            for c in range(k):
+                out[c] += ww * table[row, c0 + c]
+
+
+@_jit
+def responses(table, L, c0, c1, flows, centres, origin, step, nx, ny, n_flows, continuous):
+    """Readings `(P, c1 - c0)` of unit bumps at `centres (P, 2)` under `flows (P,)`, from the
+    table's columns `c0:c1` (`table (F * L, k)` float32)."""
+    P = centres.shape[0]
+    out = np.empty((P, c1 - c0))
+    idx = np.empty(16, np.int64)
+    w, wx, wy = np.empty(16), np.empty(4), np.empty(4)
+    for p in range(P):
+        _stencil(centres[p, 0], centres[p, 1], origin[0], origin[1], step, nx, ny, idx, w, wx, wy)
+        j0, j1, fw0, fw1 = _flow_stencil(flows[p], n_flows, continuous)
+        _gather(table, L, c0, c1, j0, j1, fw0, fw1, idx, w, out[p])
+    return out
+
+
+@_jit
+def mass(mass_table, centres, origin, step, nx, ny):
+    """Bump integrals `(P,)` at `centres (P, 2)` (cubic interpolation of `mass_table (L,)`)."""
+    P = centres.shape[0]
+    out = np.empty(P)
+    idx = np.empty(16, np.int64)
+    w, wx, wy = np.empty(16), np.empty(4), np.empty(4)
+    for p in range(P):
+        _stencil(centres[p, 0], centres[p, 1], origin[0], origin[1], step, nx, ny, idx, w, wx, wy)
+        s = 0.0
+        for q in range(16):
+            s += w[q] * mass_table[idx[q]]
+        out[p] = s
+    return out
+
+
+@_jit
+def _split_ll(beta, R, p, d, m0, inv_sigma, const):
+    """(ll of readings :m0, ll of readings m0:) of particle p, weights `beta (n,)`."""
+    n = beta.shape[0]
+    m = d.shape[0]
+    lo = 0.0
+    ln = 0.0
+    for c in range(m):
+        pred = 0.0
+        for j in range(n):
+            pred += beta[j] * R[p, j, c]
+        r = (d[c] - pred) * inv_sigma
+        if c < m0:
+            lo += r * r
+        else:
+            ln += r * r
+    lo = -0.5 * lo - m0 * const
+    ln = -0.5 * ln - (m - m0) * const
+    return lo, ln
+
+
+@_jit
+def _beta(amp, Z, p, beta):
+    n = beta.shape[0]
+    s = 0.0
+    for j in range(n):
+        beta[j] = amp[p, j] * Z[p, j]
+        s += beta[j]
+    for j in range(n):
+        beta[j] /= s
+
+
+@_jit
+def loglik(amp, Z, R, d, m0, sigma):
+    """Log-likelihoods `(lo, ln)`, each `(N,)`, of the readings `d[:m0]` and `d[m0:]` for
+    particles with amplitudes and masses `(N, n)` and responses `R (N, n, m)`."""
+    N, n = amp.shape
+    lo, ln = np.empty(N), np.empty(N)
+    beta = np.empty(n)
+    inv, const = 1.0 / sigma, 0.5 * np.log(_TWO_PI * sigma * sigma)
+    for p in range(N):
+        _beta(amp, Z, p, beta)
+        lo[p], ln[p] = _split_ll(beta, R, p, d, m0, inv, const)
+    return lo, ln
+
+
+@_jit
+def centre_move(
+    table, L, mass_table, flows, new, ok, k, amp, Z, R, d, m0, sigma,
+    origin, step, nx, ny, n_flows, continuous,
+):  # fmt: skip
+    """Source `k` of each particle moved to `new (N, 2)` where `ok`: its responses
+    `(N, m)`, its mass `(N,)` and the log-likelihoods `(lo, ln)` of the moved particle
+    (rows where not `ok` are left unset)."""
+    N, n = amp.shape
+    m = d.shape[0]
+    r_new = np.empty((N, m))
+    z_new = np.empty(N)
+    lo, ln = np.zeros(N), np.zeros(N)
+    idx = np.empty(16, np.int64)
+    w, wx, wy = np.empty(16), np.empty(4), np.empty(4)
+    beta = np.empty(n)
+    Rp = np.empty((1, n, m))
+    inv, const = 1.0 / sigma, 0.5 * np.log(_TWO_PI * sigma * sigma)
+    for p in range(N):
+        if not ok[p]:
+            continue
+        _stencil(new[p, 0], new[p, 1], origin[0], origin[1], step, nx, ny, idx, w, wx, wy)
+        j0, j1, fw0, fw1 = _flow_stencil(flows[p], n_flows, continuous)
+        _gather(table, L, 0, m, j0, j1, fw0, fw1, idx, w, r_new[p])
+        s = 0.0
+        for q in range(16):
+            s += w[q] * mass_table[idx[q]]
+        z_new[p] = s
+        tot = 0.0
+        for j in range(n):
+            beta[j] = amp[p, j] * (s if j == k else Z[p, j])
+            tot += beta[j]
+            for c in range(m):
+                Rp[0, j, c] = r_new[p, c] if j == k else R[p, j, c]
+        for j in range(n):
+            beta[j] /= tot
+        lo[p], ln[p] = _split_ll(beta, Rp, 0, d, m0, inv, const)
+    return r_new, z_new, lo, ln
+
+
+@_jit
+def flow_move(
+    table, L, new, ok, centres, amp, Z, d, m0, sigma, origin, step, nx, ny, n_flows, continuous
+):
+    """Every source of each particle under the flow `new (N,)` where `ok`: the responses
+    `(N, n, m)` and the log-likelihoods `(lo, ln)` (rows where not `ok` are left unset)."""
+    N, n = amp.shape
+    m = d.shape[0]
+    R_new = np.empty((N, n, m))
+    lo, ln = np.zeros(N), np.zeros(N)
+    idx = np.empty(16, np.int64)
+    w, wx, wy = np.empty(16), np.empty(4), np.empty(4)
+    beta = np.empty(n)
+    inv, const = 1.0 / sigma, 0.5 * np.log(_TWO_PI * sigma * sigma)
+    for p in range(N):
+        if not ok[p]:
+            continue
+        j0, j1, fw0, fw1 = _flow_stencil(new[p], n_flows, continuous)
+        for j in range(n):
+            cx, cy = centres[p, j, 0], centres[p, j, 1]
+            _stencil(cx, cy, origin[0], origin[1], step, nx, ny, idx, w, wx, wy)
+            _gather(table, L, 0, m, j0, j1, fw0, fw1, idx, w, R_new[p, j])
+        _beta(amp, Z, p, beta)
+        lo[p], ln[p] = _split_ll(beta, R_new, p, d, m0, inv, const)
+    return R_new, lo, ln
+
+
+@_jit
+def _kde_exponents(c, pts, g):
+    P, Q = c.shape[0], pts.shape[0]
+    out = np.empty((P, Q))
+    for p in range(P):
+        for q in range(Q):
+            dx = c[p, 0] - pts[q, 0]
+            dy = c[p, 1] - pts[q, 1]
+            out[p, q] = (dx * dx + dy * dy) * g
+    return out
+
+
+@_jit
+def _wrapped_exponents(to, pts, h):
+    P, Q = to.shape[0], pts.shape[0]
+    out = np.empty((P, Q))
+    for p in range(P):
+        for q in range(Q):
+            x = ((to[p] - pts[q] + np.pi) % _TWO_PI - np.pi) / h
+            out[p, q] = -0.5 * x * x
+    return out
+
+
+def _log_sum_exp0(E, norm):
+    # numpy's SIMD exp is several times faster than a compiled scalar loop's
+    with np.errstate(divide="ignore"):
+        return np.log(np.exp(E).sum(1)) - norm
+
+
+def log_kde(c, pts, h):
+    """Log Gaussian kernel density `(P,)` (bandwidth `h`) of `pts (Q, 2)` at `c (P, 2)`;
+    -inf where every kernel underflows."""
+    E = _kde_exponents(c, pts, -0.5 / (h * h))
+    return _log_sum_exp0(E, np.log(len(pts) * _TWO_PI * h * h))
+
+
+def log_kde_wrapped(to, pts, h):
+    """Log wrapped Gaussian kernel density `(P,)` of angles `pts (Q,)` at angles `to (P,)`
+    (each kernel wrapped once: the nearest image)."""
+    E = _wrapped_exponents(to, pts, float(h))
+    return _log_sum_exp0(E, np.log(len(pts) * np.sqrt(_TWO_PI) * h))
+
+
+def region_sample(region, shape, rng):
+    """`AdmissibleRegion.sample` (the same candidates from `rng`, the same acceptance) with
+    the compiled raster test."""
+    total = int(np.prod(shape))
+    out = np.empty((0, 2))
+    R, lo, hi, step, width = region._raster, region.lo, region.hi, float(region.step), region.width
+    for _ in range(1000):
+        cand = lo + (hi - lo) * rng.random((2 * total + 16, 2))
+        out = np.vstack([out, cand[raster_contains(cand, R, lo, hi, step, width)]])
+        if len(out) >= total:
+            return out[:total].reshape(*shape, 2)
+    raise UserInputError(f"no admissible source centres (width {region.width} too large)")
+
+
+@_jit
+def raster_contains(c, R, lo, hi, step, width):
+    """`AdmissibleRegion.contains` (bilinear signed distance on a raster >= width)."""
+    P = c.shape[0]
+    out = np.zeros(P, np.bool_)
+    sx, sy = R.shape[0] - 2, R.shape[1] - 2
+    for p in range(P):
+        x, y = c[p, 0], c[p, 1]
+        if not (x >= lo[0] and x <= hi[0] and y >= lo[1] and y <= hi[1]):
+            continue
+        ux = (x - lo[0]) / step
+        uy = (y - lo[1]) / step
+        i = min(int(np.floor(ux)), sx)
+        j = min(int(np.floor(uy)), sy)
+        tx, ty = ux - i, uy - j
+        v = (
+            R[i, j] * (1 - tx) * (1 - ty)
+            + R[i + 1, j] * tx * (1 - ty)
+            + R[i, j + 1] * (1 - tx) * ty
+            + R[i + 1, j + 1] * tx * ty
+        ) - width
+        out[p] = v >= 0
+    return out

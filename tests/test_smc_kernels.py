@@ -1,0 +1,207 @@
+"""The compiled SMC kernels (`models/kernels.py`) against the numpy reference path.
+
+Each kernel is compared with the reference function it replaces on the same inputs; one MCMC
+stage is compared draw for draw (both paths consume the same random numbers); a whole
+posterior agrees within Monte Carlo error. Tiny meshes, a circle (continuous flow) and the
+hallway (a finite family of flows).
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numba
+import numpy as np
+import pytest
+
+from infotaxis_bench.errors import UserInputError
+from infotaxis_bench.models import kernels, load_surrogate
+from infotaxis_bench.models.responses import ResponseMap
+from infotaxis_bench.posteriors import get_posterior
+from infotaxis_bench.posteriors.smc import SMCConfig, SMCEngine, _CentreProposal, _FlowProposal
+from infotaxis_bench.scenarios import get_scenario
+from infotaxis_bench.sensing import Observations
+
+
+@pytest.fixture(scope="module", params=["circle", "hallway"])
+def case(request):
+    name = request.param
+    sc = get_scenario(name, h={"circle": 0.2, "hallway": 0.35}[name], width=0.3)
+    cfg = {"n_particles": 64, "n_angles": 8}
+    eng = {k: SMCEngine(sc, SMCConfig(kernels=k, **cfg)) for k in ("numba", "numpy")}
+    rng = np.random.default_rng(11)
+    inst = sc.sample(rng)
+    dom = sc.domain
+    x = rng.uniform(dom.points.min(0), dom.points.max(0), (200, 2))
+    x = x[dom.contains(x)][:12]
+    obs = Observations(x, inst.sense(x, rng), sc.sigma)
+    table = eng["numpy"].responses.table(obs.x)
+    return sc, eng, obs, table
+
+
+def _population(eng, n, table, obs, m0, seed):
+    """A prior population of count n with its responses and log-likelihood at the first `m0`
+    readings."""
+    pop = eng.prior_population(n, np.random.default_rng(seed))
+    if eng.responses.continuous:  # off the tabulated angles
+        pop.flow = np.random.default_rng(seed).uniform(0, 2 * np.pi, len(pop.flow))
+    pop.R = eng._resp(table, pop.flow, pop.centres)
+    pop.ll = eng._loglik(pop.beta(), pop.R[:, :, :m0], obs.d[:m0], obs.sigma)
+    return pop
+
+
+def test_each_kernel_matches_the_reference_function(case):
+    sc, eng, obs, table = case
+    fast, ref = eng["numba"], eng["numpy"]
+    rm = ref.responses
+    rng = np.random.default_rng(3)
+    N, n, m0 = 64, 3, 5
+    pop = _population(ref, n, table, obs, m0, 4)
+    c = pop.centres.reshape(-1, 2)
+    f = np.repeat(pop.flow, n)
+    scale = np.abs(table).max()
+    # the gather (the reference in float32), the bump masses, the split likelihood
+    r_ref = rm.responses(table[:, :, 4:], f, c)
+    r_new = fast._resp(table, pop.flow, pop.centres, 4).reshape(N * n, -1)
+    np.testing.assert_allclose(r_new, r_ref, rtol=0, atol=1e-6 * scale)
+    np.testing.assert_allclose(fast._mass(c), rm.mass(c), rtol=1e-12)
+    lo, ln = kernels.loglik(pop.amp, pop.Z, pop.R, obs.d, m0, obs.sigma)
+    beta = pop.beta()
+    np.testing.assert_allclose(lo, ref._loglik(beta, pop.R[:, :, :m0], obs.d[:m0], obs.sigma))
+    np.testing.assert_allclose(ln, ref._loglik(beta, pop.R[:, :, m0:], obs.d[m0:], obs.sigma))
+    # a centre move of source k: its responses, mass and the moved particle's likelihood
+    k = 1
+    new = rng.uniform(sc.domain.points.min(0), sc.domain.points.max(0), (N, 2))
+    ok = ref.model.region.contains(new)
+    assert ok.sum() > N // 8 and not ok.all()
+    geo = fast._geo
+    flat, L = fast._flat(table)
+    r_k, z_k, lo, ln = kernels.centre_move(
+        flat, L, rm.mass_table, pop.flow, new, ok, k, pop.amp, pop.Z, pop.R, obs.d, m0,
+        obs.sigma, *geo,
+    )  # fmt: skip
+    R2, Z2 = pop.R.copy(), pop.Z.copy()
+    R2[:, k] = ref._resp(table, pop.flow, new[:, None])[:, 0]
+    Z2[:, k] = rm.mass(new)
+    b2 = pop.beta(Z=Z2)
+    np.testing.assert_allclose(r_k[ok], R2[ok, k], rtol=0, atol=1e-6 * scale)
+    np.testing.assert_allclose(z_k[ok], Z2[ok, k], rtol=1e-12)
+    for got, sl in ((lo, slice(0, m0)), (ln, slice(m0, None))):
+        want = ref._loglik(b2, R2[:, :, sl], obs.d[sl], obs.sigma)
+        np.testing.assert_allclose(got[ok], want[ok], rtol=1e-5, atol=1e-5)
+    # a flow move: every source's responses under the new flows
+    f_new = (
+        rng.uniform(0, 2 * np.pi, N)
+        if rm.continuous
+        else rng.integers(0, rm.n_flows, N).astype(float)
+    )
+    ok = rng.random(N) < 0.8
+    R_new, lo, ln = kernels.flow_move(
+        flat, L, f_new, ok, pop.centres, pop.amp, pop.Z, obs.d, m0, obs.sigma, *geo
+    )
+    R3 = ref._resp(table, f_new, pop.centres)
+    np.testing.assert_allclose(R_new[ok], R3[ok], rtol=0, atol=1e-6 * scale)
+    want = ref._loglik(beta, R3[:, :, m0:], obs.d[m0:], obs.sigma)
+    np.testing.assert_allclose(ln[ok], want[ok], rtol=1e-5, atol=1e-5)
+    # the proposals' kernel densities, the raster test and the prior draws on A
+    region = ref.model.region
+    kc_ref = _CentreProposal(pop.centres, 0.1, region, np.random.default_rng(5))
+    kc_new = _CentreProposal(pop.centres, 0.1, region, np.random.default_rng(5), kernels)
+    pts = np.concatenate([new, c + 10.0])  # far points: every kernel underflows (-inf)
+    np.testing.assert_allclose(kc_new.log_kde(pts), kc_ref.log_kde(pts), rtol=1e-10, atol=1e-9)
+    assert np.isneginf(kc_new.log_kde(c[:3] + 10.0)).all()
+    kf_ref = _FlowProposal(pop.flow, 0.2, rm, np.random.default_rng(6))
+    kf_new = _FlowProposal(pop.flow, 0.2, rm, np.random.default_rng(6), kernels)
+    if rm.continuous:
+        to = rng.uniform(-7, 7, 50)
+        np.testing.assert_allclose(kf_new.log_kde(to), kf_ref.log_kde(to), rtol=1e-10)
+    box = rng.uniform(-1.5, 4, (5000, 2))
+    assert np.array_equal(fast._contains(box), region.contains(box))
+    a = kc_new._sample_region((40,), np.random.default_rng(7))
+    b = region.sample((40,), np.random.default_rng(7))
+    assert np.array_equal(a, b)
+
+
+def test_one_stage_of_moves_agrees_draw_for_draw(case):
+    """The same population, phi and random numbers through both sweeps: the same proposals
+    are accepted, so the same particles come out (a decision could flip only where the two
+    likelihoods' rounding straddles the uniform draw)."""
+    sc, eng, obs, table = case
+    m0 = 6
+    for n in (1, 3):
+        base = _population(eng["numpy"], n, table, obs, m0, 20 + n)
+        ll_o = base.ll
+        ll_n = eng["numpy"]._loglik(base.beta(), base.R[:, :, m0:], obs.d[m0:], obs.sigma)
+        out = {}
+        for k, e in eng.items():
+            pop, rng = copy.deepcopy(base), np.random.default_rng(30 + n)
+            move = e._move_compiled if k == "numba" else e._move
+            lo, ln = move(pop, table, obs.d, m0, obs.sigma, 0.4, ll_o.copy(), ll_n.copy(), rng)
+            out[k] = (pop, lo, ln, rng.random())
+        (p1, lo1, ln1, u1), (p2, lo2, ln2, u2) = out["numba"], out["numpy"]
+        assert u1 == u2  # the same random numbers were drawn
+        same = np.all(np.isclose(p1.centres, p2.centres, atol=1e-12), axis=(1, 2))
+        same &= np.isclose(p1.flow, p2.flow, atol=1e-12)
+        same &= np.all(np.isclose(p1.amp, p2.amp, atol=1e-12), axis=1)
+        assert same.mean() >= 0.98, same.mean()
+        assert np.sum(np.asarray(p1.accept) > 0) >= 2  # moves were accepted
+        # log-likelihoods agree to the float32 rounding of the reference's gather
+        np.testing.assert_allclose(lo1[same], lo2[same], rtol=1e-5, atol=1e-3)
+        np.testing.assert_allclose(ln1[same], ln2[same], rtol=1e-5, atol=1e-3)
+        np.testing.assert_allclose(p1.R[same], p2.R[same], atol=1e-6 * np.abs(table).max())
+        assert p1.steps == pytest.approx(p2.steps, rel=0.2)
+
+
+def test_whole_posteriors_agree_within_monte_carlo_error():
+    sc = get_scenario("circle", h=0.2, width=0.3)
+    ex = load_surrogate("exact", sc, n_angles=4)
+    rng = np.random.default_rng(2)
+    inst = sc.sample(rng)
+    dom = sc.domain
+    x = rng.uniform(dom.points.min(0), dom.points.max(0), (200, 2))
+    x = x[dom.contains(x)][:10]
+    obs = Observations(x, inst.sense(x, rng), sc.sigma)
+    res = {}
+    for k in ("numba", "numpy"):
+        post = get_posterior("smc", kernels=k, n_particles=128, n_angles=8, counts=(1, 2, 3))
+        s = post.sample(ex, obs, 8, 1, np.random.default_rng(9))
+        state = s.info["posterior"]
+        res[k] = (state.p_n, state.mean_source(), state.flow_probs())
+    (p1, m1, f1), (p2, m2, f2) = res["numba"], res["numpy"]
+    assert np.abs(p1 - p2).max() < 0.1
+    assert np.abs(m1 - m2).max() < 0.1 * np.abs(m2).max()
+    assert np.abs(f1 - f2).sum() < 0.2
+
+
+def test_bad_kernel_choice_is_refused():
+    with pytest.raises(UserInputError, match="kernels must be one of numba, numpy"):
+        SMCConfig(kernels="cuda")
+
+
+def test_cache_goes_under_the_project_cache_when_the_package_folder_is_read_only(
+    tmp_path, monkeypatch
+):
+    monkeypatch.setattr(numba.config, "CACHE_DIR", "")
+    monkeypatch.setenv("INFOTAXIS_BENCH_CACHE", str(tmp_path / "cache"))
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    path = kernels._place_cache(str(blocker / "__pycache__"))  # cannot be created
+    assert path == str(tmp_path / "cache" / "numba") == numba.config.CACHE_DIR
+    writable = tmp_path / "pkg" / "__pycache__"
+    monkeypatch.setattr(numba.config, "CACHE_DIR", "")
+    assert kernels._place_cache(str(writable)) == str(writable)
+    assert numba.config.CACHE_DIR == ""  # numba's own in-tree cache
+    monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path / "mine"))
+    assert kernels._place_cache(str(blocker / "__pycache__")) == str(tmp_path / "mine")
+
+
+@pytest.mark.parametrize("name", ["circle", "hallway"])
+@pytest.mark.parametrize("spacing", [None, 0.3])
+def test_separable_lattice_product_matches_the_dense_one(name, spacing):
+    sc = get_scenario(name, h={"circle": 0.2, "hallway": 0.35}[name], width=0.3)
+    x = sc.domain.points[np.random.default_rng(8).choice(sc.domain.n, 9, replace=False)]
+    dense = ResponseMap(sc, spacing, n_angles=8, product="dense").table(x)
+    sep = ResponseMap(sc, spacing, n_angles=8).table(x)
+    assert np.abs(sep - dense).max() < 1e-5 * np.abs(dense).max()
+    with pytest.raises(UserInputError, match="lattice product must be one of separable, dense"):
+        ResponseMap(sc, product="fft")
