@@ -223,6 +223,21 @@ CASES = [
         files=table.S,
     ),
     table.case(
+        "train-model-config-negative-width",
+        'train --model-config {"d_model":-3} --out r',
+        "--model-config: d_model must be an integer >= 1, got -3",
+    ),
+    table.case(
+        "train-model-config-heads",
+        'train --model-config {"d_model":50} --out r',
+        "--model-config: d_model (50) must be a multiple of heads (4)",
+    ),
+    table.case(
+        "train-model-config-true-depth",
+        'train --model-config {"enc_depth":true} --out r',
+        "--model-config: enc_depth must be an integer >= 0, got True",
+    ),
+    table.case(
         "run-scenario-sigma-true",
         "run s.py --out r.nc",
         "sensor noise sigma must be a finite number >= 0, got True",

@@ -124,9 +124,15 @@ def _model_config_keys() -> list[str]:
 
 def model_config(opt: str, text: str) -> dict:
     """`train --model-config`: a JSON object of `SurrogateConfig` fields (`extra` an object)."""
+    from ..models.learned import SurrogateConfig
+
     value = json_object(opt, text, _model_config_keys())
     if "extra" in value and not isinstance(value["extra"], dict):
         raise UserInputError(f"{opt}: 'extra' must be a JSON object, got {value['extra']!r}")
+    try:  # the values too, before any data is generated
+        SurrogateConfig(**value)
+    except UserInputError as exc:
+        raise UserInputError(f"{opt}: {exc}") from None
     return value
 
 

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..config import is_integer, is_number
 from ..errors import UserInputError
 from ..sensing import Observations, pad
 from .fine import FineMesh
@@ -72,6 +73,21 @@ class SurrogateConfig:
     dropout_masks: str = "shared"
 
     def __post_init__(self) -> None:
+        for name, least in (("d_model", 1), ("heads", 1), ("enc_depth", 0), ("dec_depth", 0)):
+            v = getattr(self, name)
+            if not is_integer(v) or v < least:
+                raise UserInputError(f"{name} must be an integer >= {least}, got {v!r}")
+        if self.d_model % self.heads:
+            raise UserInputError(
+                f"d_model ({self.d_model}) must be a multiple of heads ({self.heads}): each "
+                "attention head gets d_model / heads features"
+            )
+        if not is_integer(self.n_fourier) or self.n_fourier < 1:
+            raise UserInputError(f"n_fourier must be a positive integer, got {self.n_fourier!r}")
+        for name in ("fourier_scale", "d_scale"):
+            v = getattr(self, name)
+            if not (is_number(v) and np.isfinite(v) and v > 0):
+                raise UserInputError(f"{name} must be a finite positive number, got {v!r}")
         if self.dropout_masks not in ("independent", "shared"):
             raise UserInputError(
                 f"dropout_masks must be 'independent' or 'shared', got {self.dropout_masks!r}"
