@@ -125,9 +125,9 @@ def _gather(table, L, c0, c1, j0, j1, fw0, fw1, idx, w, out):
         base = (j0 if f == 0 else j1) * L
         for q in range(16):
             ww = fw * w[q]
-            row = base + idx[q]
+            tr = table[base + idx[q], c0:c1]  # a slice: the loop below vectorises
             for c in range(k):
-                out[c] += ww * table[row, c0 + c]
+                out[c] += ww * tr[c]
 
 
 @_jit
@@ -138,7 +138,7 @@ def responses(table, L, c0, c1, flows, centres, origin, step, nx, ny, n_flows, c
     out = np.empty((P, c1 - c0))
     idx = np.empty(16, np.int64)
     w, wx, wy = np.empty(16), np.empty(4), np.empty(4)
-    for p in range(P):
+    for p in _order(flows, centres, origin, step, ny, n_flows, continuous):
         _stencil(centres[p, 0], centres[p, 1], origin[0], origin[1], step, nx, ny, idx, w, wx, wy)
         j0, j1, fw0, fw1 = _flow_stencil(flows[p], n_flows, continuous)
         _gather(table, L, c0, c1, j0, j1, fw0, fw1, idx, w, out[p])
@@ -162,24 +162,28 @@ def mass(mass_table, centres, origin, step, nx, ny):
 
 
 @_jit
-def _split_ll(beta, R, p, d, m0, inv_sigma, const):
-    """(ll of readings :m0, ll of readings m0:) of particle p, weights `beta (n,)`."""
+def _split_ll(beta, Rp, k, rk, d, m0, inv_sigma, const, pred):
+    """(ll of readings :m0, ll of readings m0:) of one particle with weights `beta (n,)` and
+    responses `Rp (n, m)`, whose row `k` is replaced by `rk (m,)` if `k >= 0`; `pred (m,)` is
+    work space."""
     n = beta.shape[0]
     m = d.shape[0]
+    for c in range(m):
+        pred[c] = 0.0
+    for j in range(n):
+        b = beta[j]
+        row = rk if j == k else Rp[j]
+        for c in range(m):
+            pred[c] += b * row[c]
     lo = 0.0
     ln = 0.0
-    for c in range(m):
-        pred = 0.0
-        for j in range(n):
-            pred += beta[j] * R[p, j, c]
-        r = (d[c] - pred) * inv_sigma
-        if c < m0:
-            lo += r * r
-        else:
-            ln += r * r
-    lo = -0.5 * lo - m0 * const
-    ln = -0.5 * ln - (m - m0) * const
-    return lo, ln
+    for c in range(m0):
+        r = (d[c] - pred[c]) * inv_sigma
+        lo += r * r
+    for c in range(m0, m):
+        r = (d[c] - pred[c]) * inv_sigma
+        ln += r * r
+    return -0.5 * lo - m0 * const, -0.5 * ln - (m - m0) * const
 
 
 @_jit
@@ -194,16 +198,32 @@ def _beta(amp, Z, p, beta):
 
 
 @_jit
+def _order(flows, centres, origin, step, ny, n_flows, continuous):
+    """The particles ordered by tabulated flow, then lattice cell of `centres (P, 2)`: nearby
+    particles read nearby table rows, which stay in cache (the order does not change any
+    particle's result)."""
+    P = centres.shape[0]
+    key = np.empty(P, np.int64)
+    for p in range(P):
+        f = flows[p]
+        j0 = _flow_stencil(f, n_flows, continuous)[0] if np.isfinite(f) else n_flows
+        i = int(np.floor((centres[p, 0] - origin[0]) / step))
+        j = int(np.floor((centres[p, 1] - origin[1]) / step))
+        key[p] = (j0 * (ny + 8) + i) * (ny + 8) + j
+    return np.argsort(key)
+
+
+@_jit
 def loglik(amp, Z, R, d, m0, sigma):
     """Log-likelihoods `(lo, ln)`, each `(N,)`, of the readings `d[:m0]` and `d[m0:]` for
     particles with amplitudes and masses `(N, n)` and responses `R (N, n, m)`."""
     N, n = amp.shape
     lo, ln = np.empty(N), np.empty(N)
-    beta = np.empty(n)
+    beta, pred = np.empty(n), np.empty(d.shape[0])
     inv, const = 1.0 / sigma, 0.5 * np.log(_TWO_PI * sigma * sigma)
     for p in range(N):
         _beta(amp, Z, p, beta)
-        lo[p], ln[p] = _split_ll(beta, R, p, d, m0, inv, const)
+        lo[p], ln[p] = _split_ll(beta, R[p], -1, pred, d, m0, inv, const, pred)
     return lo, ln
 
 
@@ -222,10 +242,9 @@ def centre_move(
     lo, ln = np.zeros(N), np.zeros(N)
     idx = np.empty(16, np.int64)
     w, wx, wy = np.empty(16), np.empty(4), np.empty(4)
-    beta = np.empty(n)
-    Rp = np.empty((1, n, m))
+    beta, pred = np.empty(n), np.empty(m)
     inv, const = 1.0 / sigma, 0.5 * np.log(_TWO_PI * sigma * sigma)
-    for p in range(N):
+    for p in _order(flows, new, origin, step, ny, n_flows, continuous):
         if not ok[p]:
             continue
         _stencil(new[p, 0], new[p, 1], origin[0], origin[1], step, nx, ny, idx, w, wx, wy)
@@ -239,11 +258,9 @@ def centre_move(
         for j in range(n):
             beta[j] = amp[p, j] * (s if j == k else Z[p, j])
             tot += beta[j]
-            for c in range(m):
-                Rp[0, j, c] = r_new[p, c] if j == k else R[p, j, c]
         for j in range(n):
             beta[j] /= tot
-        lo[p], ln[p] = _split_ll(beta, Rp, 0, d, m0, inv, const)
+        lo[p], ln[p] = _split_ll(beta, R[p], k, r_new[p], d, m0, inv, const, pred)
     return r_new, z_new, lo, ln
 
 
@@ -259,9 +276,9 @@ def flow_move(
     lo, ln = np.zeros(N), np.zeros(N)
     idx = np.empty(16, np.int64)
     w, wx, wy = np.empty(16), np.empty(4), np.empty(4)
-    beta = np.empty(n)
+    beta, pred = np.empty(n), np.empty(m)
     inv, const = 1.0 / sigma, 0.5 * np.log(_TWO_PI * sigma * sigma)
-    for p in range(N):
+    for p in _order(new, centres[:, 0], origin, step, ny, n_flows, continuous):
         if not ok[p]:
             continue
         j0, j1, fw0, fw1 = _flow_stencil(new[p], n_flows, continuous)
@@ -270,7 +287,7 @@ def flow_move(
             _stencil(cx, cy, origin[0], origin[1], step, nx, ny, idx, w, wx, wy)
             _gather(table, L, 0, m, j0, j1, fw0, fw1, idx, w, R_new[p, j])
         _beta(amp, Z, p, beta)
-        lo[p], ln[p] = _split_ll(beta, R_new, p, d, m0, inv, const)
+        lo[p], ln[p] = _split_ll(beta, R_new[p], -1, pred, d, m0, inv, const, pred)
     return R_new, lo, ln
 
 
