@@ -95,7 +95,12 @@ def test_ratio_interval_brackets_the_ratio(rng):
 
 
 # ---- active-sensing report on the stored fixture -------------------------------------------------
-def test_report_reproduces_the_stored_table(tmp_path):
+def test_report_table_format_snapshot(tmp_path):
+    """A format snapshot, not a check of the numbers: `fixtures/expected_w2_table.md` was
+    written by this code, so it pins only the layout (columns, significant figures, interval
+    style) against unintended change. The numbers are checked against a recomputation from
+    the stored file in `test_w2_table_matches_numbers_recomputed_from_the_file`. After a
+    deliberate format change, rewrite the snapshot and review its diff."""
     files = write_report([ACTIVE], tmp_path / "r")
     md = files.markdown.read_text()
     expected = (FIXTURES / "expected_w2_table.md").read_text().strip()
