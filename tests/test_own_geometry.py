@@ -260,20 +260,40 @@ def test_user_velocity_round_trips(cache, tmp_path, fmt):
 
 # ---- the exact posterior on the example ---------------------------------------------------------
 def test_smc_runs_on_the_example(cache):
+    """The SMC on a floor plan's outlet-set flows (the flip / empirical flow proposal): at
+    n = 1 its posterior flow probabilities match brute force, the likelihood summed over a
+    lattice of centres on A for each of the 3 outlet sets (uniform prior; one source, so the
+    amplitude drops out). Measured: within 0.014 with 2048 particles; 0.13 off with 256."""
+    from scipy.special import logsumexp
+
     from infotaxis_bench.models import load_surrogate
     from infotaxis_bench.posteriors import get_posterior
     from infotaxis_bench.sensing import Observations
 
     sc = get_scenario(str(LAB), h=TINY)
-    rng = np.random.default_rng(3)
-    inst = sc.sample(rng, n_sources=1)
-    x = sc.admissible_region.sample((6,), rng)
-    obs = Observations(x, inst.sense(x, rng), sc.sigma)
     exact = load_surrogate("exact", sc)
-    s = get_posterior("smc", n_particles=32, n_moves=1).sample(exact, obs, 4, 1, rng)
-    assert s.source.shape == (4, sc.domain.n) and s.field.shape == (4, 1, sc.domain.n)
-    assert np.all(np.isfinite(s.source)) and np.all(np.isfinite(s.field))
-    assert s.info["flow_probs"].shape == (3,)
+    post = get_posterior("smc", n_particles=2048, n_moves=8, counts=(1,))
+    eng = post.engine(sc)
+    lo, hi = sc.domain.points.min(0), sc.domain.points.max(0)
+    g = [np.arange(lo[i], hi[i], 0.02) for i in (0, 1)]
+    C = np.stack(np.meshgrid(*g, indexing="ij"), -1).reshape(-1, 2)
+    C = C[eng.model.region.contains(C)]
+    for seed in (3, 5):
+        rng = np.random.default_rng(seed)
+        inst = sc.sample(rng, n_sources=1)
+        x = sc.admissible_region.sample((6,), rng)
+        obs = Observations(x, inst.sense(x, rng), sc.sigma)
+        s = post.sample(exact, obs, 4, 1, np.random.default_rng(0))
+        assert s.source.shape == (4, sc.domain.n) and s.field.shape == (4, 1, sc.domain.n)
+        assert np.all(np.isfinite(s.source)) and np.all(np.isfinite(s.field))
+        T = eng.responses.table(x)
+        log_z = []
+        for h in range(3):
+            r = eng.responses.responses(T, np.full(len(C), float(h)), C)
+            log_z.append(logsumexp(-0.5 * np.sum(((obs.d - r) / obs.sigma) ** 2, 1)))
+        brute = np.exp(log_z - logsumexp(log_z))
+        assert brute.max() < 0.9  # the readings leave more than one outlet set possible
+        np.testing.assert_allclose(s.info["flow_probs"], brute, atol=0.035)
 
 
 def test_a_study_names_the_file_and_hashes_its_content(cache, tmp_path, monkeypatch):

@@ -19,6 +19,8 @@ from infotaxis_bench.models.generative import (
     COUNT_SITE,
     FIELD_SITE,
     FLOW_SITE,
+    OBS_SITE,
+    SOURCE_SITE,
     GenerativeModel,
 )
 from infotaxis_bench.models.responses import ResponseMap
@@ -79,16 +81,31 @@ def test_prior_of_the_pyro_model_matches_the_scenario_sampler(tiny_circle):
 
 
 def test_observed_model_scores_readings_with_the_fem_field(tiny_circle):
-    gm = GenerativeModel(tiny_circle)
-    x = np.array([[0.1, 0.2], [-0.3, 0.0]])
-    pyro.set_rng_seed(0)
-    tr = pyro.poutine.trace(gm.model).get_trace(x, np.array([0.5, 0.1]))
-    u = tr.nodes[FIELD_SITE]["value"].numpy()
-    flow = gm.flow_of(tr.nodes[FLOW_SITE]["value"])
-    f = tr.nodes["source"]["value"].numpy()
-    np.testing.assert_allclose(u, tiny_circle.solve(f, flow), atol=1e-12)
-    assert tr.nodes["d"]["is_observed"]
-    assert {AMPLITUDE_SITE, CENTRE_SITE} <= set(tr.nodes)
+    """The readings' log-probability in the trace is the Normal of the FEM field of the
+    trace's own centres, amplitudes and flow at the sensors, with the scenario's noise,
+    computed here by hand."""
+    sc, gm = tiny_circle, GenerativeModel(tiny_circle)
+    dom = sc.domain
+    x = np.array([[0.1, 0.2], [-0.3, 0.0], [0.4, -0.35]])
+    d = np.array([0.5, 0.1, -0.2])
+    for seed in (0, 1, 2):
+        pyro.set_rng_seed(seed)
+        tr = pyro.poutine.trace(gm.model).get_trace(x, d)
+        tr.compute_log_prob()
+        c = tr.nodes[CENTRE_SITE]["value"].numpy()
+        a = tr.nodes[AMPLITUDE_SITE]["value"].numpy()
+        theta = float(tr.nodes[FLOW_SITE]["value"])
+        bumps = np.exp(-np.sum((dom.points[:, None] - c) ** 2, -1) / (2 * sc.width**2)) @ a
+        f = bumps / (dom.weights @ bumps)
+        np.testing.assert_allclose(tr.nodes[SOURCE_SITE]["value"].numpy(), f, rtol=1e-12)
+        u = sc.solve(f, sc.flow(theta))
+        np.testing.assert_allclose(tr.nodes[FIELD_SITE]["value"].numpy(), u, atol=1e-12)
+        mu = dom.interpolate(u, x)
+        hand = np.sum(-0.5 * ((d - mu) / sc.sigma) ** 2 - np.log(sc.sigma * np.sqrt(2 * np.pi)))
+        site = tr.nodes[OBS_SITE]
+        assert site["is_observed"] and np.array_equal(site["value"].numpy(), d)
+        assert float(site["log_prob_sum"]) == pytest.approx(hand, rel=1e-10)
+        assert np.ptp(mu) > sc.sigma  # the sensors see different field values
 
 
 def test_admissible_region_agrees_with_the_scenario_rule(tiny_circle):
@@ -208,7 +225,13 @@ def test_schedule_ends_at_one_and_weights_stay_finite_with_200_readings(smooth, 
 
 
 def test_no_readings_give_prior_draws(smooth, exact):
-    s = get_posterior("smc", n_particles=64).sample(
+    """With no readings the tempering is one stage of flat weights, then the MH moves run on
+    the prior alone: they must leave it invariant. Centres, amplitudes and flows of the
+    particles after the moves, and the drawn counts and flows, against the scenario's own
+    sampler (`sample_source_params`, independent of the SMC's prior program)."""
+    from infotaxis_bench.scenarios.sources import sample_source_params
+
+    s = get_posterior("smc", n_particles=256).sample(
         exact, Observations.empty(smooth.sigma), 200, 3, np.random.default_rng(0)
     )
     np.testing.assert_allclose(s.info["p_n"], 0.2)
@@ -216,28 +239,59 @@ def test_no_readings_give_prior_draws(smooth, exact):
     np.testing.assert_allclose(s.source @ smooth.domain.weights, 1.0, rtol=1e-9)
     counts = np.bincount(s.info["n"], minlength=6)[1:]
     assert stats.chisquare(counts).pvalue > 1e-3
+    pops = s.info["posterior"].pops
+    assert all(p.stages == 1 and p.accept[0] > 0 for p in pops)  # the moves did run
+    c = np.concatenate([p.centres.reshape(-1, 2) for p in pops])
+    a = np.concatenate([p.amp.ravel() for p in pops])
+    rng = np.random.default_rng(1)
+    args = (smooth.domain, rng, 5, smooth.width, smooth.amplitude_range)
+    ref = np.concatenate([sample_source_params(*args, n_sources=5)[0] for _ in range(800)])
+    # in A: the scenario's rule (one width from the wall), within the raster's error
+    assert smooth.domain.distance_to_boundary(c).min() > smooth.width * (1 - 1e-2)
+    for stat in (lambda v: np.hypot(*v.T), lambda v: v[:, 0], lambda v: v[:, 1]):
+        assert stats.ks_2samp(stat(c), stat(ref)).pvalue > 1e-3
+    lo, hi = smooth.amplitude_range
+    assert stats.kstest(a, "uniform", args=(lo, hi - lo)).pvalue > 1e-3
+    flows = np.concatenate([p.flow for p in pops])
+    assert np.all((flows >= 0) & (flows < 2 * np.pi))
+    assert stats.kstest(flows / (2 * np.pi), "uniform").pvalue > 1e-3
+    assert stats.kstest(s.info["flow"] / (2 * np.pi), "uniform").pvalue > 1e-3
 
 
 def test_bad_input_is_refused_and_keeps_no_state(smooth, exact):
+    """What reaches `sample` (an `Observations` refuses NaN, a bad sigma or mismatched lengths
+    itself: tests/test_sensing.py) is refused there before any work: readings outside the
+    domain, something else than an `Observations` (here a look-alike carrying a NaN), bad draw
+    counts, a surrogate it does not serve. No history is kept for a refused call, whether its
+    readings are known or new."""
+    from types import SimpleNamespace
+
     post = get_posterior("smc", n_particles=32, n_moves=1)
     rng = np.random.default_rng(1)
     _, obs = readings(smooth, 3, rng)
+    _, new = readings(smooth, 3, rng)
     post.sample(exact, obs, 2, 1, rng)
     kept = list(post._kept)
     outside = Observations(np.vstack([obs.x, [[5.0, 0.0]]]), np.append(obs.d, 0.1), obs.sigma)
-    with pytest.raises(UserInputError, match="outside the domain"):
-        post.sample(exact, outside, 2, 1, rng)
-    assert list(post._kept) == kept
-    for x, d, sigma, msg in [
-        (obs.x, np.where(np.arange(3) == 1, np.nan, obs.d), 0.02, "NaN or infinite"),
-        (obs.x, np.append(obs.d, np.inf)[:3] * np.array([1, 1, np.inf]), 0.02, "NaN or infinite"),
-        (obs.x, obs.d, 0.0, "sigma must be positive"),
-        (obs.x, obs.d[:2], 0.02, "one reading per point"),
-    ]:
+    lookalike = SimpleNamespace(x=new.x, d=np.array([0.1, np.nan, 0.2]), sigma=new.sigma)
+    not_exact = type("Learned", (), {"name": "cnwf", "domain": smooth.domain})()
+    cases = [
+        (exact, outside, 2, 1, "outside the domain"),
+        (exact, lookalike, 2, 1, "expected an Observations instance, got SimpleNamespace"),
+        (exact, (new.x, new.d), 2, 1, "expected an Observations instance, got tuple"),
+        (not_exact, new, 2, 1, "needs the exact-physics surrogate"),
+    ]
+    for o in (obs, new):
+        cases += [
+            (exact, o, 0, 1, "n_source must be a positive integer"),
+            (exact, o, 2.5, 1, "n_source must be a positive integer"),
+            (exact, o, True, 1, "n_source must be a positive integer"),
+            (exact, o, 2, 0, "n_field must be a positive integer"),
+        ]
+    for surrogate, o, S, T, msg in cases:
         with pytest.raises(UserInputError, match=msg):
-            post.sample(exact, Observations(x, d, sigma), 2, 1, rng)
-    with pytest.raises(UserInputError, match="n_source"):
-        post.sample(exact, obs, 0, 1, rng)
+            post.sample(surrogate, o, S, T, rng)
+        assert list(post._kept) == kept, msg
 
 
 def test_deterministic_for_a_seed_and_a_fresh_posterior_object(smooth, exact):
@@ -292,13 +346,23 @@ def test_sequential_updates_and_reading_order_give_the_same_posterior(smooth, ex
         assert np.abs(other[0] - once[0]).max() < 0.1 * once[0].max()
 
 
+def _centroids(c, b):
+    """Centres of mass `(S, 2)` of draws `c (S, K, 2)`, `b (S, K)` (`SMCState.draw`)."""
+    return np.einsum("sk,skd->sd", b, c)
+
+
 @pytest.mark.slow
 def test_simulation_based_calibration(smooth, exact):
     """Talts et al. 2018: ranks of the true n, flow angle and a centre coordinate among
-    posterior draws are uniform over prior replications with a few readings."""
+    posterior draws are uniform over prior replications with a few readings. Uniform ranks
+    are also what a sampler that ignores the readings gives, so the posterior must contract
+    too: the spread of the sources' centre of mass well below the prior's over the same
+    replications, and on informative readings (40, one source) p(true n) far above chance
+    (0.2) and the centre found."""
     post = get_posterior("smc", n_particles=128, n_moves=2, cache=1)
     L, reps = 9, 80
     ranks = {"n": [], "theta": [], "x": []}
+    spread = []
     rng = np.random.default_rng(77)
     ref = np.array([0.3, 0.2])
     for _ in range(reps):
@@ -306,6 +370,7 @@ def test_simulation_based_calibration(smooth, exact):
         s = post.sample(exact, obs, L, 1, rng)
         pops = s.info["posterior"]
         n_draws, flow, c, b = pops.draw(L, rng)
+        spread.append(_centroids(c, b).var(0, ddof=1).sum())
 
         # ties (n is discrete) broken at random, as SBC prescribes
         def rank(true, draws):
@@ -321,6 +386,22 @@ def test_simulation_based_calibration(smooth, exact):
     for key, r in ranks.items():
         counts = np.bincount(np.asarray(r) // 2, minlength=5)[:5]  # ranks 0..9 in 5 bins
         assert stats.chisquare(counts).pvalue > 1e-3, (key, counts)
+    gen = np.random.default_rng(78)
+    prior = post.sample(exact, Observations.empty(smooth.sigma), 1, 1, gen).info["posterior"]
+    prior_spread = _centroids(*prior.draw(4000, gen)[2:]).var(0, ddof=1).sum()
+    # measured 0.56 (standard error 0.03) with 3 readings; 1 for the prior itself
+    assert np.mean(spread) < 0.75 * prior_spread
+    informed = get_posterior("smc", n_particles=256, n_moves=2, cache=1)
+    p_true = []
+    for _ in range(4):
+        inst, obs = readings(smooth, 40, gen, smooth.sample(gen, n_sources=1))
+        s = informed.sample(exact, obs, L, 1, gen)
+        p_true.append(s.info["p_n"][0])
+        _, _, c, b = s.info["posterior"].draw(400, gen)
+        com = _centroids(c, b)
+        assert com.var(0, ddof=1).sum() < 0.05 * prior_spread
+        assert np.linalg.norm(com.mean(0) - inst.source_xy[0]) < 0.1
+    assert np.mean(p_true) > 0.4, p_true  # twice chance; measured 0.66
 
 
 # ---- in studies -------------------------------------------------------------------------------
