@@ -229,6 +229,8 @@ def run_study(
     stored parts of trials beyond `n_trials` are kept (the module docstring, docs/faults.md).
     """
     _check_args(executor, workers, address)
+    if out is not None and not isinstance(out, str | os.PathLike):
+        raise UserInputError(f"out must be a path ending in .nc (a str or a Path), got {out!r}")
     load_entry_points()
     ctx = study.validate()
     # what the workers import to know the components the study names (refused up front if

@@ -16,11 +16,12 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
 
+from ..config import has_bool
 from ..errors import UserInputError
 
 INITS = ("uniform", "cluster", "line", "explicit")
@@ -90,7 +91,13 @@ class Arm:
         for combo in itertools.product(*(axes[k] for k in varying)):
             kw = {**fixed, **dict(zip(varying, combo, strict=True))}
             if label is not None:
-                name = label.format(**{k: kw.get(k) for k in known})
+                try:
+                    name = str(label).format(**{k: kw.get(k) for k in known})
+                except (KeyError, IndexError, ValueError) as exc:
+                    raise UserInputError(
+                        f"label {label!r} is not a format string over the arm fields ({exc!r}); "
+                        f"known fields: {', '.join(sorted(known))}"
+                    ) from None
             elif varying:
                 name = "/".join(str(v) for v in combo)
             else:
@@ -133,15 +140,16 @@ class Study:
     n_sources: int | None = None
 
     def __post_init__(self) -> None:
-        if isinstance(self.arms, Arm):
-            self.arms = [self.arms]
-        self.arms = [a if isinstance(a, Arm) else Arm(**a) for a in self.arms]
+        self.arms = _arms(self.arms)
         if self.init is None:
             self.init = "uniform" if self.initial_positions is None else "explicit"
         if self.initial_positions is not None:
-            self.initial_positions = np.asarray(self.initial_positions, dtype=float)
-        self.scenario_kwargs = dict(self.scenario_kwargs)
-        self.init_config = dict(self.init_config)
+            self.initial_positions = _points("initial_positions", self.initial_positions)
+        for key in ("scenario_kwargs", "init_config"):
+            value = getattr(self, key)
+            if not isinstance(value, dict):
+                raise UserInputError(f"{key} must be a dict, got {value!r}")
+            setattr(self, key, dict(value))
         from ..scenarios.user import is_scenario_file, resolve_scenario_path
 
         if is_scenario_file(self.scenario):  # workers rebuild it from the absolute path
@@ -164,11 +172,19 @@ class Study:
     @classmethod
     def from_config(cls, config: dict | str) -> Study:
         if isinstance(config, str):
-            config = json.loads(config)
+            try:
+                config = json.loads(config)
+            except ValueError as exc:
+                raise UserInputError(f"the study config is not valid JSON ({exc})") from None
+        if not isinstance(config, dict):
+            raise UserInputError(f"a study config is a JSON object, got {config!r}")
         known = {f.name for f in fields(cls)}
         bad = set(config) - known
         if bad:
             raise UserInputError(f"unknown study field(s) {', '.join(sorted(bad))}")
+        missing = [f.name for f in fields(cls) if f.name not in config and _required(f)]
+        if missing:
+            raise UserInputError(f"the study config lacks {', '.join(missing)}")
         return cls(**config)
 
     def to_json(self) -> str:
@@ -325,6 +341,49 @@ class Study:
             overwrite=overwrite,
             on_trial=on_trial,
         )
+
+
+def _required(f) -> bool:
+    return f.default is MISSING and f.default_factory is MISSING
+
+
+def _arm(i: int, a) -> Arm:
+    if isinstance(a, Arm):
+        return a
+    if not isinstance(a, dict):
+        raise UserInputError(f"arms[{i}] must be an Arm or a dict of Arm fields, got {a!r}")
+    known = {f.name for f in fields(Arm)}
+    bad = sorted(set(a) - known)
+    if bad:
+        raise UserInputError(
+            f"arms[{i}]: unknown Arm field(s) {', '.join(map(str, bad))}; known: "
+            f"{', '.join(sorted(known))}"
+        )
+    if "label" not in a:
+        raise UserInputError(f"arms[{i}] needs a 'label'")
+    return Arm(**a)
+
+
+def _arms(arms) -> list[Arm]:
+    """`Study.arms` as a list of `Arm`: one Arm (or dict) or a list of them."""
+    if isinstance(arms, Arm | dict):
+        arms = [arms]
+    if not isinstance(arms, list | tuple):
+        raise UserInputError(
+            f"arms must be a list of Arm (or of dicts of Arm fields), got {arms!r}; e.g. "
+            "arms=[Arm('bald')]"
+        )
+    return [_arm(i, a) for i, a in enumerate(arms)]
+
+
+def _points(what: str, value) -> np.ndarray:
+    """A float array of points (the shape is checked by `validate`)."""
+    if isinstance(value, str) or has_bool(value):
+        raise UserInputError(f"{what} must be an (R, 2) array of numbers, got {value!r}")
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise UserInputError(f"{what} must be an (R, 2) array of numbers, got {value!r}") from None
 
 
 def _json_default(obj):
