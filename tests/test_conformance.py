@@ -11,6 +11,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from infotaxis_bench.acquisitions import ACQUISITIONS, check_compatible, get_acquisition
 from infotaxis_bench.controllers import CONTROLLERS, ControllerState, get_controller
@@ -47,6 +48,57 @@ def samples(tiny_circle):
 
 
 # ---- acquisitions ---------------------------------------------------------------------------
+def _entropy(w, m, sd) -> float:
+    """Differential entropy of the 1-D Gaussian mixture `sum w N(m, sd^2)` by adaptive
+    quadrature (scipy), independent of the acquisitions' own grids."""
+    from scipy import integrate
+
+    def p(y):
+        return np.sum(w * np.exp(-0.5 * ((y - m) / sd) ** 2) / (np.sqrt(2 * np.pi) * sd))
+
+    def integrand(y):
+        v = p(y)
+        return -v * np.log(v) if v > 0 else 0.0
+
+    lo, hi = np.min(m - 12 * sd), np.max(m + 12 * sd)
+    pts = np.unique(np.clip(m, lo, hi))[:50]
+    return integrate.quad(integrand, lo, hi, points=pts, limit=500, epsabs=1e-10)[0]
+
+
+def _bald(ps, nodes):
+    """BALD at `nodes` from the definition: H[y] - E_s H[y | s], readings y = u + N(0, sigma^2);
+    with a closed-form predictive, the entropy of its mixture minus the noise entropy."""
+    sig = ps.sigma
+    noise = 0.5 * np.log(2 * np.pi * np.e * sig**2)
+    out = []
+    for i in nodes:
+        if ps.predictive is not None:
+            pr = ps.predictive
+            out.append(_entropy(pr.weights, pr.mean[:, i], np.sqrt(pr.var[:, i] + sig**2)) - noise)
+            continue
+        F = ps.field[:, :, i]  # (S, T)
+        S, T = F.shape
+        total = _entropy(np.full(S * T, 1 / (S * T)), F.ravel(), np.full(S * T, sig))
+        within = np.mean([_entropy(np.full(T, 1 / T), F[k], np.full(T, sig)) for k in range(S)])
+        out.append(total - within)
+    return np.array(out)
+
+
+def _std(ps, nodes):
+    """The predicted field's standard deviation at `nodes`: of the closed-form mixture when
+    there is one, else of all S x T draws."""
+    if ps.predictive is not None:
+        pr = ps.predictive
+        w = np.asarray(pr.weights)[:, None]
+        mean = (w * pr.mean[:, nodes]).sum(0)
+        return np.sqrt((w * (pr.var[:, nodes] + pr.mean[:, nodes] ** 2)).sum(0) - mean**2)
+    return ps.field[:, :, nodes].reshape(-1, len(nodes)).std(0)
+
+
+#: the built-ins' utilities from their definitions (a plug-in is held to the generic checks)
+CLOSED_FORM = {"bald": _bald, "variance": _std}
+
+
 @pytest.mark.parametrize("kind", ["exact", "raw"])
 @pytest.mark.parametrize("name", ACQ)
 def test_acquisition_shape_finite_deterministic(name, kind, samples, domain):
@@ -56,6 +108,20 @@ def test_acquisition_shape_finite_deterministic(name, kind, samples, domain):
     assert U.shape == (domain.n,) and U.dtype == float
     assert np.all(np.isfinite(U))
     np.testing.assert_array_equal(U, acq(ps, np.random.default_rng(5)))
+    if name in CLOSED_FORM:
+        # the nodes where the draws disagree most and least, and a few between
+        spread = _std(ps, np.arange(domain.n))
+        order = np.argsort(spread)
+        nodes = order[np.linspace(0, domain.n - 1, 6).astype(int)]
+        expect = CLOSED_FORM[name](ps, nodes)
+        np.testing.assert_allclose(U[nodes], expect, rtol=1e-3, atol=1e-4)
+        assert np.ptp(expect) > 0.1 * np.max(expect)  # the nodes tell the draws apart
+    elif name == "random":  # i.i.d. U[0, 1) from the generator, whatever the draws
+        other = acq(PosteriorSamples(ps.source, ps.field * 0, ps.sigma), np.random.default_rng(5))
+        np.testing.assert_array_equal(U, other)
+        assert not np.array_equal(U, acq(ps, np.random.default_rng(6)))
+        assert U.min() >= 0 and U.max() < 1
+        assert stats.kstest(U, "uniform").pvalue > 1e-3
 
 
 @pytest.mark.parametrize("name", ACQ)
