@@ -195,12 +195,13 @@ def _uses(tokens):
 def _literal_path(code, i: int, word: str) -> str | None:
     """The path of `Include "p";` / `Merge "p";` or `ShapeFromFile("p")`, or None when it is
     not one literal string."""
-    nxt = [m.group() if m.lastgroup != "string" else m for m in code[i + 1 : i + 4]]
+    after = code[i + 1 : i + 4]
+    text, kinds = [m.group() for m in after], [m.lastgroup for m in after]
     if word in ("ShapeFromFile", "ListFromFile"):
-        ok = len(nxt) == 3 and nxt[0] == "(" and not isinstance(nxt[1], str) and nxt[2] == ")"
-        return nxt[1].group()[1:-1] if ok else None
-    ok = len(nxt) >= 2 and not isinstance(nxt[0], str) and nxt[1] == ";"
-    return nxt[0].group()[1:-1] if ok else None
+        ok = text[:1] == ["("] and kinds[1:2] == ["string"] and text[2:3] == [")"]
+        return text[1][1:-1] if ok else None
+    ok = kinds[:1] == ["string"] and text[1:2] == [";"]
+    return text[0][1:-1] if ok else None
 
 
 def _redirected(code, i: int) -> bool:
