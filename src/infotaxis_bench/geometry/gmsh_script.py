@@ -18,9 +18,9 @@ reads the text differently are covered: it skips a false `If` branch by scanning
 without reading strings, so a string holding `EndIf` (or `Else`, `ElseIf`, `EndFor`,
 `Return`) can end the skip inside the string: the text after each such word in a string or
 comment is read as commands too; and it cuts strings at 1023 characters and reads the rest as
-commands: longer strings are refused. A file starting with a mesh header (`$MeshFormat`, `$NOD`) is read by
-gmsh as a mesh, never as commands; any other content is a program whatever its suffix (gmsh
-reads a `.msh` it cannot parse as a mesh as a `.geo`).
+commands: longer strings are refused. A file starting with a mesh header (`$MeshFormat`,
+`$NOD`) is read by gmsh as a mesh, never as commands; any other content is a program whatever
+its suffix (gmsh reads a `.msh` it cannot parse as a mesh as a `.geo`).
 """
 
 from __future__ import annotations
