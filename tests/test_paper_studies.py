@@ -10,7 +10,6 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from infotaxis_bench.scenarios import SCENARIOS
 from infotaxis_bench.studies import load_study
@@ -33,8 +32,8 @@ def run_file(name: str, **kw):
     study = load_study(STUDIES / f"{name}.py")
     assert study.name == name
     assert all(a.surrogate == "exact" for a in study.arms)  # runs without trained models
-    if study.scenario not in SCENARIOS:
-        pytest.skip(f"scenario {study.scenario!r} is not available yet")
+    # a paper study whose scenario is missing is a failure, not a skip
+    assert study.scenario in SCENARIOS, f"{name} names an unregistered scenario {study.scenario!r}"
     return study, shrink(study, **kw).run(progress=False)
 
 
