@@ -6,6 +6,7 @@ Studies run on the tiny circle mesh (h = 0.2), 2 robots, 2 iterations, S = 4, T 
 
 from __future__ import annotations
 
+import os
 import re
 import sys
 import types
@@ -174,9 +175,14 @@ def _install_package(site: Path, body: str, entry_points: str, monkeypatch) -> N
 
 
 ENTRY_POINT_PACKAGE = """
+import os
+
 from infotaxis_bench.acquisitions import Acquisition, register_acquisition
 
 def register():
+    with open(os.environ["TINY_PLUGIN_CALLS"], "a") as fh:  # one line per call: its process
+        fh.write(f"{os.getpid()}\\n")
+
     @register_acquisition("mean_field")
     class MeanField(Acquisition):
         def utility(self, samples, rng):
@@ -190,6 +196,8 @@ def test_an_installed_packages_entry_point_registers_in_the_cli_and_in_workers(
     """The entry point is a function (importing its module registers nothing), so the pool's
     worker knows 'mean_field' only if it loaded the entry points itself."""
     _install_package(tmp_path, ENTRY_POINT_PACKAGE, "mean = tiny_plugin_pkg:register", monkeypatch)
+    calls = tmp_path / "calls.txt"
+    monkeypatch.setenv("TINY_PLUGIN_CALLS", str(calls))  # the workers inherit it
     study_file = tmp_path / "study.py"
     study_file.write_text(
         "from infotaxis_bench.studies import Arm, Study\n"
@@ -206,8 +214,12 @@ def test_an_installed_packages_entry_point_registers_in_the_cli_and_in_workers(
     assert ACQUISITIONS.origin("mean_field").module == "tiny_plugin_pkg"
     with xr.open_dataset(out) as ds:
         assert list(ds["label"].values) == ["mean"]
+    pids = [int(v) for v in calls.read_text().split()]
+    # once in this process, once in the one worker (which ran the trial: it loaded them itself)
+    assert len(pids) == 2 and pids.count(os.getpid()) == 1, pids
     load_entry_points()  # once per process: not called again
     assert plugins._ENTRY_POINTS_LOADED
+    assert [int(v) for v in calls.read_text().split()] == pids
 
 
 def test_a_broken_entry_point_stops_the_cli_with_one_line(tmp_path, monkeypatch, capsys):
