@@ -282,20 +282,38 @@ def test_sigterm_of_a_pool_run_leaves_no_worker(tmp_path):
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG")
-def test_kill_9_of_a_pool_run_leaves_no_worker(tmp_path):
+def test_kill_9_of_a_pool_run_leaves_no_worker(tmp_path, monkeypatch):
+    """kill -9 of the parent once a trial is stored: the workers die with it, its lock stays
+    behind (stale), and the next run takes the lock over and resumes: the stored trial is
+    read back, not run again. (The long study with 2 iterations a trial, so the first trial
+    is stored soon; 40 trials still outlast the kill.)"""
+    monkeypatch.setattr(
+        sys.modules[__name__], "LONG_STUDY", LONG_STUDY.replace("n_iterations=30", "n_iterations=2")
+    )
     parent, workers = _start_pool_run(tmp_path)
+    first = tmp_path / "long.nc.parts" / "trial-00000.npz"
+    deadline = time.time() + 240
+    while not first.exists() and parent.poll() is None and time.time() < deadline:
+        time.sleep(0.2)
+    assert first.exists(), "no trial was stored before the kill"
     parent.kill()
     parent.wait(timeout=60)
     deadline = time.time() + 10
     while _alive(workers) and time.time() < deadline:
         time.sleep(0.2)
     assert not _alive(workers)
-    # the dead run's lock is stale: the next run takes it over (and resumes)
+    lock = tmp_path / "long.nc.lock"
+    assert lock.exists()  # nothing released it
+    ran = []
+    study = load_study(tmp_path / "long.py").replace(n_trials=1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        lock = OutputLock(tmp_path / "long.nc")
-        lock.acquire()
-        lock.release()
+        ds = study.run(
+            out=tmp_path / "long.nc", progress=False, on_trial=lambda t, r: ran.append(t)
+        )
+    assert ran == []  # trial 0 came from its part
+    assert ds.sizes["trial"] == 1 and ds["w2"].notnull().all()
+    assert not lock.exists()
 
 
 # ---- the same through the command line -------------------------------------------------------
