@@ -552,6 +552,18 @@ def test_evaluate_scores_posteriors_with_draws(trained):
         assert np.all(np.isfinite(ds[k].values)), k
     assert np.all(ds.spread_w2_sq.values > 0)  # dropout / SVI / Gaussian draws differ
     assert np.all((ds.coverage90.values >= 0) & (ds.coverage90.values <= 1))
+    # what W2 guarantees of the three: W2^2 is convex along mixtures, so the draws' mean is
+    # no farther from the truth than the draws on average; and per draw the triangle
+    # inequality W2(f_s, f) <= W2(f_s, mean) + W2(mean, f), squared and averaged
+    post, mean, spread = (ds[k].values for k in ("post_w2_sq", "post_mean_w2_sq", "spread_w2_sq"))
+    assert np.all(mean <= post * (1 + 1e-6))
+    assert np.all(np.sqrt(post) <= (np.sqrt(spread) + np.sqrt(mean)) * (1 + 1e-6))
+    # a mixture of Gaussians of sd >= sigma has density <= 1 / (sqrt(2 pi) sigma)
+    assert np.all(ds.log_score.values <= -0.5 * np.log(2 * np.pi * 0.02**2))
+    # the entries are scored by their own posteriors: SVI's draws are not MC dropout's
+    cnwf, vi = ds.sel(model="cnwf"), ds.sel(model="vi")
+    assert np.all(cnwf.post_w2_sq.values != vi.post_w2_sq.values)
+    assert np.all(cnwf.log_score.values != vi.log_score.values)
     assert "| vi (variational) | 5 |" in summary_table(ds)
     with pytest.raises(UserInputError, match="only used with draws"):
         evaluate("circle", ("cnwf@variational",), n_test=1, h=0.2, progress=False)
@@ -600,21 +612,29 @@ def test_calibrate_command_writes_a_file_that_evaluate_applies(trained, tmp_path
     study.validate()  # now it has one
     assert cli.main(argv) == 2  # exists: refused without --overwrite
     assert "pass --overwrite" in capsys.readouterr().err
+    # the file's factors at m = 5, applied by hand as a dict: `auto` must score exactly so
+    at5 = {k: rec["by_m"][k][rec["by_m"]["m"].index(5)] for k in ("inflation", "discrepancy")}
+    assert abs(at5["inflation"] - 1) > 1e-3 or at5["discrepancy"] > 1e-3  # not the identity
     ds = evaluate(
         "circle",
-        ("raw=cnwf", "cal=cnwf@mc_dropout"),
+        ("raw=cnwf", "cal=cnwf@mc_dropout", "hand=cnwf@mc_dropout"),
         n_test=2,
         m_values=(5,),
-        checkpoints={"raw": ckpt, "cal": ckpt},
+        checkpoints={"raw": ckpt, "cal": ckpt, "hand": ckpt},
         h=0.2,
         progress=False,
         draws=(3, 2),
         n_heldout=10,
-        posterior_configs={"cal": {"calibration": "auto"}},
+        posterior_configs={"cal": {"calibration": "auto"}, "hand": {"calibration": at5}},
     )
     spread = ds.spread_w2_sq.sel(m=5).values
     np.testing.assert_allclose(spread[0], spread[1])  # the same source draws
-    assert json.loads(ds.attrs["posterior_configs"]) == {"cal": {"calibration": "auto"}}
+    np.testing.assert_allclose(spread[0], spread[2])  # (calibration leaves sources alone)
+    raw, cal, hand = (ds.sel(model=k, m=5) for k in ("raw", "cal", "hand"))
+    for k in ("log_score", "coverage90"):
+        np.testing.assert_allclose(cal[k].values, hand[k].values, rtol=1e-12)
+    assert np.all(cal.log_score.values != raw.log_score.values)  # the predictive changed
+    assert json.loads(ds.attrs["posterior_configs"])["cal"] == {"calibration": "auto"}
     with pytest.raises(UserInputError, match="only used with draws"):
         evaluate(
             "circle",
