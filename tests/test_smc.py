@@ -484,6 +484,27 @@ def test_evaluate_scores_the_smc_posterior_mean_single_draws_and_barycenter():
     np.testing.assert_allclose(alone.w2_sq.values[0], smc.w2_sq.values)
 
 
+def test_evaluate_refuses_a_model_posterior_pair_before_any_work(monkeypatch):
+    """Every NAME@POSTERIOR entry is checked (`Posterior.check`) before the test set is
+    drawn or any model scored, whatever its place in the list, as `run` checks its arms."""
+    from infotaxis_bench import evaluation
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("the test set was drawn before the pairs were checked")
+
+    monkeypatch.setattr(evaluation, "generate", no_work)
+    kw = dict(n_test=1, m_values=(4,), h=0.2, progress=False)
+    for models, draws, msg in [
+        (("exact", "e=exact@mc_dropout"), (2, 1), "e: posterior needs a learned surrogate"),
+        (("exact", "r=exact@refined"), None, "r: posterior needs a learned surrogate"),
+        (("exact", "v=exact@variational"), (2, 1), "v: posterior needs a learned surrogate"),
+    ]:
+        with pytest.raises(UserInputError, match=msg):
+            evaluation.evaluate("circle", models, draws=draws, **kw)
+    with pytest.raises(AssertionError, match="test set was drawn"):  # a served pair goes on
+        evaluation.evaluate("circle", ("exact", "s=exact@smc"), draws=(2, 1), **kw)
+
+
 def test_evaluate_from_a_first_instance_extends_an_earlier_run_exactly():
     """`first = K` scores instances K.. of the full test set, draw for draw, so 100-instance
     tables can be completed from a 50-instance run."""

@@ -277,6 +277,12 @@ def evaluate(
     for label, name in zip(labels, kinds, strict=True):
         opts = {"checkpoint": checkpoints[label]} if label in checkpoints else {}
         loaded[label] = load_surrogate(name, sc, **opts)
+    for label in labels:  # every pair whose posterior is used, before any work (as `run`)
+        if draws is not None or label in via_posterior:
+            try:
+                post[label].check(loaded[label])
+            except UserInputError as exc:
+                raise UserInputError(f"{label}: {exc}") from None
     models = tuple(labels)
     test = generate(scenario, n_test, test_seed, 1, progress, **kw)
     F, U = test["f"].values, test["u"].values
