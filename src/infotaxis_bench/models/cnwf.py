@@ -126,11 +126,7 @@ class AttentionBasis(nn.Module):
         if ctx.tok is None:
             raise ValueError("the attention basis head needs the encoder's tokens in the context")
         x = model.mesh.nodes_normalised.to(self.centre)
-        B0 = ctx.tok.shape[0]
-        q = self.query_embed(self.ff(self.centre)).expand(B0, -1, -1)  # (B0, P, d)
-        for blk in self.blocks:
-            q = blk(q, ctx.tok, ctx.pad)
-        q = ctx.expand(q)  # (B, P, d)
+        q = self._queries(ctx)
         if self.move is None:  # static centres (ablation)
             centre, log_w = self.centre[None], self.log_width[None]
         else:
@@ -145,15 +141,19 @@ class AttentionBasis(nn.Module):
         att = torch.einsum("bnd,bpd->bnp", k, qo) / np.sqrt(qo.shape[-1])
         return geo + att
 
-    @torch.no_grad()
-    def centres(self, ctx: Context) -> torch.Tensor:
-        """The coarse functions' centres `(B, P, 2)` for encoded readings (normalised units)."""
+    def _queries(self, ctx: Context) -> torch.Tensor:
+        """Each coarse function's query after attending to the readings `(B, P, d)`."""
         q = self.query_embed(self.ff(self.centre)).expand(ctx.tok.shape[0], -1, -1)
         for blk in self.blocks:
             q = blk(q, ctx.tok, ctx.pad)
+        return ctx.expand(q)
+
+    @torch.no_grad()
+    def centres(self, ctx: Context) -> torch.Tensor:
+        """The coarse functions' centres `(B, P, 2)` for encoded readings (normalised units)."""
         if self.move is None:
             return self.centre[None].expand(ctx.batch, -1, -1)
-        return self.centre[None] + self.MOVE * torch.tanh(self.move(ctx.expand(q))[..., :2])
+        return self.centre[None] + self.MOVE * torch.tanh(self.move(self._queries(ctx))[..., :2])
 
 
 @dataclass

@@ -382,14 +382,7 @@ class SMCEngine:
 
         for sweep in range(self.cfg.n_moves):
             if sweep:
-                # adapt the walks' steps to the population's acceptance of the last sweep
-                # (population-level adaptation, Beskos, Jasra, Kantas & Thiery 2016)
-                for key in _MOVES:
-                    r = np.nanmean(walks[key]) if np.any(np.isfinite(walks[key])) else np.nan
-                    if np.isfinite(r):
-                        f = np.exp(2.0 * (r - TARGET_ACCEPT))
-                        pop.steps[key] = float(np.clip(pop.steps[key] * f, 1e-4, 10))
-                    walks[key].clear()
+                _adapt_steps(pop, walks)
             # centres, one source at a time
             for k in range(n):
                 c_new = pop.centres.copy()
@@ -458,12 +451,7 @@ class SMCEngine:
 
         for sweep in range(self.cfg.n_moves):
             if sweep:
-                for key in _MOVES:
-                    r = np.nanmean(walks[key]) if np.any(np.isfinite(walks[key])) else np.nan
-                    if np.isfinite(r):
-                        f = np.exp(2.0 * (r - TARGET_ACCEPT))
-                        pop.steps[key] = float(np.clip(pop.steps[key] * f, 1e-4, 10))
-                    walks[key].clear()
+                _adapt_steps(pop, walks)
             for k in range(n):
                 c_k, log_q, kde_k = kc.propose(
                     pop.centres[:, k], kde_c[:, k], pop.steps["centre"], rng
@@ -498,6 +486,17 @@ class SMCEngine:
             ll_o, ll_n = np.where(a, lo, ll_o), np.where(a, ln, ll_n)
         pop.accept = tuple(float(np.mean(acc[k])) if acc[k] else np.nan for k in _MOVES)
         return ll_o, ll_n
+
+
+def _adapt_steps(pop: Population, walks: dict) -> None:
+    """Adapt the walks' steps to the population's acceptance in the last sweep
+    (population-level adaptation, Beskos, Jasra, Kantas & Thiery 2016), then clear the record."""
+    for key in _MOVES:
+        r = np.nanmean(walks[key]) if np.any(np.isfinite(walks[key])) else np.nan
+        if np.isfinite(r):
+            f = np.exp(2.0 * (r - TARGET_ACCEPT))
+            pop.steps[key] = float(np.clip(pop.steps[key] * f, 1e-4, 10))
+        walks[key].clear()
 
 
 def _builtin_region(region) -> bool:
