@@ -341,7 +341,8 @@ CASES = [
     case(
         "run-out-other-study",
         "run s.py --out r.nc",
-        "r.nc exists and holds a different study",
+        "r.nc exists and ",  # the fixture may also be from another package version
+        "holds a different study",
         "--overwrite",
         files={**S, "r.nc": _copy_active},
     ),
