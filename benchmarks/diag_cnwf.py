@@ -4,6 +4,9 @@ For each model (a shipped one by name, or a checkpoint) and each sensor count m,
 fresh instances of the scenario (seed `--seed`, never used in training) with uniform sensor
 sets, it reports the mean (and median where it says so) of:
 
+* `sf rank@1e-2`, `sf rank@1e-3`: the same count on the scale-free (correlation) form
+  D^{-1/2} W M W^T D^{-1/2}: linear dependence only, not the functions' sizes;
+* `mass ratio`: largest over smallest coarse-function mass (median): how adaptive the basis is;
 * `rank@1e-2`, `rank@1e-3`: effective rank of the coarse mass matrix W M W^T (eigenvalues
   above 1e-2 / 1e-3 of the largest) of the CNWF's P interior coarse functions;
 * `proj f`, `proj u`: relative M-norm error of the best (M-orthogonal) projection of the true
@@ -98,6 +101,9 @@ def diagnose(model, scenario, m: int, n: int, seed: int) -> dict:
         W = op.W[0, :P].double().numpy()
         for tol, name in ((1e-2, "rank@1e-2"), (1e-3, "rank@1e-3")):
             put(name, float(effective_rank(model.mesh, op.W[:, :P], tol)[0]))
+            put(f"sf {name}", float(effective_rank(model.mesh, op.W[:, :P], tol, True)[0]))
+        mu = torch.einsum("pn,n->p", op.W[0, :P].double(), model.mesh.weights.double())
+        put("mass ratio", float(mu.max() / mu.min().clamp_min(1e-300)))
         put("proj f", projection_error(M, W, inst.f))
         put("proj u", projection_error(M, W, inst.u))
         # the learned forward model given the true source, and its nonlinear flux share
@@ -137,6 +143,9 @@ def diagnose(model, scenario, m: int, n: int, seed: int) -> dict:
 COLS = (
     "rank@1e-2",
     "rank@1e-3",
+    "sf rank@1e-2",
+    "sf rank@1e-3",
+    "mass ratio",
     "proj f",
     "proj u",
     "flux share",
@@ -176,9 +185,9 @@ def main() -> None:
             for c in COLS:
                 if c not in rows:
                     cells.append("–")
-                elif c == "peak ratio":
+                elif c in ("peak ratio", "mass ratio"):
                     cells.append(f"{np.median(rows[c]):.2f}")
-                elif c.startswith("rank") or c == "Newton its":
+                elif "rank" in c or c == "Newton its":
                     cells.append(f"{np.mean(rows[c]):.1f}")
                 elif c in ("flux share", "diffusion"):
                     cells.append(f"{np.mean(rows[c]):.2g}")

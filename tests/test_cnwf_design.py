@@ -51,6 +51,23 @@ def test_attention_basis_has_full_rank_where_the_mlp_basis_collapses(tiny_circle
     assert torch.all(r_old <= P // 2)
 
 
+def test_scale_free_rank_counts_dependence_not_size(tiny_circle):
+    """Independent functions of very different sizes (an adaptive basis) keep their scale-free
+    rank while the plain count drops; a function that copies another loses one in both."""
+    model = _model(tiny_circle)
+    x = model.mesh.nodes_normalised[:, 0].double()
+    P = 6
+    edges = torch.linspace(float(x.min()), float(x.max()) + 1e-9, P + 1, dtype=torch.float64)
+    W = torch.stack([((x >= a) & (x < b)).double() for a, b in zip(edges[:-1], edges[1:])])
+    W = W * torch.logspace(0, -3, P, dtype=torch.float64)[:, None]  # masses over 1e6
+    W = W[None].float()
+    assert int(effective_rank(model.mesh, W, 1e-3)[0]) < P
+    assert int(effective_rank(model.mesh, W, 1e-3, scale_free=True)[0]) == P
+    dup = W.clone()
+    dup[0, 1] = 0.5 * dup[0, 0]
+    assert int(effective_rank(model.mesh, dup, 1e-3, scale_free=True)[0]) == P - 1
+
+
 def test_attention_basis_depends_on_the_readings(tiny_circle):
     """The basis adapts to the readings through its own attention (not a constant partition):
     through the logits' attention term, and by moving the functions' centres."""

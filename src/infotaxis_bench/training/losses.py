@@ -21,11 +21,23 @@ def velocity_error(mesh, stream: torch.Tensor, v_true: torch.Tensor) -> torch.Te
     return num / (mesh.area * (v_ref**2).sum(-1)).sum(-1).clamp_min(1e-12)
 
 
-def effective_rank(mesh, W: torch.Tensor, rtol: float = 1e-3) -> torch.Tensor:
+def effective_rank(
+    mesh, W: torch.Tensor, rtol: float = 1e-3, scale_free: bool = False
+) -> torch.Tensor:
     """Effective rank `(B,)` of the coarse mass matrices W M W^T of bases `W (B, P, n)`: the
-    number of eigenvalues above `rtol` times the largest."""
+    number of eigenvalues above `rtol` times the largest.
+
+    The plain count also falls when the functions differ in size (an adaptive basis with small
+    functions in a plume and large ones elsewhere: a mass ratio of 1,000 reads as rank loss at
+    1e-3 although the functions are independent). `scale_free=True` counts the eigenvalues of
+    the correlation form D^{-1/2} (W M W^T) D^{-1/2}, D its diagonal, which measures linear
+    dependence only."""
     Mc = W @ mesh.mass_apply(W).transpose(1, 2)
-    ev = torch.linalg.eigvalsh(0.5 * (Mc + Mc.transpose(1, 2)).double())
+    Mc = 0.5 * (Mc + Mc.transpose(1, 2)).double()
+    if scale_free:
+        d = torch.diagonal(Mc, dim1=1, dim2=2).clamp_min(1e-300).rsqrt()
+        Mc = Mc * d[:, :, None] * d[:, None, :]
+    ev = torch.linalg.eigvalsh(Mc)
     return (ev > rtol * ev[:, -1:]).sum(-1)
 
 
