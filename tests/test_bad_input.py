@@ -355,10 +355,12 @@ CASES = [
     ),
     case("run-out-folder", "run s.py --out f/g/r.nc", "f is a file", files={**S, "f": "x"}),
     case(
-        "run-stale-tmp-kept-on-error",  # refused before anything: a stale .tmp is not touched
-        "run s.py --seed -1 --out r.nc",
-        "--seed",
-        files={**S, ".r.nc.abc.tmp": b"partial"},
+        # a live run holds the lock: the .tmp may be its write in progress, so it is not removed
+        # (stale temporaries are removed only by the run that holds the lock; tests/test_faults)
+        "run-tmp-of-a-live-run-kept",
+        "run s.py --out r.nc",
+        "r.nc is being written by another run",
+        files={**S, "r.nc.lock": _live_lock, ".r.nc.abc.tmp": b"partial"},
     ),
     # ---- report
     case("report-missing", "report nope.nc --out rep", "no such file", "nope.nc"),
