@@ -7,7 +7,7 @@ import numpy as np
 import xarray as xr
 
 from ..stats import mean_interval
-from .tables import NOT_REACHED, Entry, Table, curve_labels, fmt, fmt_interval
+from .base import NOT_REACHED, Entry, Table, curve_labels, fmt, fmt_interval
 
 
 def w2_summary(ds: xr.Dataset, arm: int):

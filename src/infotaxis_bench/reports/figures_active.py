@@ -10,7 +10,9 @@ import xarray as xr
 from matplotlib.figure import Figure
 
 from ..stats import mean_interval
-from .figures import (
+from .active import w2_summary
+from .base import Entry, arm_labels
+from .plotting import (
     SOURCE_CMAP,
     UTILITY_CMAP,
     _field_contours,
@@ -25,7 +27,6 @@ from .figures import (
     triangulation,
     utility_gradient,
 )
-from .tables import Entry, arm_labels, w2_summary
 
 # ---- error vs iteration --------------------------------------------------------------------------
 

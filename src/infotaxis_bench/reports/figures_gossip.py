@@ -7,10 +7,12 @@ import numpy as np
 import seaborn as sns
 from matplotlib.figure import Figure
 
-from .figures import (
+from .active import w2_summary
+from .base import Entry, arm_labels
+from .gossip import centralised_arm, gossip_arms, team_interval
+from .plotting import (
     _figure,
 )
-from .tables import Entry, arm_labels, centralised_arm, gossip_arms, team_interval, w2_summary
 
 
 # ---- distributed runs ----------------------------------------------------------------------------

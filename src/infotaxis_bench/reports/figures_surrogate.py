@@ -10,11 +10,11 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
 
 from ..stats import mean_interval
-from .figures import (
+from .base import Entry
+from .plotting import (
     _figure,
     _palette,
 )
-from .tables import Entry
 
 
 # ---- surrogate evaluations -----------------------------------------------------------------------

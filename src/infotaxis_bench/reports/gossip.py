@@ -8,7 +8,7 @@ import xarray as xr
 
 from ..stats import mean_interval
 from .active import w2_summary
-from .tables import Entry, Table, arm_labels, fmt, fmt_interval
+from .base import Entry, Table, arm_labels, fmt, fmt_interval
 
 
 # ---- gossip --------------------------------------------------------------------------------------

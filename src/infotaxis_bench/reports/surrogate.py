@@ -9,7 +9,7 @@ import numpy as np
 import xarray as xr
 
 from ..stats import BOOTSTRAP_DRAWS, BOOTSTRAP_SEED, mean_interval, ratio_interval
-from .tables import Entry, Table, fmt_interval
+from .base import Entry, Table, fmt_interval
 
 
 # ---- surrogate evaluations -----------------------------------------------------------------------
