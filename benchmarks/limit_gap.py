@@ -10,6 +10,9 @@ table (mean W2 per iteration with 95 % t intervals, the paired ratio CNWF-BALD /
 trial means) and writes the figure.
 
     python benchmarks/limit_gap.py SMC.nc CNWF.nc --out reports/paper/limit_gap.png
+
+Backs `reports/paper/limit_gap.png` and its table in `reports/paper/README.md`, section 5
+("How far is the paper's method from the limit", which names this command).
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import argparse
 import numpy as np
 import xarray as xr
 
-from infotaxis_bench.reports.figures import _figure, png_bytes
+from infotaxis_bench.reports.plotting import _figure, png_bytes
 from infotaxis_bench.reports.tables import mean_interval, ratio_interval
 
 
