@@ -5,6 +5,9 @@ of `studies/bald_fantasize_smc.py` (same seed, scenario, team and starts, so tri
 same instance in both; checked on the stored true sources).
 
     python benchmarks/batch_rules.py BVV_SMC.nc FANTASIZE.nc
+
+Backs the batch-rule paragraphs of `reports/paper/README.md`, section 1 ("BALD vs variance"),
+which name this command.
 """
 
 from __future__ import annotations

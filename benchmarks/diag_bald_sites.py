@@ -10,6 +10,10 @@ information is in the readings and that CNWF fails to use it.
 
     python benchmarks/diag_bald_sites.py runs/paper/bald_vs_variance-cnwf.nc 8 128 \\
         [--checkpoint mixed=runs/cnwf-circle-mixed/best.pt] [--refined]
+
+Backs two recorded tables in `reports/benchmarks-history/2026-12-13.md`, each named there with its command: "BALD on the
+calibrated CNWF predictive" (the plain run) and "Physics-refined posterior", paragraph
+"Reading the paper study's sites again" (`--checkpoint mixed=... --refined`).
 """
 
 from __future__ import annotations

@@ -10,6 +10,9 @@ sensor counts score identical inputs and can be paired instance by instance.
 A `--pair NUM/DEN` names `LABEL:VARIABLE` on each side (`w2_sq`: the point estimate,
 `post_mean_w2_sq`: the posterior mean of `--draws`). Prints the mean of each side and the
 ratio of means with its paired bootstrap 95 % interval, per m, as a markdown table.
+
+Backs the ratio columns of `reports/benchmarks-history/2026-12-13.md`, "Physics-refined posterior" (the test-set and
+100-instance tables; each names its command).
 """
 
 from __future__ import annotations

@@ -15,6 +15,9 @@ markdown, each measured figure next to the paper's claim:
 
 Usage: python benchmarks/paper_summary.py KIND=PATH.nc [KIND=PATH.nc ...]
        (KIND one of bald_vs_variance, gradient_ascent, distributed, hallway_global)
+
+Backs the headline figures of `reports/paper/README.md`, sections 1-4 (its command block
+names this script).
 """
 
 from __future__ import annotations

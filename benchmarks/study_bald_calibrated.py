@@ -8,6 +8,9 @@ on validation data, shipped next to the checkpoint). Variance and random are unc
 calibration (a uniform inflation does not reorder the variance; random ignores the posterior).
 
     infotaxis-bench run benchmarks/study_bald_calibrated.py --executor processes --out runs/studies/bald_cal.nc
+
+Backs the table of `reports/benchmarks-history/2026-12-13.md`, "BALD on the calibrated CNWF predictive" (its command
+is named there).
 """
 
 from __future__ import annotations

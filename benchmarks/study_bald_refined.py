@@ -16,6 +16,9 @@ another `--out`), so the two-arm results already stored stay valid:
 
     INFOTAXIS_VARIANCE_ARM=1 infotaxis-bench run benchmarks/study_bald_refined.py \\
         --executor processes --out runs/studies/variance_refined.nc
+
+Backs the tables of `reports/benchmarks-history/2026-12-13.md`, "Physics-refined posterior", paragraph "BALD with the
+refined posterior" (both commands are named there).
 """
 
 from __future__ import annotations
