@@ -93,6 +93,18 @@ def run_source(source: PluginSource) -> dict:
     return dict(module.__dict__)
 
 
+def load_plugin_file(path: str | os.PathLike) -> dict:
+    """Run a plug-in file (e.g. one of the repository's `acquisitions/`) by path, from a study
+    file or a script; return its namespace. What it registers is attributed to its text, so
+    the runner ships that text to every worker as it does a study file's; running the same
+    file again registers nothing new."""
+    source = PluginSource.read(path)
+    try:
+        return run_source(source)
+    except UserInputError as exc:
+        raise UserInputError(f"{source.path}: {exc}") from None
+
+
 def load_entry_points() -> None:
     """Import the plug-ins of installed packages (group `infotaxis_bench.plugins`), once."""
     global _ENTRY_POINTS_LOADED

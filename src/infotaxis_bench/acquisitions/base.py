@@ -34,11 +34,21 @@ class Acquisition(Configurable, ABC):
     """Maps `PosteriorSamples` to a utility `(n,)` on the mesh nodes (larger = sample there).
 
     Subclasses set `name`, `needs_forward_model`, `Config` (a dataclass) and implement
-    `utility`; `__call__` validates the input and the output.
+    `utility`; `__call__` validates the input and the output. One that needs the mesh the
+    utility lives on (node coordinates, lumped weights: e.g. a transport distance between
+    source draws) sets `needs_domain` and reads `self.domain`, which the study binds once
+    per arm (`bind(domain)`) before any call.
     """
 
     kind: ClassVar[str] = "acquisition"
     needs_forward_model: ClassVar[bool] = False
+    needs_domain: ClassVar[bool] = False
+    domain: Any = None
+
+    def bind(self, domain) -> Acquisition:
+        """Give the acquisition the mesh of the samples' nodes (`geometry.Domain`); returns self."""
+        self.domain = domain
+        return self
 
     def __call__(self, samples: PosteriorSamples, rng: np.random.Generator) -> np.ndarray:
         """Utility `(n,)` from samples with `field (S, T, n)`; `rng` for randomised ones."""
@@ -53,6 +63,13 @@ class Acquisition(Configurable, ABC):
             )
         if not samples.sigma > 0:
             raise UserInputError(f"sensor noise sigma must be positive, got {samples.sigma}")
+        if self.needs_domain and getattr(self.domain, "n", None) != samples.field.shape[-1]:
+            raise UserInputError(
+                f"acquisition {self.name!r} needs the mesh of the draws' "
+                f"{samples.field.shape[-1]} nodes, got "
+                + ("none" if self.domain is None else f"one of {self.domain.n} nodes")
+                + ": call bind(domain) first (a study does it for every arm)"
+            )
         u = np.asarray(self.utility(samples, rng), dtype=float)
         n = samples.field.shape[-1]
         if u.shape != (n,) or not np.all(np.isfinite(u)):  # pragma: no cover - a bug if hit

@@ -138,7 +138,7 @@ def build_context(study: Study) -> Context:
         )
         acquisition = _build(
             "acquisition", get_acquisition, arm.label, arm.acquisition, arm.acquisition_config
-        )
+        ).bind(domain)
         controller = _build(
             "controller", get_controller, arm.label, arm.controller, arm.controller_config
         )
