@@ -3,14 +3,18 @@
 Parametrised over the registries, so a newly registered plug-in is checked without editing
 this file (the Optax `contrib/_common_test.py` pattern): shapes, finiteness, determinism for a
 seed, positions inside Omega, bad configuration and bad input refused with `UserInputError`.
+The repository's plug-in files (top-level `acquisitions/`) are loaded by path and checked
+too, each file without a line here (`tests/_repo_plugins.py`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import types
 
 import numpy as np
 import pytest
+from _repo_plugins import RepoPlugins
 from scipy import stats
 
 from infotaxis_bench.acquisitions import ACQUISITIONS, check_compatible, get_acquisition
@@ -20,9 +24,16 @@ from infotaxis_bench.models.exact import ExactPhysicsModel
 from infotaxis_bench.posteriors import PosteriorSamples, get_posterior
 from infotaxis_bench.sensing import Observations
 
-ACQ = ACQUISITIONS.names()
-CTRL = CONTROLLERS.names()
+REPO_PLUGINS = RepoPlugins()  # acquisitions/*.py, registered while this module runs
+ACQ = REPO_PLUGINS.names(ACQUISITIONS)
+CTRL = REPO_PLUGINS.names(CONTROLLERS)
 SIGMA = 0.02
+
+
+@pytest.fixture(scope="module", autouse=True)
+def repo_plugins():
+    with REPO_PLUGINS.registered():
+        yield
 
 
 @pytest.fixture(scope="module")
@@ -102,7 +113,7 @@ CLOSED_FORM = {"bald": _bald, "variance": _std}
 @pytest.mark.parametrize("kind", ["exact", "raw"])
 @pytest.mark.parametrize("name", ACQ)
 def test_acquisition_shape_finite_deterministic(name, kind, samples, domain):
-    acq = get_acquisition(name)
+    acq = get_acquisition(name).bind(domain)
     ps = samples[kind]
     U = acq(ps, np.random.default_rng(5))
     assert U.shape == (domain.n,) and U.dtype == float
@@ -139,6 +150,20 @@ def test_acquisition_declares_itself(name):
             check_compatible(cls, NoForward())
     else:
         check_compatible(cls, NoForward())
+
+
+@pytest.mark.parametrize("name", ACQ)
+def test_acquisition_without_its_mesh(name, samples, domain):
+    """One that needs the mesh refuses draws it was not bound to; the others need none."""
+    acq, ps = get_acquisition(name), samples["raw"]
+    if not acq.needs_domain:
+        assert acq(ps, np.random.default_rng(5)).shape == (domain.n,)
+        return
+    with pytest.raises(UserInputError, match=f"{name!r} needs the mesh.*got none.*bind"):
+        acq(ps, np.random.default_rng(5))
+    other = get_acquisition(name).bind(types.SimpleNamespace(n=domain.n - 1))
+    with pytest.raises(UserInputError, match=f"got one of {domain.n - 1} nodes"):
+        other(ps, np.random.default_rng(5))
 
 
 @pytest.mark.parametrize("name", ACQ)
