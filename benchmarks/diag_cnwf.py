@@ -185,7 +185,9 @@ def main() -> None:
             for c in COLS:
                 if c not in rows:
                     cells.append("–")
-                elif c in ("peak ratio", "mass ratio"):
+                elif c == "mass ratio":
+                    cells.append(f"{np.median(rows[c]):.0f}")
+                elif c == "peak ratio":
                     cells.append(f"{np.median(rows[c]):.2f}")
                 elif "rank" in c or c == "Newton its":
                     cells.append(f"{np.mean(rows[c]):.1f}")
