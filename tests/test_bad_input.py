@@ -193,6 +193,13 @@ CASES = [
     ),
     case("evaluate-posterior-config-label", "evaluate --posterior-config {}", "expects LABEL="),
     case(
+        "evaluate-smc-n-particles-memory",
+        'evaluate --h 0.2 --models exact@smc --posterior-config exact@smc={"n_particles":10000000}'
+        " --n-test 1 --draws 4,1",
+        "exact@smc: smc: n_particles = 10000000 needs about",
+        "n_particles must be at most",
+    ),
+    case(
         "evaluate-out-exists",
         "evaluate --out e.nc",
         "e.nc exists; pass --overwrite",
@@ -253,6 +260,28 @@ CASES = [
         "run-posterior-config",
         "run s.py --posterior smc --posterior-config [1] --out r.nc",
         "--posterior-config must be a JSON object",
+        files=S,
+    ),
+    # SMC sizes estimated before any allocation (issue 24 item 10)
+    case(
+        "run-smc-n-particles-memory",
+        'run s.py --posterior smc --posterior-config {"n_particles":10000000} --out r.nc',
+        "n_particles = 10000000 needs about",
+        "n_particles must be at most",
+        files=S,
+    ),
+    case(
+        "run-smc-n-angles-memory",
+        'run s.py --posterior smc --posterior-config {"n_angles":10000000} --out r.nc',
+        "n_angles = 10000000 needs about",
+        "n_angles must be at most",
+        files=S,
+    ),
+    case(
+        "run-smc-spacing-memory",
+        'run s.py --posterior smc --posterior-config {"spacing":1e-6} --out r.nc',
+        "spacing = 1e-06 needs about",
+        "spacing must be at least",
         files=S,
     ),
     case(

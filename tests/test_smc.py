@@ -172,6 +172,51 @@ def test_registered_for_the_exact_surrogate_only(tiny_circle):
         get_posterior("smc", particles=10)
 
 
+@pytest.mark.parametrize(
+    "option, value, bigger",
+    [("n_particles", 10**7, 1), ("n_angles", 10**7, 1), ("cache", 10**7, 1), ("spacing", 1e-6, -1)],
+)
+def test_sizes_beyond_the_memory_limit_are_refused_with_a_limit_that_fits(
+    smooth, exact, option, value, bigger, monkeypatch
+):
+    """Issue 24 item 10: the estimate refuses before anything is allocated (the response map
+    is never built), names the option and a bound that is tight: the bound itself passes, one
+    step beyond it is refused."""
+    import re
+
+    from infotaxis_bench.models import responses
+    from infotaxis_bench.posteriors import smc
+
+    smc.check_memory(smooth, smc.SMCConfig())  # the defaults fit
+    est = sum(smc.memory_estimate(smooth, smc.SMCConfig()).values())
+    assert 2**20 < est < smc.MEMORY_LIMIT
+    # the estimate grows with the option as the arrays do: linear in particles and angles
+    big = smc.memory_estimate(smooth, smc.SMCConfig(n_particles=1024))["particles"]
+    assert big == pytest.approx(2 * smc.memory_estimate(smooth, smc.SMCConfig())["particles"])
+
+    def no_tables(*a, **k):
+        raise AssertionError("allocated before refusing")
+
+    monkeypatch.setattr(responses.ResponseMap, "__init__", no_tables)
+    post = get_posterior("smc", **{option: value})
+    _, obs = readings(smooth, 3, np.random.default_rng(0))
+    for call in (
+        lambda: post.check(exact),
+        lambda: post.sample(exact, obs, 2, 1, np.random.default_rng(0)),
+    ):
+        with pytest.raises(UserInputError, match=rf"smc: {option} = .* needs about .* GiB") as err:
+            call()
+    assert "\n" not in str(err.value)
+    got = re.search(rf"{option} must be at (most|least) ([0-9.e+-]+)", str(err.value))
+    assert got, str(err.value)
+    limit = float(got.group(2))
+    limit = int(limit) if bigger > 0 else limit
+    smc.check_memory(smooth, smc.SMCConfig(**{option: limit}))  # the stated bound fits
+    beyond = limit + 1 if bigger > 0 else limit * 0.98
+    with pytest.raises(UserInputError, match=option):
+        smc.check_memory(smooth, smc.SMCConfig(**{option: beyond}))
+
+
 def test_one_source_known_flow_matches_brute_force(smooth, exact):
     """n = 1, known flow: the posterior over the centre on a dense lattice is exact."""
     theta = 0.7

@@ -74,6 +74,19 @@ def _keys(t: np.ndarray) -> np.ndarray:
     return np.where(s <= 1, near, far)
 
 
+def lattice_shape(points: np.ndarray, spacing: float) -> tuple[np.ndarray, tuple[int, int]]:
+    """The origin and `(nx, ny)` of the centre lattice of step `spacing` over `points (n, 2)`
+    (a margin of two steps on every side); nothing is allocated."""
+    lo = points.min(0) - 2 * spacing
+    hi = points.max(0) + 2 * spacing
+    return lo, tuple(int(v) for v in np.ceil((hi - lo) / spacing).astype(int) + 1)
+
+
+def grid_ratio(spacing: float, width: float) -> int:
+    """Grid steps per lattice step of the separable product's spreading grid."""
+    return max(2, int(np.ceil(spacing / (_GRID_STEP * width) - 1e-9)))
+
+
 class ResponseMap:
     """Tabulated readings of unit bumps for one scenario (see the module docstring).
 
@@ -110,10 +123,7 @@ class ResponseMap:
         else:
             self.flows = list(scenario.flow_hypotheses())
         self.n_flows = len(self.flows)
-        lo = self.domain.points.min(0) - 2 * s
-        hi = self.domain.points.max(0) + 2 * s
-        self.origin = lo
-        self.shape = tuple(int(v) for v in np.ceil((hi - lo) / s).astype(int) + 1)  # (nx, ny)
+        self.origin, self.shape = lattice_shape(self.domain.points, s)  # shape (nx, ny)
         self._factors: dict[int, object] = {}
 
     # ---- lattice --------------------------------------------------------------------------
@@ -148,7 +158,7 @@ class ResponseMap:
         """The spreading matrix `S (Gx * Gy, n)` onto the grid of step `spacing / r` and the
         Gaussian's factors `Kx (nx, Gx)`, `Ky (ny, Gy)` (float32)."""
         nx, ny = self.shape
-        r = max(2, int(np.ceil(self.spacing / (_GRID_STEP * self.width) - 1e-9)))
+        r = grid_ratio(self.spacing, self.width)
         h = self.spacing / r
         gx, gy = r * (nx - 1) + 1, r * (ny - 1) + 1
         pts = self.domain.points

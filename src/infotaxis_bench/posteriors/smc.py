@@ -107,6 +107,128 @@ class SMCConfig:
             raise UserInputError(f"smc: ess must be in (0, 1), got {self.ess}")
 
 
+#: the memory cap: a configuration whose estimate (`memory_estimate`) at `REFERENCE_READINGS`
+#: readings exceeds it is refused before anything is allocated
+MEMORY_LIMIT = 8 * 2**30
+REFERENCE_READINGS = 100
+#: the options the estimate grows with, and which way (+1: larger needs more)
+_SIZED = {"n_particles": +1, "n_angles": +1, "spacing": -1, "cache": +1}
+
+
+def _lu_bytes(n_nodes: int) -> float:
+    """An estimate of one flow's sparse LU (values and indices, L and U). The fill per node
+    grows about with log n on these 2-D meshes: 35, 51 and 75 per node measured at 1.3k, 4.2k
+    and 16k nodes of the circle; 12 log2(n / 100) bounds them (44, 65, 88)."""
+    per_node = max(16.0, 12.0 * np.log2(max(n_nodes, 2) / 100.0))
+    return 12.0 * per_node * n_nodes
+
+
+def _n_flows(scenario, cfg: SMCConfig) -> int:
+    """The tabulated flows: `n_angles` for a continuous angle, else the finite family's size."""
+    return cfg.n_angles if scenario.flow_param == "theta" else len(scenario.flow_hypotheses())
+
+
+def memory_estimate(
+    scenario, cfg: SMCConfig, m: int = REFERENCE_READINGS, n_flows: int | None = None
+) -> dict[str, float]:
+    """Bytes the sampler holds for `scenario` under `cfg` with `m` readings, by part, computed
+    from the sizes alone (nothing is allocated; `n_flows` the finite family's size, if known).
+    An upper-bound estimate: every kept history is counted at `m` readings."""
+    from ..models.responses import grid_ratio, lattice_shape
+
+    dom = scenario.domain
+    n_nodes = int(dom.n)
+    width = float(scenario.width)
+    s = width / 2 if cfg.spacing is None else float(cfg.spacing)
+    F = _n_flows(scenario, cfg) if n_flows is None or scenario.flow_param == "theta" else n_flows
+    _, (nx, ny) = lattice_shape(dom.points, s)
+    L = float(nx) * float(ny)
+    kept = cfg.cache + 2  # the kept histories, the call's own and one concatenation
+    out = {
+        "response tables": kept * F * L * m * 4.0,
+        "flow factorisations": F * _lu_bytes(n_nodes),
+        "lattice": L * 48.0,
+    }
+    if cfg.kernels == "numba":
+        r = grid_ratio(s, width)
+        grid = (r * (nx - 1.0) + 1.0) * (r * (ny - 1.0) + 1.0)
+        out["lattice product"] = grid * 512 * 4.0 * 3 + n_nodes * 64 * 12.0
+    else:
+        out["lattice product"] = L * n_nodes * 28.0
+    lo = int(getattr(scenario, "min_sources", 1))
+    counts = cfg.counts or tuple(range(lo, scenario.max_sources + 1))
+    per = sum(counts) * (m * 8.0 * (kept + 1) + 64.0)  # responses and state per particle
+    gather = max(counts) * 32 * m * 4.0 * (cfg.kernels == "numpy")  # the numpy gathers
+    out["particles"] = cfg.n_particles * (per + gather)
+    return out
+
+
+def check_memory(scenario, cfg: SMCConfig) -> None:
+    """Refuse, before any allocation, a configuration whose `memory_estimate` at
+    `REFERENCE_READINGS` readings exceeds `MEMORY_LIMIT`, naming the option that drives it
+    (the one whose default value saves the most) and the largest (for `spacing` the smallest)
+    value that fits with the other options as given, or else at their defaults."""
+    from dataclasses import replace
+
+    F = _n_flows(scenario, cfg)
+    total = sum(memory_estimate(scenario, cfg, n_flows=F).values())
+    if total <= MEMORY_LIMIT:
+        return
+    half = float(scenario.width) / 2  # the default spacing
+    default = {k: getattr(SMCConfig(), k) for k in _SIZED} | {"spacing": half}
+    given = {k: getattr(cfg, k) for k in _SIZED} | {"spacing": cfg.spacing or half}
+
+    def fits(base: SMCConfig, **kw) -> bool:
+        return sum(memory_estimate(scenario, replace(base, **kw), n_flows=F).values()) <= (
+            MEMORY_LIMIT
+        )
+
+    def at_default(k):  # the estimate with option k moved to its default (never larger)
+        v = max(given[k], half) if k == "spacing" else min(given[k], default[k])
+        return sum(memory_estimate(scenario, replace(cfg, **{k: v}), n_flows=F).values())
+
+    name = min(_SIZED, key=at_default)
+
+    def bound(base: SMCConfig) -> str | None:
+        """The bound on `name` that fits with the other options of `base`, or None."""
+        if name != "spacing":  # the largest integer that fits
+            lo, hi = 0, int(given[name])
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                lo, hi = (mid, hi) if fits(base, **{name: mid}) else (lo, mid)
+            return f"at most {lo}" if lo >= {"n_particles": 8, "n_angles": 4}.get(name, 1) else None
+        # the smallest spacing up to the default that fits (geometric bisection; a coarser
+        # lattice is spread on a finer grid per step, so larger is not always smaller)
+        lo, hi = float(given[name]), max(float(given[name]), half)
+        if not fits(base, spacing=hi):
+            return None
+        for _ in range(60):
+            mid = np.sqrt(lo * hi)
+            lo, hi = (lo, mid) if fits(base, spacing=mid) else (mid, hi)
+        up = float(f"{hi * 1.001:.3g}")  # rounded up: the stated value fits
+        return f"at least {up:g}"
+
+    b = bound(cfg)
+    if b is not None:
+        limit = f"{name} must be {b} with the other options as given"
+    else:
+        others = {k: default[k] for k in _SIZED if k != name}
+        b = bound(replace(cfg, **others))
+        limit = (
+            f"{name} must be {b} with the other options at their defaults"
+            if b is not None
+            else "the scenario alone exceeds it"
+        )
+    raise UserInputError(
+        f"smc: {name} = {given[name]!r} needs about {_gib(total)} for {REFERENCE_READINGS} "
+        f"readings on this scenario (the limit is {_gib(MEMORY_LIMIT)}): {limit}"
+    )
+
+
+def _gib(b: float) -> str:
+    return f"{b / 2**30:.3g} GiB" if b < 2**50 else f"{b / 2**30:.2e} GiB"
+
+
 @dataclass
 class Population:
     """Particles of one count n: `flow (N,)`, `centres (N, n, 2)`, `amp (N, n)`, bump masses
@@ -203,6 +325,7 @@ class SMCEngine:
         from ..models.generative import GenerativeModel
         from ..models.responses import ResponseMap
 
+        check_memory(scenario, cfg)  # before the tables, the factorisations, the particles
         self.scenario, self.cfg = scenario, cfg
         self.domain = scenario.domain
         self.model = GenerativeModel(scenario)
@@ -695,6 +818,7 @@ class SMCPosterior(Posterior):
             raise UserInputError(
                 f"posterior 'smc' needs the exact-physics surrogate ('exact'), got {name!r}"
             )
+        check_memory(surrogate.scenario, self.config)
 
     def engine(self, scenario) -> SMCEngine:
         """The engine for `scenario` under this configuration, shared by every SMC posterior
