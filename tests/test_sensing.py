@@ -28,6 +28,18 @@ def test_concat_and_empty_stay_read_only():
     assert len(obs) == 1 and not obs.x.flags.writeable and not obs.d.flags.writeable
 
 
+def test_concat_appends_the_others_readings_in_order_and_keeps_sigma():
+    """A history grows by `concat`: the first set's points and readings, then the other's,
+    paired as given, at the first set's noise level."""
+    a = Observations([[0.1, 0.2], [0.3, 0.4]], [1.0, 2.0], 0.05)
+    b = Observations([[-0.5, 0.6]], [3.0], 0.05)
+    ab = a.concat(b)
+    np.testing.assert_array_equal(ab.x, [[0.1, 0.2], [0.3, 0.4], [-0.5, 0.6]])
+    np.testing.assert_array_equal(ab.d, [1.0, 2.0, 3.0])
+    assert ab.sigma == 0.05
+    assert len(Observations.empty(0.05)) == 0 and Observations.empty(0.05).sigma == 0.05
+
+
 @pytest.mark.parametrize("sigma", [np.inf, -np.inf, np.nan, 0.0, -0.1, "big", None])
 def test_sigma_must_be_finite_and_positive(sigma):
     with pytest.raises(UserInputError, match="sigma must be positive and finite"):
