@@ -36,6 +36,22 @@ def test_a_point_mass_against_two_halves_is_the_mean_squared_distance():
     assert w2_squared(_point_mass(pts, w, a), half, pts, w) == pytest.approx(expect, rel=1e-12)
 
 
+def test_node_weights_make_a_nodal_density_a_measure():
+    """A density is mass per area: equal nodal values on nodes of weights 3 : 1 put 3/4 and
+    1/4 of the probability there, so against a point mass the W2^2 is the 3 : 1 weighted
+    mean squared distance (equal weights would give the plain mean)."""
+    pts, w = _grid()
+    i, j, k = 30, 400, 555
+    w = w.copy()
+    w[i] *= 3.0
+    f = np.zeros(len(pts))
+    f[[i, j]] = 1.0
+    d2 = np.sum((pts[[i, j]] - pts[k]) ** 2, 1)
+    expect = 0.75 * d2[0] + 0.25 * d2[1]
+    assert w2_squared(f, _point_mass(pts, w, k), pts, w) == pytest.approx(expect, rel=1e-12)
+    assert abs(expect - d2.mean()) > 0.1 * expect  # the weights matter here
+
+
 @pytest.mark.parametrize("shift", [(3, 0), (2, -4), (0, 5)])
 def test_a_translated_density_is_the_squared_shift(shift):
     """Translation is the optimal map for the quadratic cost: W2^2 = |shift|^2, exactly,
@@ -91,6 +107,25 @@ def test_the_barycenter_of_copies_of_a_density_is_that_density():
     d = w2_barycenter_to(np.stack([f] * 4), f, pts, w, np.random.default_rng(0))
     spread = w2_squared(f, _point_mass(pts, w, int(np.argmax(f))), pts, w)
     assert d < 0.05 * spread  # 100 quantisation points of a density with W2^2 spread `spread`
+
+
+def test_the_barycenter_of_a_density_and_its_translate_is_the_halfway_translate():
+    """McCann's interpolation: for f and f moved by s, the W2 barycenter (equal weights) is f
+    moved by s / 2, at W2^2 |s / 2|^2 from each. The starting points, drawn from the inputs'
+    average measure, lie half at either end (W2^2 0.15 from the midpoint, measured): the
+    fixed-point iterations must move them there."""
+    pts, w = _grid()
+    ij = np.stack(np.meshgrid(np.arange(24), np.arange(24), indexing="ij"), -1).reshape(-1, 2)
+
+    def blob(c):
+        return np.exp(-0.5 * np.sum((ij - np.array(c)) ** 2, 1) / 1.5**2)
+
+    f, g, mid = blob((6, 6)), blob((6, 16)), blob((6, 11))  # s = 10 steps = 1.0
+    half2 = 0.5**2
+    d = w2_barycenter_to(np.stack([f, g]), mid, pts, w, np.random.default_rng(0))
+    assert d < 0.02 * half2  # measured 0.0012 (100 quantisation points)
+    end = w2_barycenter_to(np.stack([f, g]), f, pts, w, np.random.default_rng(0))
+    assert end == pytest.approx(half2, abs=0.01)
 
 
 def test_a_stored_trials_error_is_the_w2_of_its_stored_estimate():
