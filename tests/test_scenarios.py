@@ -66,7 +66,37 @@ def test_instances(scenario):
         assert domain.contains(inst.source_xy).all()
         assert np.all(domain.distance_to_boundary(inst.source_xy) >= scenario.width - 1e-12)
         assert np.all(inst.u[domain.boundary] == 0.0) and np.all(np.isfinite(inst.u))
+        # f is the normalised sum of the drawn bumps a_k exp(-|x - c_k|^2 / (2 w^2))
+        d2 = np.sum((domain.points[:, None] - inst.source_xy[None]) ** 2, -1)
+        bumps = np.exp(-d2 / (2 * scenario.width**2)) @ inst.amplitudes
+        np.testing.assert_allclose(inst.f, bumps / (domain.weights @ bumps), rtol=1e-12)
+        # u solves the P1 system of its own flow: (K / Pe + C(v)) u = M f on interior rows
+        A = domain.space.K / scenario.pe + domain.space.advection(inst.velocity)
+        r = (A @ inst.u - domain.space.M @ inst.f)[~domain.boundary]
+        assert np.abs(r).max() < 1e-10 * np.abs(domain.space.M @ inst.f).max()
     assert len(counts) > 1
+
+
+def test_source_count_and_centres_are_uniform(tiny_circle):
+    """The prior: k ~ U{1..max_sources}, centres uniform over the points at least one width
+    from the wall (on the unit disk: a disk of radius 1 - w, so each quadrant holds 1/4 of
+    them and the disk of radius (1 - w) / 2 a quarter)."""
+    from infotaxis_bench.scenarios.sources import sample_source_params
+
+    dom, w = tiny_circle.domain, tiny_circle.width
+    rng = np.random.default_rng(0)
+    draws = [sample_source_params(dom, rng, 5, w, (0.5, 1.5)) for _ in range(1000)]
+    counts = np.bincount([len(a) for _, a in draws], minlength=6)
+    assert counts[0] == 0 and np.all(np.abs(counts[1:] - 200) < 50), counts  # sd 12.6
+    amps = np.concatenate([a for _, a in draws])
+    assert amps.min() >= 0.5 and amps.max() <= 1.5 and abs(amps.mean() - 1.0) < 0.02
+    c = np.concatenate([xy for xy, _ in draws])  # about 3000 centres
+    quadrant = (c[:, 0] > 0).astype(int) + 2 * (c[:, 1] > 0)
+    share = np.bincount(quadrant, minlength=4) / len(c)
+    assert np.all(np.abs(share - 0.25) < 0.04), share  # sd 0.008
+    r_max = np.sqrt(np.sum(dom.points**2, 1)).max() - w  # the polygon's inradius is a bit less
+    inner = np.mean(np.sqrt(np.sum(c**2, 1)) < r_max / 2)
+    assert inner == pytest.approx(0.25, abs=0.04)
 
 
 def test_exact_number_of_sources(scenario, rng):
@@ -103,9 +133,19 @@ def test_sensing_at_points(scenario, rng):
 def test_circle_flow_is_unit_speed(rng):
     sc = get_scenario("circle", h=TINY_H["circle"])
     flow = sc.sample_flow(rng)
-    assert 0 <= flow.params["theta"] < 2 * np.pi
-    np.testing.assert_allclose(np.linalg.norm(flow.velocity, axis=1), 1.0)
-    assert len(sc.flow_hypotheses()) == 36
+    theta = flow.params["theta"]
+    assert 0 <= theta < 2 * np.pi
+    # the velocity points along theta everywhere: v = (cos theta, sin theta)
+    np.testing.assert_allclose(
+        flow.velocity, np.tile([np.cos(theta), np.sin(theta)], (sc.domain.n, 1))
+    )
+    assert flow.direction == pytest.approx((np.cos(theta), np.sin(theta)))
+    thetas = np.array([sc.sample_flow(rng).params["theta"] for _ in range(2000)])
+    assert np.histogram(thetas, bins=4, range=(0, 2 * np.pi))[0].min() > 420  # U[0, 2 pi): 500
+    hyp = sc.flow_hypotheses()
+    assert len(hyp) == 36  # a grid of angles 10 degrees apart, from 0
+    np.testing.assert_allclose([f.params["theta"] for f in hyp], np.arange(36) * np.pi / 18)
+    np.testing.assert_allclose(hyp[9].direction, (0.0, 1.0), atol=1e-15)
 
 
 # ---- hallway ---------------------------------------------------------------------------------
@@ -125,7 +165,10 @@ def test_hallway_flow_hypotheses(tiny_hallway):
     flows = tiny_hallway.flow_hypotheses()
     masks = np.array([f.params["open_outlets"] for f in flows])
     assert masks.shape == (63, 6) and masks.any(axis=1).all()
-    assert len({tuple(m) for m in masks}) == 63
+    # hypothesis i is outlet set code i + 1 (bit j opens outlet_j): the order the SMC flow
+    # move and the stored `open_outlets` codes rely on
+    np.testing.assert_array_equal(masks @ (1 << np.arange(6)), np.arange(1, 64))
+    np.testing.assert_array_equal(hallway.outlet_mask(5), [True, False, True, False, False, False])
     domain = tiny_hallway.domain
     wall_nodes = np.unique(domain.edge_groups["wall"])
     for f in flows[::10]:
