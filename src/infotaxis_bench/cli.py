@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import warnings
 
@@ -23,6 +24,8 @@ from .errors import SolverError, UserInputError
 
 # OS errors about a path the user named (a missing folder, no permission) are input errors
 _PATH_ERRORS = (FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError)
+
+MAX_WARNING = 300  # characters of one warning line
 
 COMMANDS = ("generate", "train", "evaluate", "calibrate", "run", "report", "demo", "scenario")
 
@@ -78,7 +81,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 class _one_line_warnings:
-    """The package's warnings as one stderr line each (others keep Python's format)."""
+    """Every warning as one stderr line: `infotaxis-bench CMD: warning: ...` (the package's
+    own as they are; another library's with its category and where it was raised), so a
+    multi-line warning never breaks the one-line rule."""
 
     def __init__(self, command: str) -> None:
         self.command = command
@@ -89,14 +94,15 @@ class _one_line_warnings:
 
         self._catch.__enter__()
         warnings.simplefilter("always", StorageWarning)  # each damaged part, every run
-        shown = warnings.showwarning
 
         def show(message, category, filename, lineno, file=None, line=None):
-            if category.__module__.startswith("infotaxis_bench"):
-                text = " ".join(str(message).split())
-                print(f"infotaxis-bench {self.command}: warning: {text}", file=sys.stderr)
-            else:
-                shown(message, category, filename, lineno, file, line)
+            text = " ".join(str(message).split())
+            if not category.__module__.startswith("infotaxis_bench"):  # say whose it is
+                where = f"{os.path.basename(str(filename))}:{lineno}"
+                text = f"{category.__name__}: {text} ({where})"
+            if len(text) > MAX_WARNING:
+                text = text[: MAX_WARNING - 3] + "..."
+            print(f"infotaxis-bench {self.command}: warning: {text}", file=sys.stderr)
 
         warnings.showwarning = show
         return self

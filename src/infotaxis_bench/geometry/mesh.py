@@ -137,7 +137,10 @@ def _check_h(kind: str, h: float) -> float:
 def _gmsh_session():
     import gmsh
 
-    gmsh.initialize(readConfigFiles=False)
+    # interruptible=False: gmsh would otherwise reset SIGINT to the default action, and Ctrl-C
+    # while meshing would kill the process without the CLI's `interrupted` line; with Python's
+    # handler kept, the KeyboardInterrupt is raised when the gmsh call returns
+    gmsh.initialize(readConfigFiles=False, interruptible=False)
     gmsh.option.setNumber("General.Terminal", 0)
     gmsh.option.setNumber("General.NumThreads", 1)
     gmsh.option.setNumber("Mesh.RandomSeed", 1)
@@ -152,6 +155,14 @@ def mesh_surface(gmsh, surf: int, h: float, names: dict[int, str]):
     gmsh.option.setNumber("Mesh.MeshSizeMax", h)
     gmsh.model.mesh.generate(2)
     return _extract(gmsh, names)
+
+
+class CurveOffMesh(ValueError):
+    """A physical curve group holds a curve whose nodes are not nodes of the triangles."""
+
+    def __init__(self, group: str, curve: int) -> None:
+        super().__init__(group, curve)
+        self.group, self.curve = group, curve
 
 
 def _extract(gmsh, group_names: dict[int, str]) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -177,7 +188,10 @@ def _extract(gmsh, group_names: dict[int, str]) -> tuple[np.ndarray, np.ndarray,
         edges = []
         for curve in gmsh.model.getEntitiesForPhysicalGroup(1, phys_tag):
             et, _, en = gmsh.model.mesh.getElements(1, curve)
-            edges.append(en[list(et).index(1)].reshape(-1, 2))
+            e = en[list(et).index(1)].reshape(-1, 2)
+            if not np.isin(e, used).all():  # a curve that bounds no meshed surface
+                raise CurveOffMesh(name, int(curve))
+            edges.append(e)
         groups[name] = lookup(np.concatenate(edges)).astype(np.int64)
     return points, tris.astype(np.int64), groups
 

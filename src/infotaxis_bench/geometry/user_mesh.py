@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -35,6 +36,7 @@ from ..paths import cache_dir
 from .gmsh_script import check_gmsh_file
 from .mesh import (
     MESHER_VERSION,
+    CurveOffMesh,
     MeshData,
     _extract,
     _gmsh_session,
@@ -293,8 +295,17 @@ def _cache_path(digest: str) -> Path:
 def store_mesh(mesh: MeshData, digest: str) -> None:
     """Write `mesh` to the cache under `digest` (after the caller's checks passed)."""
     path = _cache_path(digest)
-    if not path.exists():
+    if not _readable(path):  # none yet, or a corrupt one (said "rebuilding it"): rewritten
         write_cached_mesh(path, mesh)
+
+
+def _readable(path: Path) -> bool:
+    """Whether `path` holds a mesh `read_cached_mesh` accepts (quietly)."""
+    if not path.exists():
+        return False
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return read_cached_mesh(path, {}) is not None
 
 
 def polygon_mesh(geo: PolygonGeometry) -> tuple[MeshData, str]:
@@ -361,6 +372,130 @@ def check_groups(mesh: MeshData, source: str) -> None:
         )
 
 
+TRIAL_NODES = 4000  # the coarse trial mesh a .geo's node count is estimated from
+NODES_PER_AREA = 1.2  # nodes per h^2 of area (gmsh's Frontal-Delaunay, measured: 1.18)
+_NO_SIZE = 1e22  # gmsh's "no size given"
+
+
+class _Sizes:
+    """A gmsh mesh-size callback that keeps every size at or above `floor`, records the
+    sizes the file asks for (`requested(lc)`, at the points gmsh asks about) and remembers a
+    Ctrl-C (a KeyboardInterrupt inside a callback would be swallowed by ctypes): after the
+    mesher returns, `raise_if_interrupted()` raises it."""
+
+    def __init__(self, floor: float, requested) -> None:
+        self.floor, self.requested = floor, requested
+        self.xy: list[tuple[float, float]] = []
+        self.size: list[float] = []
+        self.dim: list[int] = []
+        self.clamped = False
+        self.interrupted = False
+
+    def __call__(self, dim, tag, x, y, z, lc):
+        try:
+            if self.interrupted:
+                return _NO_SIZE  # finish as fast as possible: the mesh is thrown away
+            want = self.requested(lc)
+            self.xy.append((x, y))
+            self.size.append(want)
+            self.dim.append(dim)
+            if lc < self.floor:
+                self.clamped = True
+                return self.floor
+            return lc
+        except KeyboardInterrupt:
+            self.interrupted = True
+            return _NO_SIZE
+
+    def raise_if_interrupted(self) -> None:
+        if self.interrupted:
+            raise KeyboardInterrupt
+
+
+def _generate(gmsh, path: Path, sizes: _Sizes) -> None:
+    gmsh.model.mesh.setSizeCallback(sizes)
+    try:
+        gmsh.model.mesh.generate(2)
+    except Exception as exc:  # noqa: BLE001 - e.g. an unclosed curve loop
+        sizes.raise_if_interrupted()
+        raise UserInputError(
+            f"{path.name}: gmsh cannot mesh it ({' '.join(str(exc).split())[:200]}); "
+            "check that every curve loop is closed"
+        ) from None
+    finally:
+        gmsh.model.mesh.removeSizeCallback()
+    sizes.raise_if_interrupted()
+
+
+def _too_many(path: Path, h: float | None, nodes: float, smallest: float) -> UserInputError:
+    if h is not None and smallest >= h * (1 - 1e-9):  # h, not the file, sets the sizes
+        what = f"mesh size h={h:g} gives"
+        fix = "choose a larger h"
+    else:
+        what = f"its mesh sizes (down to {smallest:.3g}) give"
+        fix = "give larger sizes (e.g. lc) in the file" + (", or a larger h" if h else "")
+    return UserInputError(
+        f"{path.name}: {what} about {nodes:,.0f} nodes, more than {MAX_NODES:,}; {fix}"
+    )
+
+
+def _mesh_geo(gmsh, path: Path, h: float | None, box: tuple[float, float]) -> None:
+    """Mesh the open `.geo` within `MAX_NODES`: first a coarse trial mesh (sizes kept above
+    a floor that bounds it to about `TRIAL_NODES`) over which the node count of the sizes the
+    file asks for (its points' and fields' sizes, `Mesh.MeshSize*` options, `h`) is
+    integrated; refused when that is over the cap. The mesh itself is then made with a floor
+    at a quarter of the cap's size, so no file can make gmsh run for hours."""
+    opt = gmsh.option
+    if h is not None:
+        opt.setNumber("Mesh.MeshSizeMax", float(h))
+    factor = opt.getNumber("Mesh.MeshSizeFactor")
+    lo, hi = opt.getNumber("Mesh.MeshSizeMin"), opt.getNumber("Mesh.MeshSizeMax")
+    dx, dy = box
+    area, diag = dx * dy, float(np.hypot(dx, dy))
+    if not (area > 0 and factor > 0):  # a flat model: gmsh makes no triangles (refused after)
+        gmsh.model.mesh.generate(2)
+        return
+
+    def requested(lc: float) -> float:  # the size gmsh makes of `lc` (no size: the model's)
+        return factor * min(max(min(lc, diag), lo), hi)
+
+    trial = _Sizes(np.sqrt(NODES_PER_AREA * area / TRIAL_NODES) / factor, requested)
+    opt.setNumber("Mesh.MeshSizeMax", _NO_SIZE)  # the trial ignores h: it is coarse
+    _generate(gmsh, path, trial)
+    opt.setNumber("Mesh.MeshSizeMax", hi)
+    _, coords, _ = gmsh.model.mesh.getNodes()
+    etypes, _, enodes = gmsh.model.mesh.getElements(2)
+    if trial.size and 2 in list(etypes):
+        from scipy.spatial import cKDTree
+
+        tags, _, _ = gmsh.model.mesh.getNodes()
+        pos = np.empty(int(tags.max()) + 1, dtype=np.int64)
+        pos[tags.astype(np.int64)] = np.arange(len(tags))
+        p = coords.reshape(-1, 3)[:, :2][pos[enodes[list(etypes).index(2)].astype(np.int64)]]
+        p = p.reshape(-1, 3, 2)
+        cell_area = 0.5 * np.abs(_cross(p[:, 0], p[:, 1], p[:, 2]))
+        want, xy, dim = np.asarray(trial.size), np.asarray(trial.xy), np.asarray(trial.dim)
+        centre = p.mean(axis=1)
+        size = np.full(len(p), min(diag, hi) * factor)
+        # inside, gmsh takes the sizes asked for there and (by default) extends the
+        # boundary's into the surface: the nearest boundary point's size stands for that
+        extend = opt.getNumber("Mesh.MeshSizeExtendFromBoundary") != 0
+        for mine in (dim == 2, dim < 2 if extend else None):
+            if mine is not None and mine.any():
+                _, k = cKDTree(xy[mine]).query(centre)
+                size = np.minimum(size, want[mine][k])
+        nodes = NODES_PER_AREA * float(np.sum(cell_area / size**2))
+        if nodes > MAX_NODES:
+            raise _too_many(path, h, nodes, float(size.min()))
+        area = float(cell_area.sum())
+    gmsh.model.mesh.clear()
+    final = _Sizes(np.sqrt(NODES_PER_AREA * area / (4 * MAX_NODES)) / factor, requested)
+    _generate(gmsh, path, final)
+    if final.clamped:  # the trial missed sizes finer than it resolves
+        n = len(gmsh.model.mesh.getNodes()[0])
+        raise _too_many(path, h, max(n, 4 * MAX_NODES), float(min(final.size)))
+
+
 def _read_gmsh(path: Path, h: float | None) -> MeshData:
     gmsh = _gmsh_session()
     try:
@@ -370,16 +505,15 @@ def _read_gmsh(path: Path, h: float | None) -> MeshData:
             raise UserInputError(
                 f"{path.name}: gmsh cannot read it ({' '.join(str(exc).split())[:200]})"
             ) from None
+        x0, y0, z0, x1, y1, z1 = gmsh.model.getBoundingBox(-1, -1)
+        extent = max(x1 - x0, y1 - y0, z1 - z0, 0.0)
+        if np.isfinite(extent) and extent > 0 and z1 - z0 > 1e-9 * extent:
+            raise UserInputError(
+                f"{path.name}: the geometry is not flat in the x-y plane (z runs from {z0:g} to "
+                f"{z1:g}); a scenario is 2-D: draw it at z = 0, with x and y as its coordinates"
+            )
         if path.suffix.lower() == ".geo":
-            if h is not None:
-                gmsh.option.setNumber("Mesh.MeshSizeMax", float(h))
-            try:
-                gmsh.model.mesh.generate(2)
-            except Exception as exc:  # noqa: BLE001 - e.g. an unclosed curve loop
-                raise UserInputError(
-                    f"{path.name}: gmsh cannot mesh it ({' '.join(str(exc).split())[:200]}); "
-                    "check that every curve loop is closed"
-                ) from None
+            _mesh_geo(gmsh, path, h, (max(x1 - x0, 0.0), max(y1 - y0, 0.0)))
         names = {}
         for dim, tag in gmsh.model.getPhysicalGroups(1):
             names[tag] = gmsh.model.getPhysicalName(dim, tag) or f"unnamed_{tag}"
@@ -393,12 +527,28 @@ def _read_gmsh(path: Path, h: float | None) -> MeshData:
             raise UserInputError(f"{path.name}: only 3-node triangles are supported")
         try:
             points, tris, groups = _extract(gmsh, names)
+        except CurveOffMesh as exc:
+            raise UserInputError(
+                f"{path.name}: physical group {exc.group!r} holds curve {exc.curve}, which "
+                "bounds no meshed surface; a group may only hold curves of the domain's "
+                "boundary (drop the curve from the group, or add it to a surface)"
+            ) from None
         except ValueError:
             raise UserInputError(
                 f"{path.name}: a physical curve group holds no 2-node line elements"
             ) from None
     finally:
         gmsh.finalize()
+    p = points[tris]
+    cross = _cross(p[:, 0], p[:, 1], p[:, 2])
+    span = float(np.max(points.max(0) - points.min(0)))
+    flat = np.abs(cross) <= 1e-12 * span**2
+    if flat.any():
+        at = p[np.flatnonzero(flat)[0]].mean(0).round(6).tolist()
+        raise UserInputError(
+            f"{path.name}: {int(flat.sum())} of its {len(tris)} triangles have zero area in "
+            f"the x-y plane (one at {at}); a scenario is 2-D: draw the domain in the x-y plane"
+        )
     hh = h if h is not None else _median_edge(points, tris)
     return MeshData(points, tris, groups, {"kind": "user", "h": float(hh), "groups_in_hash": True})
 

@@ -22,6 +22,66 @@ from ..physics import AdvectionDiffusion
 from ..registry import Registry
 from .sources import gaussian_sources, sample_source_params
 
+# A Gaussian bump narrower than this fraction of the mesh size falls between the nodes (its
+# nodal values underflow to zero, and the source density is 0 / 0).
+MIN_WIDTH_PER_H = 0.1
+# The admissible region's raster (`models.generative.AdmissibleRegion`, step min(width,
+# margin) / 8 over the region's bounding box): every point is located in the mesh and its
+# wall distance computed (about 0.1 ms each), so beyond this many it takes minutes and GBs.
+MAX_RASTER_POINTS = 1_000_000
+RASTER_PER_WIDTH = 8  # raster steps per source width (AdmissibleRegion's default)
+
+
+# Source amplitudes: the exact posterior's prior squares them, so 1e300 overflows to inf
+# there (a ValueError in the trial); the source is normalised, so only their ratio matters.
+AMPLITUDE_RANGE = (1e-100, 1e100)
+
+
+def check_amplitudes(what: str, amp) -> None:
+    """Refuse amplitudes outside `AMPLITUDE_RANGE` (`amp`: the checked pair min <= max)."""
+    lo, hi = AMPLITUDE_RANGE
+    if not (lo <= amp[0] and amp[1] <= hi):
+        raise UserInputError(
+            f"{what} must lie within {lo:g}..{hi:g}, got [{amp[0]:g}, {amp[1]:g}] (beyond it "
+            "the posteriors' arithmetic overflows; the source is normalised, so only the "
+            "ratio of the amplitudes matters: scale them to near 1)"
+        )
+
+
+def raster_points(lo, hi, step: float) -> float:
+    """Points of a raster of step `step` over the box `lo..hi` (as `AdmissibleRegion` lays
+    it out), as a float (no overflow for absurd steps)."""
+    span = np.maximum(np.asarray(hi, dtype=float) - np.asarray(lo, dtype=float), 0.0)
+    return float(np.prod(np.ceil(span / step) + 1))
+
+
+def check_source_scale(
+    width: float, margin: float | None, lo, hi, h: float, names=("source width", "margin")
+) -> None:
+    """Refuse, before anything is allocated, a source width (or margin) the mesh cannot
+    resolve or whose admissible-region raster would exceed `MAX_RASTER_POINTS`. `lo`, `hi`:
+    the region's bounding box; `h`: the mesh size; `names`: how the message names the width
+    and the margin (a scenario file says `sources.width`)."""
+    if width < MIN_WIDTH_PER_H * h:
+        raise UserInputError(
+            f"{names[0]} {width:g} is below what the mesh resolves (h = {h:g}): a bump "
+            f"narrower than h / {1 / MIN_WIDTH_PER_H:g} = {MIN_WIDTH_PER_H * h:g} falls "
+            "between the nodes; use a larger width or a finer mesh"
+        )
+    small = min(width, margin) if margin is not None and margin > 0 else width
+    step = small / RASTER_PER_WIDTH
+    count = raster_points(lo, hi, step)
+    if count > MAX_RASTER_POINTS:
+        dx, dy = (np.asarray(hi, dtype=float) - np.asarray(lo, dtype=float)).tolist()
+        m = MAX_RASTER_POINTS - 1  # smallest step s with (dx / s + 1)(dy / s + 1) <= M
+        s_min = ((dx + dy) + np.sqrt((dx + dy) ** 2 + 4 * m * dx * dy)) / (2 * m)
+        which = names[0] if small == width else names[1]
+        raise UserInputError(
+            f"{which} {small:g} needs an admissible-region raster of about {count:.3g} points "
+            f"(step {small:g} / {RASTER_PER_WIDTH} over the {dx:.4g} x {dy:.4g} box), more than "
+            f"{MAX_RASTER_POINTS:,}; use a {which} of at least {RASTER_PER_WIDTH * s_min:.3g}"
+        )
+
 
 @dataclass(frozen=True)
 class Flow:
@@ -95,6 +155,7 @@ class Scenario(ABC):
                 f"amplitude_range must be two finite numbers 0 < min <= max, got "
                 f"{amplitude_range!r}"
             )
+        check_amplitudes("amplitude_range", amp)
         self.h = h
         self.pe = float(pe)
         self.sigma = float(sigma)
@@ -131,6 +192,12 @@ class Scenario(ABC):
         f = gaussian_sources(self.domain, xy, amp, self.width)
         u = self.solve(f, flow)
         return Instance(self.domain, f, u, flow, xy, amp, self.sigma)
+
+    def check_source_scale(self) -> None:
+        """`check_source_scale` for this scenario's width on its mesh (margin: one width)."""
+        d = self.domain
+        h = float(d.mesh.params["h"])
+        check_source_scale(self.width, None, d.points.min(0), d.points.max(0), h)
 
     def describe(self) -> dict:
         return {

@@ -55,7 +55,7 @@ from ..geometry.user_mesh import (
     store_mesh,
 )
 from ..paths import cache_dir, file_digest
-from .base import Flow, Instance, Scenario
+from .base import Flow, Instance, Scenario, check_amplitudes, check_source_scale
 from .flows import checked_mask, code_mask, is_cached, outlet_key, outlet_velocity
 from .sources import gaussian_sources
 
@@ -268,6 +268,7 @@ def _read_spec(path: Path, h: float | None) -> Spec:
     amplitude = _pair("sources.amplitude", s.get("amplitude", list(DEFAULTS["amplitude"])))
     if not amplitude[0] > 0:
         raise UserInputError(f"sources.amplitude must be positive, got {list(amplitude)}")
+    check_amplitudes("sources.amplitude", amplitude)
     region = None
     if "region" in s:
         region = as_polygon("sources.region", s["region"])
@@ -506,6 +507,7 @@ class UserScenario(Scenario):
         if not self._width_given:
             self.width = domain.diameter / 40  # the built-ins' width is about 1/40 of extent
         self.margin = self.width if spec.margin is None else spec.margin
+        self.check_source_scale(domain)  # before the raster, the flows or any cache
         names = sorted(mesh.edge_groups)
         self.inlet_names = sorted((g for g in names if g.startswith("inlet_")), key=_natural)
         self.outlet_names = sorted((g for g in names if g.startswith("outlet_")), key=_natural)
@@ -554,6 +556,22 @@ class UserScenario(Scenario):
             self._file_velocity = v
             self.flow_report = report
         store_mesh(mesh, digest)  # every check passed
+
+    def check_source_scale(self, domain: Domain | None = None) -> None:
+        """The base check (`scenarios.base.check_source_scale`) with the file's margin, over
+        the admissible region's box (the domain's, narrowed to `sources.region`)."""
+        d = self._domain if domain is None else domain
+        lo, hi = d.points.min(0), d.points.max(0)
+        if self.spec.region is not None:
+            lo = np.maximum(lo, self.spec.region.min(0))
+            hi = np.minimum(hi, self.spec.region.max(0))
+        try:
+            check_source_scale(
+                self.width, self.margin, lo, hi, float(d.mesh.params["h"]),
+                ("source width (sources.width)", "sources.margin"),
+            )  # fmt: skip
+        except UserInputError as exc:
+            raise UserInputError(f"{self.spec.path.name}: {exc}") from None
 
     @property
     def domain(self) -> Domain:

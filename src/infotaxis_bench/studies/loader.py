@@ -32,6 +32,8 @@ def load_study(
 
     load_entry_points()  # installed plug-ins first: the file may use their names
     path = Path(path)
+    if path.is_dir():
+        raise UserInputError(f"study file {path} is a folder; give the study's .py file")
     if not path.is_file():
         raise UserInputError(f"study file {path} does not exist")
     if path.suffix != ".py":
@@ -62,6 +64,15 @@ def load_study(
             raise UserInputError(f"{path}: {exc}") from None
         except TypeError as exc:
             raise UserInputError(f"{path}: make_study(trials=...) failed: {exc}") from None
+        except SystemExit as exc:
+            code = exc.code if exc.code is not None else 0
+            raise UserInputError(
+                f"{path}: make_study(trials=...) exited with code {code} (sys.exit)"
+            ) from None
+        except Exception as exc:  # the file's own function: the user's to fix, said briefly
+            raise UserInputError(
+                f"{path}: make_study(trials=...) failed: {type(exc).__name__}: {exc}"
+            ) from None
     elif "study" in namespace:
         study = namespace["study"]
     else:

@@ -26,6 +26,9 @@ from ..errors import UserInputError
 
 INITS = ("uniform", "cluster", "line", "explicit")
 MAX_TRUE_SOURCES = 5
+# A team of R robots costs R x R (the waypoint assignment, gossip's links) and R x n (one
+# utility field per robot) per iteration: 10^6 robots asked for about 1 TB.
+MAX_ROBOTS = 1000
 
 # The posterior an arm gets when it names none: the exact reference is conjugate, the learned
 # surrogates draw with dropout held active.
@@ -238,6 +241,12 @@ class Study:
         if not isinstance(self.name, str) or not self.name.strip():
             raise UserInputError(f"study name must be a non-empty string, got {self.name!r}")
         _positive_int("n_robots (number of robots)", self.n_robots)
+        if self.n_robots > MAX_ROBOTS:
+            raise UserInputError(
+                f"n_robots (number of robots) must be at most {MAX_ROBOTS:,}, got "
+                f"{self.n_robots:,} (a team costs n_robots^2 per iteration in the assignment "
+                "of sites and the links between robots)"
+            )
         _int_at_least("n_iterations", self.n_iterations, 0)
         _positive_int("n_trials", self.n_trials)
         _int_at_least("seed", self.seed, 0)

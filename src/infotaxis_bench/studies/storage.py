@@ -255,8 +255,10 @@ class OutputLock:
     """An exclusive lock on one output path: `PATH.lock` holding `host pid time`.
 
     `acquire()` fails at once with a `UserInputError` when another live run holds it; a lock
-    whose PID no longer runs on this host (a killed run) is taken over. A lock from another
-    host cannot be checked: the message says to remove it if no run is going there."""
+    whose PID no longer runs on this host (a killed run), names no possible PID, or names a
+    process that started after the lock was written (the PID reused by another program) is
+    taken over. A lock from another host cannot be checked: the message says to remove it if
+    no run is going there."""
 
     def __init__(self, out: str | os.PathLike) -> None:
         self.out = Path(out)
@@ -314,10 +316,15 @@ class OutputLock:
                 return time.time() - self.path.stat().st_mtime > 10
             except OSError:
                 return True
-        host, pid, _ = owner
+        host, pid, since = owner
         if host != socket.gethostname():
             return False
-        return not _pid_alive(pid)
+        if not _pid_alive(pid):
+            return True
+        # the PID runs, but a process started after the lock was written is not its writer:
+        # the writer died and the PID was reused (after a reboot, or by a busy system)
+        started = _process_start(pid)
+        return started is not None and started > since + LOCK_CLOCK_SLACK
 
     def _busy_message(self) -> str:
         owner = self._owner()
@@ -333,12 +340,27 @@ class OutputLock:
         )
 
 
+# seconds: the lock's time is written rounded to a second, the start time comes from the
+# kernel's boot time and clock ticks
+LOCK_CLOCK_SLACK = 2.0
+
+
+def _process_start(pid: int) -> float | None:
+    """When process `pid` started (seconds since the epoch), or None if it cannot be told."""
+    try:
+        import psutil  # a dependency of dask.distributed
+
+        return float(psutil.Process(pid).create_time())
+    except Exception:  # noqa: BLE001 - gone, not visible, or no psutil: cannot be told
+        return None
+
+
 def _pid_alive(pid: int) -> bool:
     if pid <= 0:
         return False
     try:
         os.kill(pid, 0)
-    except ProcessLookupError:
+    except (ProcessLookupError, OverflowError):  # no such process; no such PID can exist
         return False
     except PermissionError:  # alive, another user's
         return True

@@ -115,6 +115,7 @@ def build_context(study: Study) -> Context:
             f"studies need sensor noise sigma > 0, got {sigma} for {study.scenario!r}"
         )
     domain = scenario.domain
+    scenario.check_source_scale()  # a width the mesh cannot resolve, or a raster too large
     _check_positions(study, domain)
 
     from ..acquisitions import check_compatible, get_acquisition
