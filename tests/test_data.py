@@ -70,6 +70,39 @@ def test_hallway_schema(hallway_ds):
     assert oo.values.any(axis=1).all()
 
 
+def test_sample_i_is_the_scenarios_instance_of_the_ith_spawned_seed(circle_ds, hallway_ds):
+    """What a row holds: the instance `scenario.sample(default_rng(SeedSequence(seed).spawn(n)
+    [i]))`, each field in its place (source centres and amplitudes, NaN padded; the flow's
+    parameter and velocity; f and u)."""
+    from infotaxis_bench.scenarios import get_scenario
+
+    for ds, name in ((circle_ds, "circle"), (hallway_ds, "hallway")):
+        sc = get_scenario(name, h=TINY_H[name])
+        seeds = np.random.SeedSequence(3).spawn(ds.sizes["sample"])
+        for i, seed in enumerate(seeds):
+            inst = sc.sample(np.random.default_rng(seed))
+            row = ds.isel(sample=i)
+            k = int(row["n_sources"])
+            assert k == len(inst.source_xy)
+            np.testing.assert_array_equal(row["source_xy"].values[:k], inst.source_xy)
+            np.testing.assert_array_equal(row["source_amplitude"].values[:k], inst.amplitudes)
+            assert np.isnan(row["source_amplitude"].values[k:]).all()
+            np.testing.assert_array_equal(row["f"].values, inst.f)
+            np.testing.assert_array_equal(row["u"].values, inst.u)
+            np.testing.assert_array_equal(row["velocity"].values, inst.velocity)
+            if name == "circle":
+                assert float(row["theta"]) == inst.flow.params["theta"]
+            else:
+                mask = row["open_outlets"].values
+                np.testing.assert_array_equal(mask, inst.flow.params["open_outlets"])
+                np.testing.assert_array_equal(row["velocity"].values, sc.velocity(mask))
+        # and the mesh it lives on
+        np.testing.assert_array_equal(np.column_stack([ds["x"], ds["y"]]), sc.domain.points)
+        np.testing.assert_array_equal(ds["triangles"].values, sc.domain.triangles)
+        np.testing.assert_array_equal(ds["weights"].values, sc.domain.weights)
+        np.testing.assert_array_equal(ds["boundary"].values, sc.domain.boundary)
+
+
 def test_netcdf_round_trip(circle_ds, tmp_path):
     path = write_dataset(circle_ds, tmp_path / "c.nc")
     back = load_dataset(path)
