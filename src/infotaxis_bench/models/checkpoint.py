@@ -9,6 +9,7 @@ refused with a clear error.
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 
 import torch
@@ -66,7 +67,9 @@ def read_checkpoint(path: str | os.PathLike) -> dict:
     if not path.exists():
         raise UserInputError(f"checkpoint {path} does not exist")
     try:
-        return torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch warns about the pickle protocol of a bad file
+            warnings.filterwarnings("ignore", message="Detected pickle protocol")
+            return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001
         with open(path, "rb") as fh:
             zipped = fh.read(4) == b"PK\x03\x04"
