@@ -46,6 +46,44 @@ def test_prior_is_a_mass_orthogonal_kl_basis_with_unit_integral_mean(model, tiny
     assert model.length_scale == pytest.approx(np.sqrt(2) * tiny_circle.width)
 
 
+def test_modes_are_the_leading_kl_eigenfunctions_of_the_se_kernel(model, tiny_circle):
+    """The documented prior covariance: k(x, y) = s^2 exp(-|x - y|^2 / (2 l^2)), l = sqrt(2) w.
+    Its modes phi_k = Phi_k / sqrt(lambda_k) solve the lumped-quadrature eigenproblem
+    sum_j k(x_i, x_j) m_j phi(x_j) = lambda phi(x_i), with the 64 largest eigenvalues of
+    D K D (D = diag sqrt(m)); orthogonality alone holds for any kernel."""
+    dom = tiny_circle.domain
+    x, m = dom.points, dom.weights
+    ell = np.sqrt(2.0) * tiny_circle.width
+    K = model.prior_std**2 * np.exp(-np.sum((x[:, None] - x[None]) ** 2, -1) / (2 * ell**2))
+    lam = model.eigenvalues
+    phi = model.modes / np.sqrt(lam)
+    np.testing.assert_allclose(K @ (m[:, None] * phi), phi * lam, atol=1e-12 * lam[0])
+    top = np.linalg.eigvalsh(np.sqrt(m)[:, None] * K * np.sqrt(m)[None])[::-1][:64]
+    np.testing.assert_allclose(lam, top, atol=1e-12 * lam[0])
+
+
+def test_prior_mean_and_variance_are_the_source_priors(model, tiny_circle):
+    """mu0 and s^2 match the scenario's source prior (the module's claim: for a mixture of
+    1..5 unit-integral bumps of weights a_j / sum a, a ~ U(0.5, 1.5), centres independent over
+    the admissible nodes by mass, E f = mu0 and the mass-averaged Var f = s^2 exactly):
+    checked against 4000 such sources drawn here."""
+    dom, w = tiny_circle.domain, tiny_circle.width
+    x, m = dom.points, dom.weights
+    admissible = np.flatnonzero(dom.distance_to_boundary(x) >= w)
+    p = m[admissible] / m[admissible].sum()
+    gen = np.random.default_rng(0)
+    N = 4000
+    F = np.empty((N, dom.n))
+    for s in range(N):
+        k = gen.integers(1, 6)
+        c = x[gen.choice(admissible, k, p=p)]
+        a = gen.uniform(0.5, 1.5, k)
+        g = np.exp(-np.sum((x[:, None] - c[None]) ** 2, -1) / (2 * w**2))
+        F[s] = (g / (m @ g)) @ (a / a.sum())
+    assert np.all(np.abs(F.mean(0) - model.mu0) <= 5 * F.std(0) / np.sqrt(N))
+    assert m @ F.var(0) / m.sum() == pytest.approx(model.prior_std**2, rel=0.03)  # 1.004
+
+
 def test_field_is_the_exact_forward_solve(model, tiny_circle, rng):
     a = rng.standard_normal((3, 64))
     h = np.array([0, 5, 11])
