@@ -44,8 +44,21 @@ def test_one_site_is_bald_for_exact_draws():
     np.testing.assert_allclose(mc, bald, rtol=0.03, atol=0.01)
 
 
-def test_joint_batch_rule_runs_in_a_study_and_needs_bald():
+def test_joint_batch_rule_runs_in_a_study_and_needs_bald(monkeypatch):
+    """The study loop hands the controller the joint information: robot i's site is the best
+    node of `joint_information(..., picked = sites of robots < i, ...)` outside the exclusion
+    discs (without the rule the default exclusion batch also gives three distinct sites)."""
+    from infotaxis_bench.acquisitions import joint
     from infotaxis_bench.studies import Arm, Study
+
+    calls = []
+
+    def spy(field, sigma, picked, eps):
+        out = joint_information(field, sigma, picked, eps)
+        calls.append((tuple(picked), out))
+        return out
+
+    monkeypatch.setattr(joint, "joint_information", spy)
 
     base = dict(
         name="joint",
@@ -62,6 +75,21 @@ def test_joint_batch_rule_runs_in_a_study_and_needs_bald():
     ds = Study(arms=[arm], **base).run(progress=False)
     pos = ds["position"].isel(arm=0, trial=0, iteration=1).values
     assert len({tuple(p) for p in pos}) == 3 and np.isfinite(ds["w2"].values).all()
+    assert [c[0][: len(c[0]) - 1] for c in calls[1:]] == [c[0] for c in calls[:-1]]
+    assert [len(c[0]) for c in calls] == [0, 1, 2]  # one greedy step per robot
+    first = int(np.argmax(calls[0][1]))  # nothing excluded yet: the joint maximiser
+    assert calls[1][0] == (first,)
+    from infotaxis_bench.controllers import get_controller
+    from infotaxis_bench.scenarios import get_scenario
+
+    domain = get_scenario("circle", h=0.2).domain
+    points, radius = domain.points, get_controller("global_waypoint").config.radius(domain)
+    sites = [*calls[2][0], None]
+    free = np.ones(len(points), dtype=bool)
+    for j in calls[2][0]:
+        free &= np.sum((points - points[j]) ** 2, 1) > radius**2
+    sites[2] = int(np.argmax(np.where(free, calls[2][1], -np.inf)))
+    assert {tuple(p) for p in pos} == {tuple(points[j]) for j in sites}
     bad = Arm("joint-var", acquisition="variance", controller_config={"batch": "joint"})
     with pytest.raises(UserInputError, match="needs acquisition 'bald'"):
         Study(arms=[bad], **base).run(progress=False)
