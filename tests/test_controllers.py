@@ -195,8 +195,10 @@ def test_waypoint_falls_back_when_the_discs_cover_the_domain(domain):
     ctrl = get_controller("global_waypoint", exclusion_radius=10.0)
     rng = np.random.default_rng(2)
     state = ctrl.init(_start(domain, 3), domain, rng)
-    new = ctrl.move(state, rng.random(domain.n), domain, rng).positions
-    assert len({tuple(p) for p in new}) == 3
+    U = rng.random(domain.n)
+    new = ctrl.move(state, U, domain, rng).positions
+    # the first site excludes every node; the others take the best not-yet-chosen nodes
+    assert {tuple(p) for p in new} == {tuple(p) for p in domain.points[np.argsort(U)[-3:]]}
 
 
 def test_fantasised_batch_picks_sites_from_recomputed_utilities(domain):
