@@ -155,6 +155,25 @@ def test_a_stored_trials_error_is_the_w2_of_its_stored_estimate():
             assert ds["w2"].values[a, t, -1] == pytest.approx(w2, rel=1e-4, abs=1e-6)
 
 
+def test_mixture_log_density_is_the_log_of_the_mean_density():
+    """The sampled predictive's log density at a reading: log (1/R) sum_r N(d; u_r, sigma^2),
+    by hand with scipy for a few draws (identical draws, as in the oracle-posterior test,
+    cannot tell it from the mean of the log densities)."""
+    from scipy.stats import norm
+
+    from infotaxis_bench.metrics import mixture_log_density
+
+    gen = np.random.default_rng(2)
+    pred = gen.normal(0.0, 0.1, (4, 3, 5))  # (batch, R draws, K readings)
+    d = gen.normal(0.0, 0.1, (4, 5))
+    sigma = 0.05
+    expect = np.log(norm.pdf(d[:, None, :], pred, sigma).mean(axis=1))
+    np.testing.assert_allclose(mixture_log_density(pred, d, sigma), expect, rtol=1e-12)
+    # far from every draw the log-sum-exp keeps its precision (the density underflows)
+    far = mixture_log_density(np.array([[0.0], [1.0]]), np.array([40.0]), 1.0)
+    assert far[0] == pytest.approx(-0.5 * 39.0**2 - 0.5 * np.log(2 * np.pi) - np.log(2), rel=1e-9)
+
+
 def test_predictive_coverage_of_a_calibrated_predictive_is_its_level():
     """Readings drawn like the draws (plus noise) fall in the central 90 % of the draws'
     Gaussian mixture about 90 % of the time, with as few as 32 draws; the sample quantiles of
