@@ -113,6 +113,37 @@ def test_project_inside(domain):
     np.testing.assert_array_equal(domain.project_inside(mixed)[:3], inside[:3])
 
 
+def _segment_distance(x, poly) -> np.ndarray:
+    """Distance from points `x (k, 2)` to the closed polygon `poly` (its straight sides)."""
+    a = np.asarray(poly, float)
+    b = np.roll(a, -1, axis=0)
+    t = np.clip(np.einsum("ksd,sd->ks", x[:, None] - a, b - a) / np.sum((b - a) ** 2, 1), 0, 1)
+    return np.linalg.norm(x[:, None] - (a + t[..., None] * (b - a)), axis=-1).min(1)
+
+
+def test_distance_to_boundary_against_the_geometry(domain):
+    """The wall distance (source margins, projection) against the geometry itself: zero at the
+    midpoints of the boundary edges; for the hallway the distance to its polygon's sides
+    (which the mesh boundary subdivides exactly); for the disk 1 - |x| less at most the
+    sagitta of a boundary edge inside, |x| - 1 or a little more outside."""
+    mids = domain.points[domain.boundary_edges].mean(1)
+    np.testing.assert_allclose(domain.distance_to_boundary(mids), 0.0, atol=1e-12)
+    x = _inside_points(domain, 300, seed=3)
+    out = OUTSIDE[domain.mesh.params["kind"]]
+    d, d_out = domain.distance_to_boundary(x), domain.distance_to_boundary(out)
+    if domain.mesh.params["kind"] == "hallway":
+        np.testing.assert_allclose(d, _segment_distance(x, HALLWAY_POLYGON), rtol=1e-10)
+        np.testing.assert_allclose(d_out, _segment_distance(out, HALLWAY_POLYGON), rtol=1e-10)
+    else:
+        e = domain.points[domain.boundary_edges]
+        chord2 = np.max(np.sum((e[:, 0] - e[:, 1]) ** 2, 1))
+        sagitta = 1 - np.sqrt(1 - chord2 / 4) + 1e-12  # of the longest chord of the unit circle
+        r = np.linalg.norm(x, axis=1)
+        assert np.all((d <= 1 - r + 1e-12) & (d >= 1 - r - sagitta))
+        r_out = np.linalg.norm(out, axis=1)
+        assert np.all((d_out >= r_out - 1 - 1e-12) & (d_out <= r_out - 1 + sagitta))
+
+
 def _shoelace(poly) -> float:
     p = np.asarray(poly)
     return 0.5 * float(np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))
