@@ -241,9 +241,18 @@ def test_a_multi_line_warning_of_another_library_is_one_line(tmp_path, monkeypat
 CTRL_C = """
 import sys
 from infotaxis_bench import cli
-from infotaxis_bench.commands import scenario  # noqa: F401 - imported before "ready"
-from infotaxis_bench.scenarios import user  # noqa: F401
+from infotaxis_bench.scenarios import user  # noqa: F401 - imported before "ready"
+from infotaxis_bench.geometry import user_mesh
 import gmsh  # noqa: F401
+
+cli.build_parser()  # every command module imported: after "ready", gmsh starts at once
+real = user_mesh._mesh_geo
+
+def meshing(*args):
+    print("meshing", flush=True)
+    return real(*args)
+
+user_mesh._mesh_geo = meshing
 print("ready", flush=True)
 sys.exit(cli.main(["scenario", "check", "m.geo", "--quiet"]))
 """
@@ -264,7 +273,8 @@ def test_ctrl_c_while_gmsh_meshes_says_interrupted(tmp_path):
     )
     try:
         assert proc.stdout.readline().strip() == "ready"
-        time.sleep(1.0)  # meshing: the file is read and checked in milliseconds
+        assert proc.stdout.readline().strip() == "meshing"
+        time.sleep(1.0)  # inside gmsh: the mesh takes several seconds
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=300)
     finally:
