@@ -20,6 +20,9 @@ Parts (`--part`, comma list; default all):
   process, on the same readings and seeds, the two paths interleaved (the order alternates):
   the median ratios reference / compiled of the response table, the posterior from scratch
   with 100 readings, its sweeps alone (without the table) and the update +5 on 100.
+* `moves`: birth/death jumps between counts (`jumps=True`) against the fixed-count populations
+  on the same instances and sensor sets: mean p(true n), posterior-mean W2² and its paired
+  ratio (per-instance rows saved with `--save`, so the settings can run in separate processes).
 * `compile`: the kernels' one-time compilation, cold (an empty numba cache) and warm (the
   cache filled), each in a fresh process.
 
@@ -380,7 +383,87 @@ def compile_cost(sc, ex, args):
     ]
 
 
+#: the settings `--part moves` compares (`--moves` picks some, e.g. one per process)
+MOVES = {"fixed": {}, "jumps": {"jumps": True}}
+
+
+def moves(sc, ex, args):
+    """Birth/death jumps between source counts (`jumps=True`) against the fixed-count
+    populations, on the same instances and sensor sets (`--part particles`' seeds): the mean
+    p(true n) and the posterior-mean W2² with its paired ratio. Each instance's result is
+    appended to `--save` (JSON lines) as it finishes, so the settings can run in separate
+    processes (`--moves fixed` and `--moves jumps`) and be merged with `--moves report`."""
+    import json
+
+    from infotaxis_bench.metrics import cost_matrix, w2_squared
+    from infotaxis_bench.posteriors import get_posterior
+    from infotaxis_bench.stats import ratio_interval
+
+    d = sc.domain
+    C = cost_matrix(d.points)
+    names = list(MOVES) if args.moves in ("all", "report") else args.moves.split(",")
+    m = args.m[-1]
+    if args.moves != "report":
+        for seed in range(args.first, args.first + args.n):
+            rng = np.random.default_rng([seed, m])
+            inst = sc.sample(rng)
+            obs = _sensors(sc, inst, m, rng)
+            for k in names:
+                t = time.perf_counter()
+                post = get_posterior("smc", **MOVES[k])
+                s = post.sample(ex, obs, 1, 1, np.random.default_rng(seed))
+                mean = s.info["posterior"].mean_source()
+                row = {
+                    "setting": k,
+                    "seed": seed,
+                    "m": m,
+                    "n": len(inst.source_xy),
+                    "p_true": float(s.info["p_n"][len(inst.source_xy) - 1]),
+                    "p_n": s.info["p_n"].tolist(),
+                    "w2": float(w2_squared(mean, inst.f, d.points, d.weights, C, 1e-6)),
+                    "seconds": time.perf_counter() - t,
+                }
+                if args.save:
+                    with open(args.save, "a") as f:
+                        f.write(json.dumps(row) + "\n")
+    rows_in = []
+    for path in (args.save or "").split(","):
+        if path and os.path.exists(path):
+            with open(path) as f:
+                rows_in += [json.loads(line) for line in f if line.strip()]
+    by = {}
+    for r in rows_in:
+        if r["m"] == m:
+            by.setdefault(r["setting"], {})[r["seed"]] = r
+    if "fixed" not in by:
+        return ["| (no fixed-count results to compare with) |"]
+    out = [
+        "| setting | instances | mean p(true n) | posterior-mean W2² | ratio to fixed (paired) "
+        "| median s per posterior |",
+        "|---|---|---|---|---|---|",
+    ]
+    for k, got in by.items():
+        seeds = sorted(set(got) & set(by["fixed"]))
+        if not seeds:
+            continue
+        w = np.array([got[i]["w2"] for i in seeds])
+        w0 = np.array([by["fixed"][i]["w2"] for i in seeds])
+        p = np.array([got[i]["p_true"] for i in seeds])
+        p0 = np.array([by["fixed"][i]["p_true"] for i in seeds])
+        r, lo, hi = ratio_interval(w, w0)
+        dp = p - p0
+        half = 1.96 * dp.std(ddof=1) / np.sqrt(len(dp)) if len(dp) > 1 else np.nan
+        sec = np.median([got[i]["seconds"] for i in seeds])
+        out.append(
+            f"| {k} | {len(seeds)} (m = {m}) | {p.mean():.3f} (paired difference "
+            f"{dp.mean():+.3f} ± {half:.3f}) | {w.mean():.4f} | {r:.2f} [{lo:.2f}, {hi:.2f}] "
+            f"| {sec:.0f} |"
+        )
+    return out
+
+
 PARTS = {
+    "moves": moves,
     "speed": speed,
     "interp": interp,
     "particles": particles,
@@ -397,6 +480,9 @@ def main() -> None:
     ap.add_argument("--part", default=",".join(PARTS))
     ap.add_argument("--n", type=int, default=10, help="instances (replications) per part and m")
     ap.add_argument("--m", default="20,100", help="sensor counts (sbc: the first)")
+    ap.add_argument("--first", type=int, default=0, help="first instance (part moves)")
+    ap.add_argument("--moves", default="all", help="part moves: fixed, jumps, all or report")
+    ap.add_argument("--save", default="", help="part moves: JSON-lines files (comma list)")
     args = ap.parse_args()
     args.m = [int(v) for v in args.m.split(",")]
     import torch

@@ -72,7 +72,11 @@ class SMCConfig:
     becomes conditional on it. `kernels`: `"numba"` runs the sweeps' gathers, likelihoods
     and kernel densities in the compiled kernels of `models/kernels.py` and builds the response
     tables by the separable lattice product; `"numpy"` is the reference path they are tested
-    against (numpy sweeps, the dense product: the sampler as it was before the kernels)."""
+    against (numpy sweeps, the dense product: the sampler as it was before the kernels).
+    `jumps`: one joint population over the counts instead of one population per count: a
+    common tempering schedule, resampling across counts (particles go to the counts the
+    readings favour) and birth/death moves between neighbouring counts (`_jump`);
+    `p(n | D)` is then the share of particles of each count."""
 
     n_particles: int = 512
     ess: float = 0.5
@@ -84,8 +88,11 @@ class SMCConfig:
     counts: tuple[int, ...] | None = None
     flow: float | None = None
     kernels: str = "numba"
+    jumps: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.jumps, bool | np.bool_):
+            raise UserInputError(f"smc: jumps must be true or false, got {self.jumps!r}")
         if self.kernels not in KERNELS:
             raise UserInputError(
                 f"smc: kernels must be one of {', '.join(KERNELS)}, got {self.kernels!r}"
@@ -157,7 +164,9 @@ def memory_estimate(
         out["lattice product"] = L * n_nodes * 28.0
     lo = int(getattr(scenario, "min_sources", 1))
     counts = cfg.counts or tuple(range(lo, scenario.max_sources + 1))
-    per = sum(counts) * (m * 8.0 * (kept + 1) + 64.0)  # responses and state per particle
+    # responses and state per particle; with jumps a count can hold every particle
+    sources = len(counts) * max(counts) if cfg.jumps else sum(counts)
+    per = sources * (m * 8.0 * (kept + 1) + 64.0)
     gather = max(counts) * 32 * m * 4.0 * (cfg.kernels == "numpy")  # the numpy gathers
     out["particles"] = cfg.n_particles * (per + gather)
     return out
@@ -248,6 +257,7 @@ class Population:
     accept: tuple = (np.nan, np.nan, np.nan)
     stages: int = 0
     schedule: list = field(default_factory=list)  # the tempering steps of the last update
+    jumped: float = np.nan  # jumps=True: the share of particles that changed count last stage
 
     def beta(self, amp=None, Z=None) -> np.ndarray:
         w = (self.amp if amp is None else amp) * (self.Z if Z is None else Z)
@@ -293,6 +303,8 @@ class SMCState:
         rm = self.engine.responses
         out = np.zeros(rm.n_flows)
         for p, w in zip(self.pops, self._weights, strict=True):
+            if not len(p.flow):  # a count without particles (jumps): no mass
+                continue
             fi, fw = rm.flow_stencil(p.flow)
             np.add.at(out, fi.ravel(), (w / len(p.flow)) * fw.ravel())
         return out
@@ -456,6 +468,194 @@ class SMCEngine:
                 return False
         pop.ll = ll_o + ll_n
         return True
+
+    # ---- one joint population over the counts (jumps=True) ----------------------------------
+    def _split_ll(self, amp, Z, R, d, m0, sigma) -> tuple[np.ndarray, np.ndarray]:
+        """Log-likelihoods of `d[:m0]` and `d[m0:]` of particles `amp, Z (P, n)`, `R (P, n, m)`."""
+        if self.fast:
+            return self._k.loglik(
+                np.ascontiguousarray(amp), np.ascontiguousarray(Z), np.ascontiguousarray(R),
+                np.ascontiguousarray(d, dtype=float), m0, float(sigma),
+            )  # fmt: skip
+        beta = amp * Z / np.sum(amp * Z, 1, keepdims=True)
+        P = len(amp)
+        lo = self._loglik(beta, R[:, :, :m0], d[:m0], sigma) if m0 else np.zeros(P)
+        ln = self._loglik(beta, R[:, :, m0:], d[m0:], sigma) if len(d) > m0 else np.zeros(P)
+        return lo, ln
+
+    def assimilate_joint(self, pops, table, d, m0, sigma, rng, limit=None) -> bool:
+        """`assimilate` for the joint target over counts and sources, `pi_phi(n, theta) ∝
+        p(n) p(theta | n) L_old L_new^phi`, carried by all populations together: one schedule
+        (the ESS of the union's incremental weights), resampling across the union (so the
+        particles of a count follow its posterior mass), each count's MH sweeps, then the
+        birth/death jumps. The joint log evidence accumulates across calls; each population's
+        `log_z` is set to `log Z + log(share of particles) + log(number of counts)`, so that
+        `p(n | D)` is the count's share of the particles. Returns False if the bridge needs
+        more than `limit` stages."""
+        m = len(d)
+        K = len(pops)
+        live = [p.log_z for p in pops if len(p.flow)]
+        log_z = float(logsumexp(live) - np.log(K)) if m0 else 0.0
+        ll_o, ll_n = [], []
+        for pop in pops:
+            N = len(pop.flow)
+            if m > m0:
+                Rn = (
+                    self._resp(table, pop.flow, pop.centres, m0)
+                    if N
+                    else np.zeros((0, pop.n, m - m0))
+                )
+                pop.R = np.concatenate([pop.R, Rn], axis=2)
+            ll_o.append(pop.ll)
+            if m <= m0 or not N:
+                ll_n.append(np.zeros(N))
+            else:
+                ll_n.append(self._split_ll(pop.amp, pop.Z, pop.R, d, m0, sigma)[1])
+        total = sum(len(p.flow) for p in pops)
+        phi, stages = 0.0, 0
+        for pop in pops:
+            pop.schedule = [0.0]
+        move = self._move_compiled if self.fast else self._move
+        while phi < 1.0:
+            lnew = np.concatenate(ll_n)
+            dphi = self._next_step(lnew, 1.0 - phi)
+            logw = dphi * lnew
+            log_z += float(logsumexp(logw) - np.log(total))
+            phi = 1.0 if dphi >= 1.0 - phi else phi + dphi
+            w = np.exp(logw - logw.max())
+            w /= w.sum()
+            ess = float(1.0 / np.sum(w**2) / total)
+            idx = _systematic(w, total, rng)  # sorted: each population's block in turn
+            edges = np.cumsum([0] + [len(p.flow) for p in pops])
+            for q, pop in enumerate(pops):
+                sel = idx[(idx >= edges[q]) & (idx < edges[q + 1])] - edges[q]
+                for name in ("flow", "centres", "amp", "Z", "R"):
+                    setattr(pop, name, getattr(pop, name)[sel])
+                ll_o[q], ll_n[q] = ll_o[q][sel], ll_n[q][sel]
+                pop.schedule.append(phi)
+                pop.ess = ess
+                if len(sel):
+                    ll_o[q], ll_n[q] = move(pop, table, d, m0, sigma, phi, ll_o[q], ll_n[q], rng)
+                pop.stages += 1
+            self._jump(pops, table, d, m0, sigma, phi, ll_o, ll_n, rng)
+            stages += 1
+            if limit is not None and stages > limit and phi < 1.0:
+                return False
+        for q, pop in enumerate(pops):
+            pop.ll = ll_o[q] + ll_n[q]
+            share = len(pop.flow) / total
+            pop.log_z = log_z + np.log(share) + np.log(K) if share else -np.inf
+        return True
+
+    def _jump(self, pops, table, d, m0, sigma, phi, ll_o, ll_n, rng) -> None:
+        """Birth/death moves between neighbouring counts, Metropolis-Hastings for the joint
+        target (Green 1995), one proposal per particle. From count n a particle proposes a
+        birth (to n + 1, if considered) with probability `b(n)`, else a death (to n - 1):
+        `b(n)` is 1/2 with both neighbours, 1 or 0 with one. A birth inserts, at a uniform
+        position, a source with its centre from `q`: a kernel density on the centres of all
+        particles of all counts (`P_JUMP_KDE`, bandwidth the populations' median walk step)
+        mixed with the uniform law on A, fixed for the stage, and its amplitude from the
+        prior. A death removes a uniformly chosen source. With the prior iid over sources,
+        the uniform insertion and removal positions cancel, the amplitude's proposal is its
+        prior, and the acceptance ratio of a birth is
+        `L~(theta') / L~(theta) * d(n + 1) / b(n) * p(c) / q(c)` (`L~` the tempered
+        likelihood), a death's its inverse."""
+        counts = [p.n for p in pops]
+        if len(counts) < 2:
+            return
+        model = self.model
+        lo_a, hi_a = self.scenario.amplitude_range
+        has = set(counts)
+        up = {n: (n + 1) in has for n in counts}
+        down = {n: (n - 1) in has for n in counts}
+        b = {n: (0.5 if down[n] else 1.0) if up[n] else 0.0 for n in counts}
+        live = [p for p in pops if len(p.flow)]
+        if not live:
+            return
+        pts = np.concatenate([p.centres.reshape(-1, 2) for p in live])
+        h = float(np.median([p.steps["centre"] for p in live]))
+        kc = _CentreProposal(pts, h, model.region, rng, self._k if self.fast else None, 256)
+        log_p = -np.log(model.region.area)
+
+        def log_q(c):
+            kde = kc.log_kde(c)
+            return np.logaddexp(np.log(P_JUMP_KDE) + kde, np.log(1 - P_JUMP_KDE) + log_p)
+
+        where = {n: q for q, n in enumerate(counts)}
+        moved = []  # (to, flow, centres, amp, Z, R, lo, ln)
+        keep = []
+        for q, pop in enumerate(pops):
+            N, n = pop.amp.shape
+            stay = np.ones(N, dtype=bool)
+            if N == 0 or not (up[n] or down[n]):
+                keep.append(stay)
+                continue
+            born = rng.random(N) < b[n]
+            # births: n -> n + 1
+            i = np.flatnonzero(born)
+            if len(i):
+                u = rng.random(len(i))
+                c = kc.pts[rng.integers(0, len(kc.pts), len(i))] + h * rng.standard_normal(
+                    (len(i), 2)
+                )
+                uni = u >= P_JUMP_KDE
+                if uni.any():
+                    c[uni] = kc._sample_region((int(uni.sum()),), rng)
+                a = rng.uniform(lo_a, hi_a, len(i))
+                pos = rng.integers(0, n + 1, len(i))
+                ok = self._contains(c)
+                r = np.zeros((len(i), 1, pop.R.shape[2]))
+                z = np.ones(len(i))
+                if ok.any():
+                    r[ok] = self._resp(table, pop.flow[i[ok]], c[ok][:, None, :])
+                    z[ok] = self._mass(c[ok])
+                cs = _insert(pop.centres[i], c[:, None, :], pos)
+                am = _insert(pop.amp[i], a[:, None], pos)
+                Zs = _insert(pop.Z[i], z[:, None], pos)
+                Rs = _insert(pop.R[i], r, pos)
+                lo, ln = self._split_ll(am, Zs, Rs, d, m0, sigma)
+                bwd = 1.0 - b[n + 1]
+                log_a = (lo + phi * ln) - (ll_o[q][i] + phi * ll_n[q][i])
+                log_a += np.log(bwd / b[n]) + log_p - log_q(c)
+                acc = ok & (np.log(rng.random(len(i))) < log_a)
+                if acc.any():
+                    j = i[acc]
+                    stay[j] = False
+                    moved.append((where[n + 1], pop.flow[j], cs[acc], am[acc], Zs[acc], Rs[acc],
+                                  lo[acc], ln[acc]))  # fmt: skip
+            # deaths: n -> n - 1
+            i = np.flatnonzero(~born)
+            if len(i):
+                pos = rng.integers(0, n, len(i))
+                gone = pop.centres[i, pos]
+                cs, am = _remove(pop.centres[i], pos), _remove(pop.amp[i], pos)
+                Zs, Rs = _remove(pop.Z[i], pos), _remove(pop.R[i], pos)
+                lo, ln = self._split_ll(am, Zs, Rs, d, m0, sigma)
+                log_a = (lo + phi * ln) - (ll_o[q][i] + phi * ll_n[q][i])
+                log_a += np.log(b[n - 1] / (1.0 - b[n])) + log_q(gone) - log_p
+                acc = np.log(rng.random(len(i))) < log_a
+                if acc.any():
+                    j = i[acc]
+                    stay[j] = False
+                    moved.append((where[n - 1], pop.flow[j], cs[acc], am[acc], Zs[acc], Rs[acc],
+                                  lo[acc], ln[acc]))  # fmt: skip
+            keep.append(stay)
+        for q, pop in enumerate(pops):
+            st = keep[q]
+            for name in ("flow", "centres", "amp", "Z", "R"):
+                setattr(pop, name, getattr(pop, name)[st])
+            ll_o[q], ll_n[q] = ll_o[q][st], ll_n[q][st]
+        for to, flow, cs, am, Zs, Rs, lo, ln in moved:
+            pop = pops[to]
+            pop.flow = np.concatenate([pop.flow, flow])
+            pop.centres = np.concatenate([pop.centres, cs])
+            pop.amp = np.concatenate([pop.amp, am])
+            pop.Z = np.concatenate([pop.Z, Zs])
+            pop.R = np.concatenate([pop.R, Rs])
+            ll_o[to] = np.concatenate([ll_o[to], lo])
+            ll_n[to] = np.concatenate([ll_n[to], ln])
+        for pop in pops:
+            pop.jumped = sum(len(mv[1]) for mv in moved) / max(1, sum(len(k) for k in keep))
 
     def _next_step(self, ll_n: np.ndarray, room: float) -> float:
         """The largest step <= `room` keeping the ESS of `exp(step * ll_n)` >= `ess * N`."""
@@ -640,6 +840,26 @@ def _c2(c) -> np.ndarray:
 #: proposal mixture weights: random walk, population kernel density, prior
 P_WALK, P_KDE = 0.6, 0.3
 _KDE_POINTS = 64
+#: a birth's centre: the kernel density on all particles' centres, else uniform on A
+P_JUMP_KDE = 0.8
+
+
+def _insert(x, v, pos) -> np.ndarray:
+    """`x (P, n, ...)` with `v (P, 1, ...)` inserted at index `pos (P,)` of axis 1."""
+    P, n = x.shape[:2]
+    out = np.empty((P, n + 1) + x.shape[2:], dtype=np.result_type(x, v))
+    slot = np.arange(n + 1)[None, :]
+    new = slot == pos[:, None]
+    out[new] = v[:, 0]
+    out[~new] = x.reshape((P * n,) + x.shape[2:])
+    return out
+
+
+def _remove(x, pos) -> np.ndarray:
+    """`x (P, n, ...)` without index `pos (P,)` of axis 1."""
+    P, n = x.shape[:2]
+    keep = np.arange(n)[None, :] != pos[:, None]
+    return x[keep].reshape((P, n - 1) + x.shape[2:])
 
 
 def _lse3(a, b, c) -> np.ndarray:
@@ -653,10 +873,10 @@ class _CentreProposal:
     particles' centres, the rest uniform on A. `propose` returns the proposal and the
     Hastings term `log q(c | c') - log q(c' | c)`."""
 
-    def __init__(self, centres, step, region, rng, kernels=None):
+    def __init__(self, centres, step, region, rng, kernels=None, points=_KDE_POINTS):
         pts = centres.reshape(-1, 2)
-        if len(pts) > _KDE_POINTS:
-            pts = pts[rng.choice(len(pts), _KDE_POINTS, replace=False)]
+        if len(pts) > points:
+            pts = pts[rng.choice(len(pts), points, replace=False)]
         self.pts, self.h, self.region = _c2(pts), float(step), region
         self.log_u = -np.log(region.area)
         self.kernels = kernels
@@ -881,6 +1101,19 @@ class SMCPosterior(Posterior):
         new = eng.responses.table(obs.x[m0:])  # raises for sensors outside Omega: nothing kept
         table = new if base is None else np.concatenate([base.table, new], axis=2)
         restarts = 0 if base is None else base.state.restarts
+        if eng.cfg.jumps:
+            pops = None
+            if base is not None:
+                pops = copy.deepcopy(base.state.pops)
+                if not eng.assimilate_joint(
+                    pops, table, obs.d, m0, obs.sigma, rng, eng.cfg.max_bridge_stages
+                ):
+                    pops = None
+                    restarts += 1
+            if pops is None:
+                pops = [eng.prior_population(n, rng) for n in eng.counts]
+                eng.assimilate_joint(pops, table, obs.d, 0, obs.sigma, rng)
+            return self._keep(eng, obs, table, pops, restarts)
         pops = []
         for q, n in enumerate(eng.counts):
             pop = None
@@ -895,6 +1128,9 @@ class SMCPosterior(Posterior):
                 pop = eng.prior_population(n, rng)
                 eng.assimilate(pop, table, obs.d, 0, obs.sigma, rng)
             pops.append(pop)
+        return self._keep(eng, obs, table, pops, restarts)
+
+    def _keep(self, eng, obs, table, pops, restarts) -> SMCState:
         state = SMCState(eng, pops, len(obs), restarts)
         key = _key(obs)
         self._kept[key] = _Kept(obs, table, state)
