@@ -258,7 +258,8 @@ sys.exit(cli.main(["scenario", "check", "m.geo", "--quiet"]))
 """
 
 
-def test_ctrl_c_while_gmsh_meshes_says_interrupted(tmp_path):
+@pytest.mark.parametrize("delay", [0.0, 1.5])  # in the trial mesh, in the mesh itself
+def test_ctrl_c_while_gmsh_meshes_says_interrupted(tmp_path, delay):
     """gmsh resets SIGINT to the default action unless told not to: the process then died of
     the signal with no line. Now the mesher returns, and the CLI says `interrupted` (130)."""
     (tmp_path / "m.geo").write_text(GEO_OK.replace("0.25}", "0.004}"))  # about 75,000 nodes
@@ -274,7 +275,7 @@ def test_ctrl_c_while_gmsh_meshes_says_interrupted(tmp_path):
     try:
         assert proc.stdout.readline().strip() == "ready"
         assert proc.stdout.readline().strip() == "meshing"
-        time.sleep(1.0)  # inside gmsh: the mesh takes several seconds
+        time.sleep(delay)  # inside gmsh: the mesh takes several seconds
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=300)
     finally:

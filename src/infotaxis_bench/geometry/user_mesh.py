@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import signal
+import threading
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -378,10 +380,11 @@ _NO_SIZE = 1e22  # gmsh's "no size given"
 
 
 class _Sizes:
-    """A gmsh mesh-size callback that keeps every size at or above `floor`, records the
-    sizes the file asks for (`requested(lc)`, at the points gmsh asks about) and remembers a
-    Ctrl-C (a KeyboardInterrupt inside a callback would be swallowed by ctypes): after the
-    mesher returns, `raise_if_interrupted()` raises it."""
+    """A gmsh mesh-size callback that keeps every size at or above `floor` and records the
+    sizes the file asks for (`requested(lc)`, at the points gmsh asks about). While gmsh
+    meshes, Ctrl-C is only noted (`on_sigint`; a KeyboardInterrupt raised inside the callback
+    would be swallowed by ctypes, which then hands gmsh a size of 0): the callback answers
+    with the largest size so gmsh ends at once, and `raise_if_interrupted()` raises it after."""
 
     def __init__(self, floor: float, requested) -> None:
         self.floor, self.requested = floor, requested
@@ -407,12 +410,22 @@ class _Sizes:
             self.interrupted = True
             return _NO_SIZE
 
+    def on_sigint(self, signum, frame) -> None:
+        self.interrupted = True
+
     def raise_if_interrupted(self) -> None:
         if self.interrupted:
             raise KeyboardInterrupt
 
 
 def _generate(gmsh, path: Path, sizes: _Sizes) -> None:
+    # Python's own Ctrl-C handler (the main thread's default) is replaced while gmsh runs
+    noted = (
+        threading.current_thread() is threading.main_thread()
+        and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    )
+    if noted:
+        signal.signal(signal.SIGINT, sizes.on_sigint)
     gmsh.model.mesh.setSizeCallback(sizes)
     try:
         gmsh.model.mesh.generate(2)
@@ -424,6 +437,8 @@ def _generate(gmsh, path: Path, sizes: _Sizes) -> None:
         ) from None
     finally:
         gmsh.model.mesh.removeSizeCallback()
+        if noted:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
     sizes.raise_if_interrupted()
 
 
