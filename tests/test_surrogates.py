@@ -64,14 +64,28 @@ def test_training_lowers_both_loss_terms(trained):
 def test_training_writes_checkpoints_curves_and_resumes(trained, tmp_path):
     from infotaxis_bench.training import Trainer
 
-    _, _, out = trained
+    tr, _, out = trained
     assert (out / "best.pt").exists() and (out / "last.pt").exists()
     lines = (out / "curves.csv").read_text().splitlines()
     assert lines[0].startswith("step,") and len(lines) == 1 + 4
     # resume: a new trainer on the same folder continues at the saved step
+    from infotaxis_bench.models.checkpoint import read_checkpoint
+
     cfg = _config(out, max_steps=210)
     tr2 = Trainer(cfg, progress=False)
     assert tr2.step == 200
+    # it continues the stored run: its weights, optimiser moments and history, not a new one
+    blob = read_checkpoint(out / "last.pt")
+    mine = tr2.model.state_dict()
+    for k, v in blob["state"].items():
+        if not k.startswith("mesh."):
+            torch.testing.assert_close(mine[k], v, rtol=0, atol=0)
+    moments = [s["exp_avg"] for s in tr2.opt.state_dict()["state"].values()]
+    stored = [s["exp_avg"] for s in blob["optimizer"]["state"].values()]
+    assert len(moments) == len(stored) > 0
+    for a, b in zip(moments, stored, strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    assert len(tr2.history) == len(tr.history) == 4
     assert tr2.run()["steps"] == 210
 
 
@@ -319,10 +333,23 @@ def test_pyro_model_has_named_sites(trained):
     from infotaxis_bench.models.pyro_model import FIELD_SITE, OBS_SITE, SOURCE_SITE, SurrogateModel
 
     tr, _, _ = trained
-    obs = Observations(np.array([[0.1, 0.2], [-0.3, 0.1]]), np.array([0.2, 0.4]))
-    trace = pyro.poutine.trace(SurrogateModel(tr.model, tr.scenario.domain)).get_trace(obs)
+    dom = tr.scenario.domain
+    x = np.array([[0.1, 0.2], [-0.3, 0.1], [0.45, -0.5]])
+    obs = Observations(x, np.array([0.2, 0.4, 0.1]), 0.05)
+    tr.model.eval()
+    trace = pyro.poutine.trace(SurrogateModel(tr.model, dom, obs.sigma)).get_trace(obs)
     assert {SOURCE_SITE, FIELD_SITE, OBS_SITE} <= set(trace.nodes)
     assert trace.nodes[OBS_SITE]["is_observed"]
+    # the sites hold the surrogate's estimate, and the readings are scored by hand's Normal:
+    # log N(d; H u, sigma^2 I) with H the P1 interpolation at the points
+    pred = tr.model.predict(obs)
+    f, u = (trace.nodes[k]["value"].detach().double().numpy() for k in (SOURCE_SITE, FIELD_SITE))
+    np.testing.assert_allclose(f, pred["source"], rtol=1e-5)
+    np.testing.assert_allclose(u, pred["field"], rtol=1e-4, atol=1e-6)
+    r = (obs.d - dom.interpolation_matrix(x) @ u) / obs.sigma
+    expect = np.sum(-0.5 * r**2 - np.log(obs.sigma) - 0.5 * np.log(2 * np.pi))
+    trace.compute_log_prob()
+    assert float(trace.nodes[OBS_SITE]["log_prob_sum"].detach()) == pytest.approx(expect, rel=1e-5)
 
 
 def test_mesh_hash_identifies_the_mesh_not_its_parameters(tiny_circle):
@@ -378,6 +405,36 @@ def test_evaluate_reports_both_field_errors(trained, tmp_path):
     assert np.all(np.isfinite(ds.forward_error.values)) and np.all(
         np.isfinite(ds.field_error.values)
     )
+    # the exact entry by hand on the same test instances and sensor sets: W2^2 of the clipped
+    # posterior mean, and the M-norm errors of solving its estimate (field) and the true
+    # source (forward) under the MAP flow
+    from infotaxis_bench.data import generate
+    from infotaxis_bench.evaluation import TEST_SEED
+    from infotaxis_bench.metrics import w2_squared
+    from infotaxis_bench.models import load_surrogate
+    from infotaxis_bench.training.sampler import ObservationSampler
+    from infotaxis_bench.validation import sensor_set
+
+    sc, dom = tr.scenario, tr.scenario.domain
+    test = generate("circle", 3, TEST_SEED, h=0.2)
+    exact = load_surrogate("exact", sc)
+    sampler = ObservationSampler(dom, sigma=sc.sigma)
+    M = dom.space.M
+
+    def rel(a, b):
+        return np.sqrt((a - b) @ (M @ (a - b)) / (b @ (M @ b)))
+
+    for i in range(3):
+        f_true, u_true = test["f"].values[i], test["u"].values[i]
+        for j, m in enumerate((5, 10)):
+            post = exact.posterior(sensor_set(sampler, u_true, m, (TEST_SEED, i, m)))
+            f_hat, flow = np.clip(post.mean_source(), 0, None), post.map_flow()
+            got = ds.sel(model="exact").isel(test=i, m=j)
+            assert float(got.w2_sq) == pytest.approx(
+                w2_squared(f_hat, f_true, dom.points, dom.weights), rel=1e-5
+            )
+            assert float(got.field_error) == pytest.approx(rel(sc.solve(f_hat, flow), u_true))
+            assert float(got.forward_error) == pytest.approx(rel(sc.solve(f_true, flow), u_true))
     text = summary_table(ds)
     assert "forward error" in text and "| cnwf | 5 |" in text
     with pytest.raises(UserInputError):
