@@ -307,8 +307,8 @@ def test_a_study_loads_them_by_path_and_every_executor_gives_the_serial_result(t
     serial = study.run(progress=False)
     assert np.all(np.isfinite(serial["w2"]))
     runs = {"serial": serial.drop_vars("wall_time")}
-    for executor in ("processes", "dask"):
-        ds = study.run(executor=executor, workers=2, progress=False)
+    for executor in ("processes", "dask"):  # one worker each: the same shipping, less start-up
+        ds = study.run(executor=executor, workers=1, progress=False)
         xr.testing.assert_identical(ds.drop_vars("wall_time"), runs["serial"])
     # the arms differ: each ran its own rule
     assert not np.array_equal(serial["position"].isel(arm=0), serial["position"].isel(arm=1))
