@@ -24,8 +24,8 @@ exclusion radius then gives robot after robot the peak of the next draw in the o
 whose peak lies within the radius of a site already taken is passed over for the next one, and
 the mean-field term only decides once every peak is excluded. Under a distributed controller
 each robot's own posterior gives its own order (robots sharing a history share one, so they
-head for the same first peak); the gradient controller climbs towards the first draw's peak
-through the mean field, a weak signal. Cost: `O(S n)`.
+head for the same first peak); the gradient controller mostly climbs the mean-field term (a
+peak shows in the recovered gradient only next to it). Cost: `O(S n)`.
 """
 
 from __future__ import annotations
