@@ -28,13 +28,10 @@ import threading
 import types
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from .errors import UserInputError
 from .registry import Registry, defining_from, text_digest
-
-if TYPE_CHECKING:
-    from .studies.spec import Study
 
 ENTRY_POINT_GROUP = "infotaxis_bench.plugins"
 STUDY_MODULE = "__study__"  # the module name a study file runs under
@@ -138,7 +135,15 @@ def _load_entry_point(ep: importlib.metadata.EntryPoint) -> None:
         ) from None
 
 
-def _registries(study: Study) -> list[tuple[Registry, str]]:
+class StudyNames(Protocol):
+    """What this module reads of a `studies.Study`: the names of its scenario and of its arms'
+    components (the studies package imports this module, so it does not import them)."""
+
+    scenario: str
+    arms: list
+
+
+def _registries(study: StudyNames) -> list[tuple[Registry, str]]:
     """(registry, name) for every component name `study` uses."""
     from .acquisitions.base import ACQUISITIONS
     from .controllers.base import CONTROLLERS
@@ -165,7 +170,7 @@ class Plugins:
     sources: tuple[PluginSource, ...] = ()
 
     @classmethod
-    def needed(cls, study: Study) -> Plugins:
+    def needed(cls, study: StudyNames) -> Plugins:
         """The modules and study-file texts that define the components `study` names.
 
         Components of the package itself need nothing (workers import it). A component

@@ -221,7 +221,7 @@ def run(args) -> int:
     import torch
 
     from ..errors import UserInputError
-    from ..scenarios.base import scenario_label
+    from ..scenarios import scenario_label
     from ..training import TrainConfig, Trainer, export_default
     from .options import model_config
 

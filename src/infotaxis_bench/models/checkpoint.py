@@ -115,6 +115,6 @@ def load_checkpoint(
 def default_checkpoint(model: str, scenario_name: str) -> Path:
     """Where the shipped `model` for a scenario lives (built-ins only ship models; a scenario
     file's label names a path that does not exist, and the error says how to train one)."""
-    from ..scenarios.base import scenario_label
+    from ..scenarios import scenario_label
 
     return DEFAULT_DIR / f"{model}-{scenario_label(scenario_name)}.pt"

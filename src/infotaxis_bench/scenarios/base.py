@@ -212,22 +212,3 @@ class Scenario(ABC):
 
 
 SCENARIOS: Registry[type[Scenario]] = Registry("scenario")
-
-
-def scenario_label(name) -> str:
-    """A short name for file names and messages: a built-in's name, or a scenario file's label
-    (its `name`, by default its stem: `examples/lab/lab.toml` -> `lab`); the content hash, not
-    this label, tells files apart."""
-    from .user import is_scenario_file, read_spec
-
-    return read_spec(name).label if is_scenario_file(name) else str(name)
-
-
-def get_scenario(name: str, **kwargs) -> Scenario:
-    """Instantiate a registered scenario by name (unknown names list the known ones), or a
-    user's scenario from a file path ending in `.toml`, `.geo` or `.msh` (`scenarios/user.py`)."""
-    from .user import is_scenario_file, load_user_scenario
-
-    if is_scenario_file(name):
-        return load_user_scenario(name, **kwargs)
-    return SCENARIOS.get(name)(**kwargs)

@@ -4,12 +4,18 @@ applies), so stored trials of another model are refused rather than mixed."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from ..paths import file_digest
 
-if TYPE_CHECKING:
-    from .spec import Arm
+
+class ArmComponents(Protocol):
+    """What the hashes read of a `spec.Arm` (`spec` imports this module, not the reverse)."""
+
+    surrogate: str
+    posterior: str | None
+    surrogate_config: dict
+    posterior_config: dict
 
 
 def posterior_default(name: str | None, option: str):
@@ -26,7 +32,7 @@ def posterior_default(name: str | None, option: str):
     return None if f is None or f.default is dataclasses.MISSING else f.default
 
 
-def surrogate_file_hash(arm: Arm, scenario: str) -> str | None:
+def surrogate_file_hash(arm: ArmComponents, scenario: str) -> str | None:
     """Content hash of the checkpoint a learned arm loads (`surrogate_config["checkpoint"]` or
     the shipped default), and of the calibration file its posterior applies; None where there
     is no such checkpoint (the exact reference has none)."""

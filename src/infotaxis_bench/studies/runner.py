@@ -56,7 +56,7 @@ import xarray as xr
 from ..errors import UserInputError
 from ..plugins import Plugins, load_entry_points
 from .results import build_dataset, trial_arrays, trial_shapes, verify_checksum
-from .spec import Study
+from .spec import Study, carries
 from .storage import OutputLock, StorageWarning, TrialStore, remove_stale_temporaries
 from .trial import Context, build_context, run_trial
 
@@ -210,6 +210,7 @@ def _existing_output(
     return None, trials, held >= study.n_trials
 
 
+@carries("run_study")
 def run_study(
     study: Study,
     executor: str = "serial",

@@ -36,6 +36,22 @@ DEFAULT_POSTERIOR = {"exact": "exact", "cnwf": "mc_dropout", "transformer": "mc_
 
 SCHEMA_VERSION = 1  # bump when a trial's stored arrays change meaning
 
+# `Study.validate` and `Study.run` are carried out by modules above this one
+# (`trial.build_context`, `runner.run_study`): each registers its function here as it is
+# imported (the package's `__init__` imports both before any `Study` can be used), so this
+# module never imports the modules built on it.
+_CARRIERS: dict[str, Any] = {}
+
+
+def carries(name: str):
+    """Decorator: `fn` carries out `Study`'s `name` ("build_context" or "run_study")."""
+
+    def register(fn):
+        _CARRIERS[name] = fn
+        return fn
+
+    return register
+
 
 def default_posterior(surrogate: str) -> str:
     return DEFAULT_POSTERIOR.get(surrogate, "mc_dropout")
@@ -211,7 +227,7 @@ class Study:
         cfg["package_version"] = __version__  # trials of another release are not mixed in
         # ... nor trials of another trained model under the same name (a re-shipped default)
         cfg["surrogate_files"] = {a.label: surrogate_file_hash(a, self.scenario) for a in self.arms}
-        from ..scenarios.base import scenario_label
+        from ..scenarios import scenario_label
         from ..scenarios.user import is_scenario_file, scenario_digest
 
         if is_scenario_file(self.scenario):  # ... nor trials of an edited scenario file
@@ -233,9 +249,7 @@ class Study:
         """Check the study; raise `UserInputError` naming the problem. Returns the built
         `Context` (scenario, domain, components) so a serial run need not build it again."""
         self._check_values()
-        from .trial import build_context
-
-        return build_context(self)
+        return _CARRIERS["build_context"](self)
 
     def _check_values(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip():
@@ -338,9 +352,7 @@ class Study:
         `out=PATH.nc` stores trials as they finish and resumes an interrupted run.
         `on_trial(index, result)` is called after each finished trial is stored.
         """
-        from .runner import run_study
-
-        return run_study(
+        return _CARRIERS["run_study"](
             self,
             executor=executor,
             workers=workers,

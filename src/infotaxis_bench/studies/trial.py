@@ -28,7 +28,7 @@ import numpy as np
 from ..errors import UserInputError
 from ..metrics import cost_matrix, w2_squared
 from ..posteriors.base import condition_on_readings
-from .spec import MAX_TRUE_SOURCES, Arm, Study
+from .spec import MAX_TRUE_SOURCES, Arm, Study, carries
 
 # Dropping nodes below 1e-9 of the largest mass changes W2 by far less than any reported digit
 # and shrinks the transport problem several-fold.
@@ -99,6 +99,7 @@ def _build(kind: str, getter, label: str, name: str, config: dict):
         ) from None
 
 
+@carries("build_context")
 def build_context(study: Study) -> Context:
     """Build scenario, domain and every arm's components; check what needs them built."""
     from ..scenarios import get_scenario

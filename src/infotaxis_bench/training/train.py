@@ -41,8 +41,7 @@ from ..errors import SolverError, UserInputError
 from ..models.checkpoint import build_model, read_checkpoint, save_checkpoint
 from ..models.learned import SurrogateConfig
 from ..models.ot import SinkhornLoss
-from ..scenarios import get_scenario
-from ..scenarios.base import scenario_label
+from ..scenarios import get_scenario, scenario_label
 from .losses import effective_rank, loss_terms
 from .sampler import ObservationSampler
 
