@@ -6,6 +6,8 @@ bumps are resolved as at the default mesh) for the numerical identities.
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pyro
 import pytest
@@ -396,15 +398,93 @@ def _centroids(c, b):
     return np.einsum("sk,skd->sd", b, c)
 
 
+def test_jumps_between_counts_keep_the_exact_posterior_of_the_count(smooth, exact):
+    """Birth/death jumps (`jumps=True`): p(n | D) against a brute-force reference. Counts 1
+    and 2, known flow, 6 readings at 3 sigma: the evidences Z_n = E_prior[L] by plain prior
+    Monte Carlo (400,000 draws per count, on the same tables), against the shares of the
+    jump sampler's particles (the drawn counts), averaged over 3 seeds, and the stationary
+    share of the jump kernel alone. It fails with each count's share left out of `log_z`.
+    Not detected here: a birth/death ratio without its proposal term p(c)/q(c), because with
+    these weak readings the particles' kernel density is close to the uniform prior (the
+    simulation-based calibration is the other check of the kernel)."""
+    from scipy.special import logsumexp
+
+    theta, counts = 0.7, (1, 2)
+    rng = np.random.default_rng(5)
+    inst = smooth.sample(rng, n_sources=2)
+    u = smooth.solve(inst.f, smooth.flow(theta))
+    x = np.array([[0.2, 0.1], [-0.1, 0.3], [0.3, -0.3], [0.0, 0.0], [-0.4, -0.1], [0.1, 0.5]])
+    sigma = 3 * smooth.sigma
+    d = smooth.domain.interpolate(u, x) + sigma * rng.standard_normal(len(x))
+    obs = Observations(x, d, sigma)
+    eng = get_posterior("smc", n_particles=64, counts=counts, flow=theta).engine(smooth)
+    T = eng.responses.table(x)
+    lo, hi = smooth.amplitude_range
+    gen = np.random.default_rng(0)
+    log_z = []
+    for n in counts:
+        ll = []
+        for _ in range(8):
+            P = 50_000
+            c = np.stack([eng.model.region.sample((P,), gen) for _ in range(n)], 1)
+            a = gen.uniform(lo, hi, (P, n))
+            Z = eng.responses.mass(c.reshape(-1, 2)).reshape(P, n)
+            r = eng.responses.responses(T, np.full(P * n, theta), c.reshape(-1, 2))
+            beta = a * Z / (a * Z).sum(1, keepdims=True)
+            pred = np.einsum("pn,pnk->pk", beta, r.reshape(P, n, -1))
+            ll.append(-0.5 * np.sum(((d - pred) / sigma) ** 2, 1))
+        ll = np.concatenate(ll)
+        log_z.append(logsumexp(ll) - np.log(len(ll)))
+    ref = np.exp(log_z[0] - logsumexp(log_z))  # p(n = 1 | D); measured 0.027
+    assert 0.01 < ref < 0.1  # a case where both counts matter to the second digit
+    got, draws = [], []
+    for seed in range(3):
+        post = get_posterior("smc", n_particles=300, counts=counts, flow=theta, jumps=True)
+        s = post.sample(exact, obs, 400, 1, np.random.default_rng(seed))
+        pops = s.info["posterior"].pops
+        assert sum(len(p.flow) for p in pops) == 600  # particles move, none are lost
+        assert all(np.isfinite(p.jumped) for p in pops)
+        got.append(s.info["p_n"][0])
+        draws.append(np.mean(s.info["n"] == 1))
+    # one run's share has a standard deviation of about 0.005 (measured over 6 seeds)
+    assert abs(np.mean(got) - ref) < 0.4 * ref, (got, ref)
+    assert abs(np.mean(draws) - ref) < 0.5 * ref + 0.01, (draws, ref)
+    # the jump kernel alone at phi = 1 (the SMC's weights carry most of the count's mass, so
+    # the run above barely depends on the jumps): every particle starts at n = 2, and the
+    # birth/death and fixed-count sweeps must carry the reference share to n = 1
+    eng = post.engine(smooth)
+    pops = [copy.deepcopy(p) for p in s.info["posterior"].pops]
+    two = pops[1]
+    for name in ("flow", "centres", "amp", "Z", "R"):
+        src = getattr(two, name)
+        setattr(two, name, np.concatenate([src, src[: 600 - len(src)]]))
+        setattr(pops[0], name, getattr(pops[0], name)[:0])
+    ll_o = [np.zeros(0), eng._split_ll(two.amp, two.Z, two.R, d, len(d), sigma)[0]]
+    ll_n = [np.zeros(0), np.zeros(600)]
+    gen = np.random.default_rng(1)
+    shares = []
+    for it in range(120):
+        eng._jump(pops, T, d, len(d), sigma, 1.0, ll_o, ll_n, gen)
+        for q, pop in enumerate(pops):
+            if len(pop.flow):
+                ll_o[q], ll_n[q] = eng._move_compiled(
+                    pop, T, d, len(d), sigma, 1.0, ll_o[q], ll_n[q], gen
+                )
+        if it >= 40:
+            shares.append(len(pops[0].flow) / 600)
+    assert abs(np.mean(shares) - ref) < 0.35 * ref, (np.mean(shares), ref)
+
+
 @pytest.mark.slow
-def test_simulation_based_calibration(smooth, exact):
+@pytest.mark.parametrize("jumps", [False, True], ids=["fixed-counts", "jumps"])
+def test_simulation_based_calibration(smooth, exact, jumps):
     """Talts et al. 2018: ranks of the true n, flow angle and a centre coordinate among
     posterior draws are uniform over prior replications with a few readings. Uniform ranks
     are also what a sampler that ignores the readings gives, so the posterior must contract
     too: the spread of the sources' centre of mass well below the prior's over the same
     replications, and on informative readings (40, one source) p(true n) far above chance
     (0.2) and the centre found."""
-    post = get_posterior("smc", n_particles=128, n_moves=2, cache=1)
+    post = get_posterior("smc", n_particles=128, n_moves=2, cache=1, jumps=jumps)
     L, reps = 9, 80
     ranks = {"n": [], "theta": [], "x": []}
     spread = []
@@ -436,7 +516,7 @@ def test_simulation_based_calibration(smooth, exact):
     prior_spread = _centroids(*prior.draw(4000, gen)[2:]).var(0, ddof=1).sum()
     # measured 0.56 (standard error 0.03) with 3 readings; 1 for the prior itself
     assert np.mean(spread) < 0.75 * prior_spread
-    informed = get_posterior("smc", n_particles=256, n_moves=2, cache=1)
+    informed = get_posterior("smc", n_particles=256, n_moves=2, cache=1, jumps=jumps)
     p_true = []
     for _ in range(4):
         inst, obs = readings(smooth, 40, gen, smooth.sample(gen, n_sources=1))
