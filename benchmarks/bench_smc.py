@@ -442,10 +442,10 @@ def moves(sc, ex, args):
         "| median s per posterior |",
         "|---|---|---|---|---|---|",
     ]
+    seeds = sorted(set.intersection(*(set(v) for v in by.values())))  # every setting's
+    if not seeds:
+        return ["| (no instance scored by every setting yet) |"]
     for k, got in by.items():
-        seeds = sorted(set(got) & set(by["fixed"]))
-        if not seeds:
-            continue
         w = np.array([got[i]["w2"] for i in seeds])
         w0 = np.array([by["fixed"][i]["w2"] for i in seeds])
         p = np.array([got[i]["p_true"] for i in seeds])
