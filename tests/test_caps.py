@@ -13,7 +13,6 @@ than one line and Ctrl-C while gmsh meshes.
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 import textwrap
@@ -239,47 +238,49 @@ def test_a_multi_line_warning_of_another_library_is_one_line(tmp_path, monkeypat
 
 
 CTRL_C = """
-import sys
+import os, signal, sys
 from infotaxis_bench import cli
-from infotaxis_bench.scenarios import user  # noqa: F401 - imported before "ready"
 from infotaxis_bench.geometry import user_mesh
-import gmsh  # noqa: F401
 
-cli.build_parser()  # every command module imported: after "ready", gmsh starts at once
-real = user_mesh._mesh_geo
+# Ctrl-C arrives inside gmsh, deterministically: the 50th call of the mesh-size callback of
+# the PHASE-th meshing (1 the trial mesh, 2 the mesh itself) sends SIGINT to this process
+PHASE = int(sys.argv[1])
+state = {"phase": 0, "calls": 0}
+real_generate, real_call = user_mesh._generate, user_mesh._Sizes.__call__
 
-def meshing(*args):
-    print("meshing", flush=True)
-    return real(*args)
+def generate(*args):
+    state["phase"] += 1
+    state["calls"] = 0
+    return real_generate(*args)
 
-user_mesh._mesh_geo = meshing
-print("ready", flush=True)
+def call(self, *args):
+    state["calls"] += 1
+    if state["phase"] == PHASE and state["calls"] == 50:
+        print("signalled", flush=True)
+        os.kill(os.getpid(), signal.SIGINT)
+    return real_call(self, *args)
+
+user_mesh._generate = generate
+user_mesh._Sizes.__call__ = call
 sys.exit(cli.main(["scenario", "check", "m.geo", "--quiet"]))
 """
 
 
-@pytest.mark.parametrize("delay", [0.0, 1.5])  # in the trial mesh, in the mesh itself
-def test_ctrl_c_while_gmsh_meshes_says_interrupted(tmp_path, delay):
+@pytest.mark.parametrize("phase", [1, 2])  # in the trial mesh, in the mesh itself
+def test_ctrl_c_while_gmsh_meshes_says_interrupted(tmp_path, phase):
     """gmsh resets SIGINT to the default action unless told not to: the process then died of
     the signal with no line. Now the mesher returns, and the CLI says `interrupted` (130)."""
-    (tmp_path / "m.geo").write_text(GEO_OK.replace("0.25}", "0.004}"))  # about 75,000 nodes
+    (tmp_path / "m.geo").write_text(GEO_OK.replace("0.25}", "0.05}"))
     env = {**os.environ, "INFOTAXIS_BENCH_CACHE": str(tmp_path / "cache"), "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen(
-        [sys.executable, "-c", textwrap.dedent(CTRL_C)],
+    proc = subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(CTRL_C), str(phase)],
         cwd=tmp_path,
         env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
+        capture_output=True,
         text=True,
+        timeout=300,
     )
-    try:
-        assert proc.stdout.readline().strip() == "ready"
-        assert proc.stdout.readline().strip() == "meshing"
-        time.sleep(delay)  # inside gmsh: the mesh takes several seconds
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=300)
-    finally:
-        proc.kill()
-    assert proc.returncode == 130, err
-    assert err.strip().splitlines() == ["infotaxis-bench scenario: interrupted"]
+    assert proc.stdout.split() == ["signalled"], (proc.stdout, proc.stderr)
+    assert proc.returncode == 130, proc.stderr
+    assert proc.stderr.strip().splitlines() == ["infotaxis-bench scenario: interrupted"]
     assert not list(tmp_path.glob("*.png"))
