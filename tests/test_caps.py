@@ -242,6 +242,10 @@ import os, signal, sys
 from infotaxis_bench import cli
 from infotaxis_bench.geometry import user_mesh
 
+# as at a terminal: a process started in the background of a non-interactive shell (nohup,
+# `cmd &`, some CI runners) inherits SIGINT ignored, and then Ctrl-C rightly does nothing
+signal.signal(signal.SIGINT, signal.default_int_handler)
+
 # Ctrl-C arrives inside gmsh, deterministically: the 50th call of the mesh-size callback of
 # the PHASE-th meshing (1 the trial mesh, 2 the mesh itself) sends SIGINT to this process
 PHASE = int(sys.argv[1])
