@@ -18,7 +18,8 @@ from infotaxis_bench.errors import UserInputError
 from infotaxis_bench.models import kernels, load_surrogate
 from infotaxis_bench.models.responses import ResponseMap
 from infotaxis_bench.posteriors import get_posterior
-from infotaxis_bench.posteriors.smc import SMCConfig, SMCEngine, _CentreProposal, _FlowProposal
+from infotaxis_bench.posteriors.smc import SMCConfig, SMCEngine
+from infotaxis_bench.posteriors.smc_proposals import _CentreProposal, _FlowProposal
 from infotaxis_bench.scenarios import get_scenario
 from infotaxis_bench.sensing import Observations
 

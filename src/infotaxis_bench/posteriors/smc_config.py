@@ -1,0 +1,192 @@
+"""The `smc` posterior's options (`SMCConfig`) and the memory they need, estimated from the
+mesh, the lattice and the options before anything is allocated (`check_memory`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import UserInputError
+
+TARGET_ACCEPT = 0.3
+#: implementations of the sweeps: compiled (the default) and the numpy reference
+KERNELS = ("numba", "numpy")
+_MOVES = ("centre", "amplitude", "flow")
+
+
+@dataclass(frozen=True)
+class SMCConfig:
+    """`n_particles` per source count; `ess` the tempering target (fraction of N); `n_moves`
+    MCMC sweeps per stage; `max_bridge_stages` before an update restarts from the prior;
+    `spacing` / `n_angles` of the response tables; `cache` kept histories. `counts` restricts
+    the source counts (a uniform prior over them; default the scenario's `min_sources`, 1
+    unless it narrows it, to `max_sources`) and `flow` fixes a known flow (the circle's
+    angle, or the index of the hallway's outlet set in `flow_hypotheses()`): the prior
+    becomes conditional on it. `kernels`: `"numba"` runs the sweeps' gathers, likelihoods
+    and kernel densities in the compiled kernels of `models/kernels.py` and builds the response
+    tables by the separable lattice product; `"numpy"` is the reference path they are tested
+    against (numpy sweeps, the dense product: the sampler as it was before the kernels).
+    `jumps`: one joint population over the counts instead of one population per count: a
+    common tempering schedule, resampling across counts (particles go to the counts the
+    readings favour) and birth/death moves between neighbouring counts (`_jump`);
+    `p(n | D)` is then the share of particles of each count."""
+
+    n_particles: int = 512
+    ess: float = 0.5
+    n_moves: int = 4
+    max_bridge_stages: int = 60
+    spacing: float | None = None
+    n_angles: int = 144
+    cache: int = 8
+    counts: tuple[int, ...] | None = None
+    flow: float | None = None
+    kernels: str = "numba"
+    jumps: bool = False
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.jumps, bool | np.bool_):
+            raise UserInputError(f"smc: jumps must be true or false, got {self.jumps!r}")
+        if self.kernels not in KERNELS:
+            raise UserInputError(
+                f"smc: kernels must be one of {', '.join(KERNELS)}, got {self.kernels!r}"
+            )
+        if self.counts is not None:
+            c = tuple(self.counts)
+            if not c or any(not (isinstance(v, int | np.integer) and 1 <= v <= 5) for v in c):
+                raise UserInputError(f"smc: counts must be integers in 1..5, got {self.counts!r}")
+            object.__setattr__(self, "counts", tuple(sorted(set(int(v) for v in c))))
+        if self.flow is not None and not np.isfinite(self.flow):
+            raise UserInputError(f"smc: flow must be a finite number, got {self.flow!r}")
+        for name in ("n_particles", "n_moves", "max_bridge_stages", "n_angles", "cache"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | np.integer) and v >= 1):
+                raise UserInputError(f"smc: {name} must be a positive integer, got {v!r}")
+        if self.n_particles < 8:
+            raise UserInputError(f"smc: n_particles must be >= 8, got {self.n_particles}")
+        if not 0 < self.ess < 1:
+            raise UserInputError(f"smc: ess must be in (0, 1), got {self.ess}")
+
+
+#: the memory cap: a configuration whose estimate (`memory_estimate`) at `REFERENCE_READINGS`
+#: readings exceeds it is refused before anything is allocated
+MEMORY_LIMIT = 8 * 2**30
+REFERENCE_READINGS = 100
+#: the options the estimate grows with, and which way (+1: larger needs more)
+_SIZED = {"n_particles": +1, "n_angles": +1, "spacing": -1, "cache": +1}
+
+
+def _lu_bytes(n_nodes: int) -> float:
+    """An estimate of one flow's sparse LU (values and indices, L and U). The fill per node
+    grows about with log n on these 2-D meshes: 35, 51 and 75 per node measured at 1.3k, 4.2k
+    and 16k nodes of the circle; 12 log2(n / 100) bounds them (44, 65, 88)."""
+    per_node = max(16.0, 12.0 * np.log2(max(n_nodes, 2) / 100.0))
+    return 12.0 * per_node * n_nodes
+
+
+def _n_flows(scenario, cfg: SMCConfig) -> int:
+    """The tabulated flows: `n_angles` for a continuous angle, else the finite family's size."""
+    return cfg.n_angles if scenario.flow_param == "theta" else len(scenario.flow_hypotheses())
+
+
+def memory_estimate(
+    scenario, cfg: SMCConfig, m: int = REFERENCE_READINGS, n_flows: int | None = None
+) -> dict[str, float]:
+    """Bytes the sampler holds for `scenario` under `cfg` with `m` readings, by part, computed
+    from the sizes alone (nothing is allocated; `n_flows` the finite family's size, if known).
+    An upper-bound estimate: every kept history is counted at `m` readings."""
+    from ..models.responses import grid_ratio, lattice_shape
+
+    dom = scenario.domain
+    n_nodes = int(dom.n)
+    width = float(scenario.width)
+    s = width / 2 if cfg.spacing is None else float(cfg.spacing)
+    F = _n_flows(scenario, cfg) if n_flows is None or scenario.flow_param == "theta" else n_flows
+    _, (nx, ny) = lattice_shape(dom.points, s)
+    L = float(nx) * float(ny)
+    kept = cfg.cache + 2  # the kept histories, the call's own and one concatenation
+    out = {
+        "response tables": kept * F * L * m * 4.0,
+        "flow factorisations": F * _lu_bytes(n_nodes),
+        "lattice": L * 48.0,
+    }
+    if cfg.kernels == "numba":
+        r = grid_ratio(s, width)
+        grid = (r * (nx - 1.0) + 1.0) * (r * (ny - 1.0) + 1.0)
+        out["lattice product"] = grid * 512 * 4.0 * 3 + n_nodes * 64 * 12.0
+    else:
+        out["lattice product"] = L * n_nodes * 28.0
+    lo = int(getattr(scenario, "min_sources", 1))
+    counts = cfg.counts or tuple(range(lo, scenario.max_sources + 1))
+    # responses and state per particle; with jumps a count can hold every particle
+    sources = len(counts) * max(counts) if cfg.jumps else sum(counts)
+    per = sources * (m * 8.0 * (kept + 1) + 64.0)
+    gather = max(counts) * 32 * m * 4.0 * (cfg.kernels == "numpy")  # the numpy gathers
+    out["particles"] = cfg.n_particles * (per + gather)
+    return out
+
+
+def check_memory(scenario, cfg: SMCConfig) -> None:
+    """Refuse, before any allocation, a configuration whose `memory_estimate` at
+    `REFERENCE_READINGS` readings exceeds `MEMORY_LIMIT`, naming the option that drives it
+    (the one whose default value saves the most) and the largest (for `spacing` the smallest)
+    value that fits with the other options as given, or else at their defaults."""
+    from dataclasses import replace
+
+    F = _n_flows(scenario, cfg)
+    total = sum(memory_estimate(scenario, cfg, n_flows=F).values())
+    if total <= MEMORY_LIMIT:
+        return
+    half = float(scenario.width) / 2  # the default spacing
+    default = {k: getattr(SMCConfig(), k) for k in _SIZED} | {"spacing": half}
+    given = {k: getattr(cfg, k) for k in _SIZED} | {"spacing": cfg.spacing or half}
+
+    def fits(base: SMCConfig, **kw) -> bool:
+        return sum(memory_estimate(scenario, replace(base, **kw), n_flows=F).values()) <= (
+            MEMORY_LIMIT
+        )
+
+    def at_default(k):  # the estimate with option k moved to its default (never larger)
+        v = max(given[k], half) if k == "spacing" else min(given[k], default[k])
+        return sum(memory_estimate(scenario, replace(cfg, **{k: v}), n_flows=F).values())
+
+    name = min(_SIZED, key=at_default)
+
+    def bound(base: SMCConfig) -> str | None:
+        """The bound on `name` that fits with the other options of `base`, or None."""
+        if name != "spacing":  # the largest integer that fits
+            lo, hi = 0, int(given[name])
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                lo, hi = (mid, hi) if fits(base, **{name: mid}) else (lo, mid)
+            return f"at most {lo}" if lo >= {"n_particles": 8, "n_angles": 4}.get(name, 1) else None
+        # the smallest spacing up to the default that fits (geometric bisection; a coarser
+        # lattice is spread on a finer grid per step, so larger is not always smaller)
+        lo, hi = float(given[name]), max(float(given[name]), half)
+        if not fits(base, spacing=hi):
+            return None
+        for _ in range(60):
+            mid = np.sqrt(lo * hi)
+            lo, hi = (lo, mid) if fits(base, spacing=mid) else (mid, hi)
+        up = float(f"{hi * 1.001:.3g}")  # rounded up: the stated value fits
+        return f"at least {up:g}"
+
+    b = bound(cfg)
+    if b is not None:
+        limit = f"{name} must be {b} with the other options as given"
+    else:
+        others = {k: default[k] for k in _SIZED if k != name}
+        b = bound(replace(cfg, **others))
+        limit = (
+            f"{name} must be {b} with the other options at their defaults"
+            if b is not None
+            else "the scenario alone exceeds it"
+        )
+    raise UserInputError(
+        f"smc: {name} = {given[name]!r} needs about {_gib(total)} for {REFERENCE_READINGS} "
+        f"readings on this scenario (the limit is {_gib(MEMORY_LIMIT)}): {limit}"
+    )
+
+
+def _gib(b: float) -> str:
+    return f"{b / 2**30:.3g} GiB" if b < 2**50 else f"{b / 2**30:.2e} GiB"
