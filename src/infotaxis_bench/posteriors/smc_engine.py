@@ -482,16 +482,9 @@ class SMCEngine:
             return lo, ln
 
         def accept(name, ok, lo_new, ln_new, log_q=0.0, walk=None):
-            cur = ll_o + phi * ll_n
-            prop = np.where(ok, lo_new + phi * ln_new + log_q, -np.inf)
-            a = np.log(rng.random(N)) < prop - cur
-            acc[name].append(a.mean())
-            # the random walk's own acceptance sets its step (the other proposals' rate
-            # says nothing about its scale)
-            walks[name].append(
-                a.mean() if walk is None else a[walk].mean() if walk.any() else np.nan
+            return _metropolis(
+                rng, acc, walks, name, ll_o + phi * ll_n, ok, lo_new + phi * ln_new + log_q, walk
             )
-            return a
 
         for sweep in range(self.cfg.n_moves):
             if sweep:
@@ -553,14 +546,9 @@ class SMCEngine:
         kde_f = kf.log_kde(pop.flow) if rm.continuous and self.cfg.flow is None else None
 
         def accept(name, ok, lo_new, ln_new, log_q=0.0, walk=None):
-            cur = ll_o + phi * ll_n
-            prop = np.where(ok, lo_new + phi * ln_new + log_q, -np.inf)
-            a = np.log(rng.random(N)) < prop - cur
-            acc[name].append(a.mean())
-            walks[name].append(
-                a.mean() if walk is None else a[walk].mean() if walk.any() else np.nan
+            return _metropolis(
+                rng, acc, walks, name, ll_o + phi * ll_n, ok, lo_new + phi * ln_new + log_q, walk
             )
-            return a
 
         for sweep in range(self.cfg.n_moves):
             if sweep:
@@ -599,6 +587,18 @@ class SMCEngine:
             ll_o, ll_n = np.where(a, lo, ll_o), np.where(a, ln, ll_n)
         pop.accept = tuple(float(np.mean(acc[k])) if acc[k] else np.nan for k in _MOVES)
         return ll_o, ll_n
+
+
+def _metropolis(rng, acc, walks, name, cur, ok, prop, walk=None) -> np.ndarray:
+    """Metropolis-Hastings acceptance `(N,)` of proposals with tempered log target plus log
+    proposal ratio `prop` (refused where not `ok`) against the current `cur`; records the
+    move's acceptance in `acc[name]` and, for the step adaptation, the random walk's own rate
+    in `walks[name]` (the other proposals' rate says nothing about its scale)."""
+    prop = np.where(ok, prop, -np.inf)
+    a = np.log(rng.random(len(cur))) < prop - cur
+    acc[name].append(a.mean())
+    walks[name].append(a.mean() if walk is None else a[walk].mean() if walk.any() else np.nan)
+    return a
 
 
 def _adapt_steps(pop: Population, walks: dict) -> None:
