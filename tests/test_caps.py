@@ -155,7 +155,7 @@ def test_a_geo_under_the_cap_still_meshes_as_before(tmp_path, monkeypatch):
     """The trial mesh only estimates: the mesh itself is gmsh's own for the file's sizes."""
     import gmsh
 
-    from infotaxis_bench.geometry.user_mesh import read_gmsh_file
+    from infotaxis_bench.geometry.gmsh_file import read_gmsh_file
 
     monkeypatch.setenv("INFOTAXIS_BENCH_CACHE", str(tmp_path / "cache"))
     path = tmp_path / "m.geo"
@@ -240,7 +240,7 @@ def test_a_multi_line_warning_of_another_library_is_one_line(tmp_path, monkeypat
 CTRL_C = """
 import os, signal, sys
 from infotaxis_bench import cli
-from infotaxis_bench.geometry import user_mesh
+from infotaxis_bench.geometry import gmsh_sizes
 
 # as at a terminal: a process started in the background of a non-interactive shell (nohup,
 # `cmd &`, some CI runners) inherits SIGINT ignored, and then Ctrl-C rightly does nothing
@@ -250,7 +250,7 @@ signal.signal(signal.SIGINT, signal.default_int_handler)
 # the PHASE-th meshing (1 the trial mesh, 2 the mesh itself) sends SIGINT to this process
 PHASE = int(sys.argv[1])
 state = {"phase": 0, "calls": 0}
-real_generate, real_call = user_mesh._generate, user_mesh._Sizes.__call__
+real_generate, real_call = gmsh_sizes._generate, gmsh_sizes._Sizes.__call__
 
 def generate(*args):
     state["phase"] += 1
@@ -264,8 +264,8 @@ def call(self, *args):
         os.kill(os.getpid(), signal.SIGINT)
     return real_call(self, *args)
 
-user_mesh._generate = generate
-user_mesh._Sizes.__call__ = call
+gmsh_sizes._generate = generate
+gmsh_sizes._Sizes.__call__ = call
 sys.exit(cli.main(["scenario", "check", "m.geo", "--quiet"]))
 """
 

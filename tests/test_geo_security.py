@@ -14,8 +14,8 @@ from test_own_geometry import GEO_OK
 
 from infotaxis_bench import cli
 from infotaxis_bench.errors import UserInputError
+from infotaxis_bench.geometry.gmsh_file import file_digest_of
 from infotaxis_bench.geometry.gmsh_script import check_gmsh_file
-from infotaxis_bench.geometry.user_mesh import file_digest_of
 from infotaxis_bench.scenarios import get_scenario
 from infotaxis_bench.scenarios.user import scenario_digest
 

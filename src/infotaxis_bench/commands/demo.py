@@ -207,7 +207,7 @@ def run_demo(
     elif surrogate == "none":
         surrogate, posterior, note = None, None, "no learned arms, as requested"
     else:
-        from ..studies.spec import default_posterior
+        from ..studies.arm import default_posterior
 
         posterior, note = default_posterior(surrogate), f"surrogate {surrogate!r} as requested"
     study = demo_study(

@@ -38,11 +38,9 @@ import numpy as np
 
 from ..errors import UserInputError
 from ..geometry import Domain
-from ..geometry.user_mesh import (
-    polygon_mesh,
-    read_gmsh_file,
-    store_mesh,
-)
+from ..geometry.floor_plan import polygon_mesh
+from ..geometry.gmsh_file import read_gmsh_file
+from ..geometry.user_mesh import store_mesh
 from ..paths import cache_dir
 from .base import Flow, Instance, Scenario, check_source_scale
 from .flows import checked_mask, code_mask, is_cached, outlet_key, outlet_velocity

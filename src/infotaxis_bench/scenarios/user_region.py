@@ -14,7 +14,7 @@ from functools import cached_property
 
 import numpy as np
 
-from ..geometry.user_mesh import distance_to_polygon, points_in_polygon
+from ..geometry.polygons import distance_to_polygon, points_in_polygon
 from ..models.generative import AdmissibleRegion
 
 

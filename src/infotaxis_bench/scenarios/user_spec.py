@@ -18,14 +18,9 @@ import tomllib
 
 from ..config import has_bool
 from ..errors import UserInputError
+from ..geometry.floor_plan import PolygonGeometry, check_polygon_geometry
 from ..geometry.gmsh_script import check_gmsh_file
-from ..geometry.user_mesh import (
-    PolygonGeometry,
-    as_polygon,
-    check_polygon_geometry,
-    check_simple,
-    segments,
-)
+from ..geometry.polygons import as_polygon, check_simple, segments
 from ..paths import file_digest
 from .base import check_amplitudes
 

@@ -6,10 +6,11 @@
 
 from __future__ import annotations
 
+from .arm import DEFAULT_POSTERIOR, Arm
 from .loader import load_study
 from .results import ERROR_METRIC, STUDY_TYPE, build_dataset, final_error
 from .runner import EXECUTORS, run_study
-from .spec import DEFAULT_POSTERIOR, INITS, Arm, Study
+from .spec import INITS, Study
 from .storage import TrialStore
 from .trial import Context, build_context, initial_positions, run_trial, trial_seed
 

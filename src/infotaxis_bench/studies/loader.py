@@ -5,7 +5,8 @@ from __future__ import annotations
 from dataclasses import replace
 
 from ..errors import UserInputError
-from .spec import Study, default_posterior
+from .arm import default_posterior
+from .spec import Study
 
 
 def load_study(

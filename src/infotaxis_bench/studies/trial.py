@@ -28,7 +28,8 @@ import numpy as np
 from ..errors import UserInputError
 from ..metrics import cost_matrix, w2_squared
 from ..posteriors.base import condition_on_readings
-from .spec import MAX_TRUE_SOURCES, Arm, Study, carries
+from .arm import Arm
+from .spec import MAX_TRUE_SOURCES, Study, carries
 
 # Dropping nodes below 1e-9 of the largest mass changes W2 by far less than any reported digit
 # and shrinks the transport problem several-fold.
