@@ -207,12 +207,34 @@ def test_arm_results_do_not_depend_on_the_other_arms(reference):
 
 
 def test_fixed_number_of_sources():
-    ds = tiny(n_sources=3, n_trials=1, n_iterations=0, arms=[Arm("bald")]).run(progress=False)
-    assert int(np.isfinite(ds["source_xy"][0, :, 0]).sum()) == 3
+    """`n_sources` fixes the count of every trial's true sources (the prior draws 1..5, so
+    one trial at the right count proves little: three trials each, at two counts)."""
+    for k in (1, 3):
+        st = tiny(n_sources=k, n_trials=3, n_iterations=0, arms=[Arm("bald")])
+        ds = st.run(progress=False)
+        assert np.isfinite(ds["source_xy"][..., 0]).sum("source").values.tolist() == [k] * 3
     assert ds["utility"].isnull().all()  # K = 0: no utility was computed
 
 
+def _replayed_knowledge(pos: np.ndarray, r_c: float) -> list[np.ndarray]:
+    """Per iteration k, the `(R, (k + 1) R)` readings each robot holds after round k, by the
+    docstring's rule `D_i <- D_i u {d_i} u U_{|x_i - x_j| < r_c} (D_j u {d_j})` applied to the
+    recorded positions `pos (K1, R, 2)` (column `k' R + j`: robot j's reading of iteration k')."""
+    K1, R, _ = pos.shape
+    held, out = np.zeros((R, 0), dtype=bool), []
+    for k in range(K1):
+        held = np.hstack([held, np.eye(R, dtype=bool)])  # each robot's own new reading
+        d = np.linalg.norm(pos[k][:, None] - pos[k][None], axis=-1)
+        A = (d < r_c) & ~np.eye(R, dtype=bool)
+        held = held | np.array([held[A[i]].any(axis=0) for i in range(R)]).reshape(held.shape)
+        out.append(held.copy())
+    return out
+
+
 def test_distributed_arm_records_per_robot_errors_and_knowledge():
+    """The knowledge fractions are those of the gossip rule replayed on the recorded positions
+    (lag 0 the final iteration), each robot's W2 is its own posterior's: robots holding the same
+    readings share one, robots holding different readings do not."""
     st = tiny(
         n_robots=3,
         n_iterations=2,
@@ -220,29 +242,71 @@ def test_distributed_arm_records_per_robot_errors_and_knowledge():
         arms=[Arm("central", controller="gradient_ascent"), Arm("gossip", controller="gossip")],
     )
     ds = st.run(progress=False)
-    g = ds.isel(arm=1)
+    g = ds.isel(arm=1, trial=0)
     assert np.all(np.isfinite(g["w2_robot"])) and np.all(np.isfinite(g["knowledge"]))
-    assert np.all((g["knowledge"] >= 0) & (g["knowledge"] <= 1))
     np.testing.assert_allclose(g["w2"], g["w2_robot"].mean("robot"))
     assert ds["w2_robot"].isel(arm=0).isnull().all()
+    r_c = 0.35 * build_context(st).domain.diameter  # the gossip default
+    held = _replayed_knowledge(g["position"].values, r_c)
+    K1, R = len(held), st.n_robots
+    want = np.stack([held[-1][:, k * R : (k + 1) * R].mean(1) for k in range(K1)], 1)[:, ::-1]
+    knowledge = g["knowledge"].transpose("robot", "lag").values
+    np.testing.assert_allclose(knowledge, want)
+    assert not np.allclose(want, want[:, ::-1]), "a case where the lag order matters"
+    assert 0 < want.min() < 1  # some readings have not reached everybody
+    pairs = 0
+    for k in range(K1):
+        w = g["w2_robot"].isel(iteration=k).values
+        for i in range(R):
+            for j in range(i):
+                same = np.array_equal(held[k][i], held[k][j])
+                assert (w[i] == w[j]) == same, (k, i, j, w)
+                pairs += not same
+    assert pairs > 0  # some robots held different readings
+
+
+def test_progress_bar_shows_trials_and_running_mean_per_arm(capsys):
+    ds = tiny(n_trials=1, n_iterations=1).run(progress=True)
+    err = capsys.readouterr().err
+    assert "1/1" in err
+    final = ds["w2"].isel(trial=0, iteration=-1).values
+    assert final[0] != final[1]
+    for label, w in zip(["bald", "random"], final, strict=True):
+        assert f"{label}={w:.3g}" in err, (label, w, err)
 
 
 def test_fantasised_batch_rule_runs_in_a_study():
+    """Without an exclusion radius the plain greedy rule sends the team to the top nodes of the
+    recorded utility; the fantasised rule starts there but places the others where the utility
+    is left once the first readings are fantasised, not at the next-highest nodes."""
     st = tiny(
         n_robots=3,
         n_iterations=1,
-        n_trials=1,
+        n_trials=2,
         arms=[
-            Arm("bald"),
+            Arm("bald", controller_config={"exclusion_radius": 0.0}),
             Arm("bald-fantasy", controller_config={"batch": "fantasize", "exclusion_radius": 0.0}),
         ],
     )
     a = st.run(progress=False)
     b = st.run(progress=False)
     xr.testing.assert_identical(without_wall_time(a), without_wall_time(b))  # deterministic
-    pos = a["position"].isel(arm=1, trial=0, iteration=1).values
-    assert len({tuple(p) for p in pos}) == 3  # distinct sites without an exclusion radius
     assert np.all(np.isfinite(a["w2"].values))
+    pts = np.column_stack([a["x"].values, a["y"].values])
+
+    def sites(arm, trial):
+        pos = a["position"].isel(arm=arm, trial=trial, iteration=1).values
+        nodes = [int(np.argmin(np.sum((pts - p) ** 2, 1))) for p in pos]
+        assert np.allclose(pts[nodes], pos)  # the waypoints are mesh nodes
+        top = np.argsort(a["utility"].isel(arm=arm, trial=trial).values)[::-1][:3]
+        return set(nodes), top
+
+    for trial in range(2):
+        greedy, top = sites(0, trial)
+        assert greedy == set(top.tolist())
+        fantasy, top = sites(1, trial)
+        assert len(fantasy) == 3 and int(top[0]) in fantasy  # distinct sites, the best first
+        assert fantasy != set(top.tolist()), trial
 
 
 def test_a_failed_robot_records_no_measurement_and_does_not_move():
@@ -265,12 +329,6 @@ def test_processes_and_dask_give_the_serial_result(reference):
     xr.testing.assert_identical(without_wall_time(procs), without_wall_time(reference))
     dask = tiny().run(executor="dask", workers=2, progress=False)
     xr.testing.assert_identical(without_wall_time(dask), without_wall_time(reference))
-
-
-def test_progress_bar_shows_trials_and_running_mean_per_arm(capsys):
-    tiny(n_trials=1, n_iterations=1).run(progress=True)
-    err = capsys.readouterr().err
-    assert "1/1" in err and "bald=" in err and "random=" in err
 
 
 # ---- storage and resume ------------------------------------------------------------------------
