@@ -51,7 +51,7 @@ def md_table(md: str, header_start: str) -> list[list[str]]:
     for line in lines[i + 2 :]:
         if not line.startswith("|"):
             break
-        rows.append([c.strip() for c in line.strip("|").split(" | ")])
+        rows.append([c.strip() for c in line.strip().strip("|").split("|")])  # cells may be empty
     return rows
 
 
@@ -86,12 +86,22 @@ def test_iterations_to_reach():
     assert T.iterations_to_reach([1.0, 0.9, 0.8, 0.7, 0.6], its, 0.4) is None
 
 
-def test_ratio_interval_brackets_the_ratio(rng):
-    num, den = rng.lognormal(0, 0.3, 50), rng.lognormal(1, 0.3, 50)
-    r, lo, hi = T.ratio_interval(num, den)
-    assert r == pytest.approx(num.mean() / den.mean())
-    assert lo < r < hi
-    assert T.ratio_interval(num, den) == (r, lo, hi)  # fixed seed: deterministic
+def test_ratio_interval_is_a_paired_95_percent_interval():
+    """Against the delta method (the influence of pair i on mean(num) / mean(den) is
+    `(num_i - r den_i) / mean(den)`): each half-width within 25 % of 1.96 standard errors, for
+    independent sides and for sides that move together, where resampling pairs matters (an
+    unpaired bootstrap is about 20x wider there)."""
+    rng = np.random.default_rng(0)
+    z = stats.norm.ppf(0.975)
+    for paired in (False, True):
+        den = rng.lognormal(1, 0.3, 50)
+        num = 0.5 * den * rng.lognormal(0, 0.02, 50) if paired else rng.lognormal(0, 0.3, 50)
+        r, lo, hi = T.ratio_interval(num, den)
+        assert r == pytest.approx(num.mean() / den.mean())
+        se = np.std(num - r * den, ddof=1) / np.sqrt(len(num)) / den.mean()
+        assert (r - lo) / (z * se) == pytest.approx(1.0, abs=0.25), paired
+        assert (hi - r) / (z * se) == pytest.approx(1.0, abs=0.25), paired
+        assert T.ratio_interval(num, den) == (r, lo, hi)  # fixed seed: deterministic
 
 
 # ---- active-sensing report on the stored fixture -------------------------------------------------
@@ -139,6 +149,10 @@ def test_iterations_to_reach_column(tmp_path):
         assert row[col] == want, row
 
 
+def _winner(md: str) -> str:
+    return re.search(r"Winner: (\S+), with the lowest mean final W2", md).group(1)
+
+
 def test_active_report_files(tmp_path):
     files = write_report([ACTIVE], tmp_path / "r")
     names = {f.name for f in files.figures}
@@ -146,7 +160,16 @@ def test_active_report_files(tmp_path):
     assert_self_contained(files)
     cfg = (files.out / "config.json").read_text()
     assert '"study_type": "active_sensing"' in cfg
-    assert "Winner:" in files.markdown.read_text()
+    # the winner is the arm of the lowest mean final W2 in the file, wherever it stands
+    ds = xr.load_dataset(ACTIVE)
+    final = ds["w2"].isel(iteration=-1).mean("trial").values
+    assert _winner(files.markdown.read_text()) == str(ds["label"].values[np.argmin(final)])
+    shuffled = tmp_path / "shuffled.nc"
+    order = [1, 2, 0]
+    assert np.argmin(final[order]) != 0  # the winner is no longer the first arm
+    ds.isel(arm=order).to_netcdf(shuffled)
+    md = write_report([shuffled], tmp_path / "s").markdown.read_text()
+    assert _winner(md) == str(ds["label"].values[np.argmin(final)])
 
 
 def test_report_is_a_function_of_the_file(tmp_path):
@@ -177,6 +200,22 @@ def test_multi_file_comparison(tmp_path):
     header = next(line for line in md.splitlines() if line.startswith("| iteration |"))
     for col in ("active_small: bald", "active_small: random", "gossip_small: gossip"):
         assert col in header
+    # every cell is its own file's arm's mean W2 at that iteration; past a file's last
+    # iteration its cells are empty
+    cols = [c.strip() for c in header.strip("|").split(" | ")]
+    rows = md_table(md, "| iteration |")
+    files_ds = {"active_small": xr.load_dataset(ACTIVE), "gossip_small": xr.load_dataset(GOSSIP)}
+    assert len(rows) == max(d.sizes["iteration"] for d in files_ds.values())
+    for c, col in enumerate(cols[1:], start=1):
+        name, label = col.split(": ")
+        ds = files_ds[name]
+        arm = [str(v) for v in ds["label"].values].index(label)
+        mean = ds["w2"].isel(arm=arm).mean("trial").values
+        for j, row in enumerate(rows):
+            if j < len(mean):
+                assert float(row[c].split()[0]) == pytest.approx(mean[j], rel=5e-3), (col, j)
+            else:
+                assert row[c] == "", (col, j)
     names = {f.name for f in files.figures}
     assert {
         "error_vs_iteration.png",
