@@ -93,13 +93,25 @@ def test_the_hash_covers_the_boundary_tags(cache, tmp_path):
     assert a.domain.hash != b.domain.hash  # another door: another scenario
 
 
-def test_stokes_family_is_ordered_by_outlet_set_code(cache):
+def test_stokes_family_is_ordered_by_outlet_set_code(cache, monkeypatch):
+    """Code c opens outlet i when bit i of c is set (hypothesis c - 1), and each hypothesis's
+    velocity is that outlet set's flow: zero on a closed door (a wall), through an open one."""
+    from infotaxis_bench.scenarios import flows as flow_cache
+
+    monkeypatch.setattr(flow_cache, "_FLOWS", {})  # solved here, all three in one process
     sc = get_scenario(str(LAB), h=TINY)
     flows = sc.flow_hypotheses()
     assert len(flows) == 2**sc.n_outlets - 1 == 3
-    for code, flow in enumerate(flows, start=1):
-        assert np.array_equal(flow.params["open_outlets"], sc.outlet_mask(code))
-    assert flows[0].params["open_outlets"].tolist() == [True, False]  # bit 0: outlet_0
+    masks = [[True, False], [False, True], [True, True]]  # codes 1, 2, 3; bit 0: outlet_0
+    dom = sc.domain
+    for code, (flow, mask) in enumerate(zip(flows, masks, strict=True), start=1):
+        assert flow.params["open_outlets"].tolist() == mask == sc.outlet_mask(code).tolist()
+        for name, is_open in zip(sc.outlet_names, mask, strict=True):
+            speed = np.linalg.norm(flow.velocity[np.unique(dom.edge_groups[name])], axis=1)
+            if is_open:
+                assert speed.max() > 0.1, (code, name)
+            else:
+                assert speed.max() < 1e-12, (code, name)
 
 
 def test_constant_family_is_the_circles_contract(cache, tmp_path):
@@ -109,11 +121,26 @@ def test_constant_family_is_the_circles_contract(cache, tmp_path):
     assert f.direction == pytest.approx((0.0, 1.0)) and f.params["theta"] == pytest.approx(
         np.pi / 2
     )
-    assert len(sc.flow_hypotheses(12)) == 12
+    # as the circle: n equispaced angles from 0, each a uniform velocity along its direction
+    hyps = sc.flow_hypotheses(12)
+    thetas = np.array([h.params["theta"] for h in hyps])
+    np.testing.assert_allclose(thetas, np.arange(12) * 2 * np.pi / 12, atol=1e-12)
+    circle = get_scenario("circle", h=0.3).flow_hypotheses(12)
+    np.testing.assert_allclose(thetas, [h.params["theta"] for h in circle], atol=1e-12)
+    for t, h in zip(thetas, hyps, strict=True):
+        assert h.direction == pytest.approx((np.cos(t), np.sin(t)))
+        np.testing.assert_allclose(h.velocity, np.tile(h.direction, (sc.domain.n, 1)))
     inst = sc.sample(np.random.default_rng(0))
     assert np.all(np.isfinite(inst.u)) and inst.sense(
         sc.domain.points[:3], np.random.default_rng(1)
     ).shape == (3,)
+    np.testing.assert_allclose(inst.u, sc.solve(inst.f, inst.flow))  # its own flow's field
+    # the flow carries the plume downstream: reversed, the field's centre of mass moves back
+    dom = sc.domain
+    com = lambda u: (dom.points * (u * dom.weights)[:, None]).sum(0) / (u @ dom.weights)  # noqa: E731
+    for t in (0.3, 2.0, 4.0):
+        ahead, back = (com(sc.solve(inst.f, sc.flow(a))) for a in (t, t + np.pi))
+        assert (ahead - back) @ [np.cos(t), np.sin(t)] > 0.05, t
 
 
 def test_source_prior_honours_count_margin_and_region(cache, tmp_path):

@@ -351,6 +351,12 @@ def test_deterministic_for_a_seed_and_a_fresh_posterior_object(smooth, exact):
     )
     np.testing.assert_array_equal(a.source, b.source)
     np.testing.assert_array_equal(a.info["log_evidence"], b.info["log_evidence"])
+    # and the seed is what fixes them: another seed gives other draws and another estimate
+    c = get_posterior("smc", n_particles=64, n_moves=2).sample(
+        exact, obs, 8, 1, np.random.default_rng(10)
+    )
+    assert not np.allclose(c.source, a.source)
+    assert not np.allclose(c.info["log_evidence"], a.info["log_evidence"])
 
 
 def _summary(s, dom):
