@@ -173,10 +173,31 @@ def test_demo_bad_values(capsys, tmp_path, args, needle):
 def test_report_ok_and_quiet(capsys, tmp_path):
     rc, out, err = run_cli(capsys, "report", str(ACTIVE), "--out", str(tmp_path / "r"))
     assert rc == 0, err
-    assert "Winner:" in out and "report.html" in out
-    rc, out, _ = run_cli(capsys, "report", str(ACTIVE), "--out", str(tmp_path / "q"), "--quiet")
-    assert rc == 0 and out == ""
+    ds = xr.load_dataset(ACTIVE)  # the printed winner is the lowest mean final W2 in the file
+    best = str(ds["label"].values[np.argmin(ds["w2"].isel(iteration=-1).mean("trial").values)])
+    assert f"Winner: {best}," in out and str(tmp_path / "r" / "report.html") in out
+    rc, out, err = run_cli(capsys, "report", str(ACTIVE), "--out", str(tmp_path / "q"), "--quiet")
+    assert rc == 0 and out == "" and err == ""
+    # --quiet silences the command only: the same report is written
+    md = (tmp_path / "q" / "report.md").read_text()
+    assert md == (tmp_path / "r" / "report.md").read_text() and f"Winner: {best}," in md
     assert (tmp_path / "q" / "report.html").stat().st_size > 0
+
+
+def test_demo_quiet_prints_nothing_and_loud_prints_the_summary(capsys, tmp_path):
+    """The demo through the CLI on the tiny mesh (1 trial, no iterations: about 10 s on an idle core):
+    `--quiet` shows no progress bar, no header, no summary, and still writes the results;
+    the same command without it (the stored results reused) prints the header and the
+    winner."""
+    args = ["demo", "--trials", "1", "--iterations", "0", "--robots", "2", "--h", "0.2"]
+    args += ["--executor", "serial", "--out", str(tmp_path / "d")]
+    rc, out, err = run_cli(capsys, *args, "--quiet")
+    assert rc == 0, err
+    assert out == "" and err == ""
+    assert (tmp_path / "d" / "results.nc").exists() and (tmp_path / "d" / "report.md").exists()
+    rc, out, err = run_cli(capsys, *args)
+    assert rc == 0, err
+    assert out.startswith("demo: circle, 2 robots") and "winner smc-" in out
 
 
 def test_numerical_failure_is_exit_1(capsys, tmp_path, monkeypatch):
