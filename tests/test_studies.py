@@ -152,6 +152,17 @@ def test_initial_configurations_lie_in_omega():
     assert np.allclose(np.diff(x[:, 0]), 0.4) and np.allclose(x[:, 1], 0.1)
     x = initial_positions(tiny(n_robots=50), ctx.domain, rng)
     assert np.all(ctx.domain.contains(x))
+    # uniform means uniform: over the unit disk r^2 ~ U(0, 1), the angle ~ U(0, 2 pi); in a
+    # cluster (r / radius)^2 ~ U(0, 1) about its centre
+    from scipy import stats
+
+    x = initial_positions(tiny(n_robots=500), ctx.domain, rng)
+    assert stats.kstest(np.sum(x**2, 1), "uniform").pvalue > 1e-3
+    angle = np.mod(np.arctan2(x[:, 1], x[:, 0]), 2 * np.pi) / (2 * np.pi)
+    assert stats.kstest(angle, "uniform").pvalue > 1e-3
+    x = initial_positions(st.replace(n_robots=500), ctx.domain, rng)
+    r2 = np.sum((x - [0.5, 0.0]) ** 2, 1) / 0.15**2
+    assert stats.kstest(r2, "uniform").pvalue > 1e-3
 
 
 # ---- results -----------------------------------------------------------------------------------
