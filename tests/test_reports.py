@@ -245,20 +245,50 @@ def test_same_file_twice_gets_distinct_names():
 
 
 # ---- surrogate evaluation ------------------------------------------------------------------------
+def _t_interval(w: np.ndarray) -> list[float]:
+    """Mean and 95 % Student-t interval of `w`, the lower end clipped at 0 (errors >= 0)."""
+    lo, hi = stats.t.interval(0.95, len(w) - 1, loc=w.mean(), scale=stats.sem(w))
+    return [w.mean(), max(lo, 0.0), hi]
+
+
+def _cell(text: str) -> list[float]:
+    """`'0.0103 [0.00716, 0.0135]'` -> `[0.0103, 0.00716, 0.0135]`."""
+    return [float(g) for g in re.match(r"(\S+) \[(\S+), (\S+)\]", text).groups()]
+
+
 def test_surrogate_report(tmp_path):
+    """Every row of the Table-I, ratio and forward-model tables against the stored numbers:
+    per (model, m) the t intervals of W2^2 and of W2 (its own per-instance values, not the
+    root of the W2^2 mean), the ratio of means to the last model, and n/a where a model has
+    no forward error."""
     ds = xr.load_dataset(SURROGATE)
     files = write_report([SURROGATE], tmp_path / "s")
     md = files.markdown.read_text()
-    rows = md_table(md, "| model |")
-    first = rows[0]  # model 0 at the first m
-    w = ds["w2_sq"].isel(model=0, m=0).values
-    assert first[0] == str(ds["model"].values[0]) and first[1] == str(int(ds["m"].values[0]))
-    assert float(first[2].split()[0]) == pytest.approx(w.mean(), rel=5e-3)
-    ratio = md_table(md, "| models |")
-    c, t = ds["w2_sq"].isel(model=0, m=0).values, ds["w2_sq"].isel(model=1, m=0).values
     names = [str(v) for v in ds["model"].values]
-    assert ratio[0][0] == f"{names[0]} / {names[1]}" and ratio[0][1] == str(int(ds["m"][0]))
-    assert float(ratio[0][2].split()[0]) == pytest.approx(c.mean() / t.mean(), rel=5e-3)
+    ms = [int(v) for v in ds["m"].values]
+    rows = md_table(md, "| model |")
+    assert [(r[0], int(r[1])) for r in rows] == [(n, m) for m in ms for n in names]
+    fwd = md_table(md, "| model | sensors m | field error")
+    for row, f in zip(rows, fwd, strict=True):
+        sel = ds.sel(model=row[0], m=int(row[1]))
+        assert _cell(row[2]) == pytest.approx(_t_interval(sel["w2_sq"].values), rel=5e-3)
+        assert _cell(row[3]) == pytest.approx(_t_interval(sel["w2"].values), rel=5e-3)
+        assert int(row[4]) == ds.sizes["test"]
+        assert (f[0], f[1]) == (row[0], row[1])
+        assert _cell(f[2]) == pytest.approx(_t_interval(sel["field_error"].values), rel=5e-3)
+        e = sel["forward_error"].values
+        if np.isnan(e).all():
+            assert f[3] == "n/a"
+        else:
+            assert _cell(f[3]) == pytest.approx(_t_interval(e), rel=5e-3)
+    ratio = md_table(md, "| models |")
+    assert len(ratio) == len(ms)
+    for row, m in zip(ratio, ms, strict=True):
+        assert row[0] == f"{names[0]} / {names[1]}" and int(row[1]) == m
+        for col, var in ((2, "w2_sq"), (3, "w2")):
+            c, t = (ds[var].sel(model=n, m=m).values for n in names)
+            r, lo, hi = _cell(row[col])
+            assert r == pytest.approx(c.mean() / t.mean(), rel=5e-3) and lo < r < hi
     assert "Forward-model error" in md
     assert {"error_histograms.png", "error_vs_m.png"} <= {f.name for f in files.figures}
     assert_self_contained(files)
