@@ -8,6 +8,7 @@ listing it.
 from __future__ import annotations
 
 import hashlib
+import re
 import textwrap
 from pathlib import Path
 
@@ -563,8 +564,24 @@ def test_scenario_check_prints_the_groups_and_writes_a_picture(cache, tmp_path, 
     out = tmp_path / "lab.png"
     assert cli.main(["scenario", "check", str(LAB), "--h", str(TINY), "--out", str(out)]) == 0
     text = capsys.readouterr().out
-    assert "nodes" in text and "inlet_0" in text and "outer segment 10" in text
-    assert "bit 1 of the outlet-set code" in text and "admissible area" in text
+    sc = get_scenario(str(LAB), h=TINY)
+    dom = sc.domain
+    # the printed numbers: counts of this mesh, and the plan's own area and lengths by hand
+    # (a 8 x 3 room and a 3 x 3 one less two 0.4 x 0.4 pillars; 25 of outer wall beside the
+    # three doors of length 1, plus the pillars' 1.6 each)
+    assert f"mesh: {dom.n} nodes, {len(dom.triangles)} triangles, h = 0.5, area 32.68," in text
+    assert f"content hash {dom.hash}" in text
+    lines = {line.split()[0]: line for line in text.splitlines() if line.startswith("    ")}
+    wall = dom.edge_groups["wall"]
+    assert f"{len(wall)} edges, length 28.2" in lines["wall"]
+    for door, seg in (("inlet_0", 10), ("outlet_0", 2), ("outlet_1", 7)):
+        assert re.search(rf"\d+ edges, length 1  \(outer segment {seg}\)", lines[door]), door
+    assert "bit 0 of the outlet-set code" in lines["outlet_0"]
+    assert "bit 1 of the outlet-set code" in lines["outlet_1"]
+    area = sc.admissible_region.area
+    assert f"admissible area {area:.4g} ({area / dom.area:.0%} of the domain)" in text
+    assert f"{int(sc.admissible_nodes.sum())} admissible nodes" in text
+    assert 0.5 * dom.area < area < dom.area  # a margin of one bump width from every wall
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
