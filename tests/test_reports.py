@@ -187,10 +187,25 @@ def test_gossip_sections(tmp_path):
     md = files.markdown.read_text()
     assert "per-robot error against the centralised error" in md
     ds = xr.load_dataset(GOSSIP)
+    # the team's value per trial first (robots of one trial are not independent), then a
+    # t interval over trials; the knowledge interval is clipped to [0, 1]
     k = ds["knowledge"].isel(arm=1).transpose("lag", "trial", "robot").values
     rows = md_table(md, "| lag |")
+    assert len(rows) == ds.sizes["lag"]
     for j, row in enumerate(rows):
-        assert float(row[1].split()[0]) == pytest.approx(np.nanmean(k[j]), rel=5e-3)
+        want = _t_interval(k[j].mean(1))
+        want[2] = min(want[2], 1.0)
+        assert _cell(row[1]) == pytest.approx(want, rel=5e-3), j
+    w = ds["w2_robot"].isel(arm=1).transpose("iteration", "trial", "robot").values
+    central = ds["w2"].isel(arm=0).transpose("iteration", "trial").values
+    rows = md_table(md, "| iteration | gossip: per-robot W2")
+    assert len(rows) == ds.sizes["iteration"]
+    for j, row in enumerate(rows):
+        assert _cell(row[1]) == pytest.approx(_t_interval(w[j].mean(1)), rel=5e-3), j
+        per_robot = w[j].mean(0)  # each robot's mean over trials
+        lo, hi = (float(v) for v in row[2].split(" – "))
+        assert (lo, hi) == pytest.approx((per_robot.min(), per_robot.max()), rel=5e-3), j
+        assert _cell(row[3]) == pytest.approx(_t_interval(central[j]), rel=5e-3), j
     assert_self_contained(files)
 
 
