@@ -632,3 +632,6 @@ def test_smc_infers_under_the_files_prior(cache, tmp_path):
     for p in state.pops:
         c = p.centres.reshape(-1, 2)
         assert np.all(c[:, 1] <= 0.7 + 1e-9) and sc.admissible_region.contains(c).all()
+        # the margin itself, measured from the walls (the pillar's too), within the raster's
+        # error: not the default margin of one bump width (0.1)
+        assert sc.domain.distance_to_boundary(c).min() > 0.15 * (1 - 2e-2)
