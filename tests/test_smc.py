@@ -266,6 +266,11 @@ def test_schedule_ends_at_one_and_weights_stay_finite_with_200_readings(smooth, 
     for pop in s.info["posterior"].pops:
         assert pop.schedule[0] == 0.0 and pop.schedule[-1] == 1.0
         assert np.all(np.diff(pop.schedule) > 0)
+        # tempered, not one jump from the prior to 200 readings: several stages (measured 9
+        # and 12), each step the largest that keeps the ESS at the target (0.5 N), so the
+        # last stage's ESS is at least the target
+        assert len(pop.schedule) >= 5, pop.schedule
+        assert pop.ess >= 0.5 - 1e-9, pop.ess
         assert np.all(np.isfinite(pop.ll)) and np.isfinite(pop.log_z)
     assert np.all(np.isfinite(s.info["ess"])) and np.isclose(s.info["p_n"].sum(), 1.0)
     assert np.all(np.isfinite(s.source)) and np.all(np.isfinite(s.field))
