@@ -323,13 +323,28 @@ def test_surrogate_report_shows_posterior_scores_when_present(tmp_path):
     ds.to_netcdf(path)
     md = write_report([path], tmp_path / "s").markdown.read_text()
     assert "## Posteriors" in md
-    row = md_table(md, "| model (posterior) |")[0]
-    sel = ds.isel(model=0, m=0)
-    assert row[0] == f"{names[0]} (mc_dropout)"
-    assert float(row[5]) == pytest.approx(
-        float(sel.post_mean_w2_sq.mean() / sel.spread_w2_sq.mean()), rel=2e-3
-    )
-    assert float(row[6].split()[0]) == pytest.approx(float(sel.log_score.mean()), rel=5e-3)
+    rows = md_table(md, "| model (posterior) |")
+    assert [(r[0], int(r[1])) for r in rows] == [
+        (f"{n} (mc_dropout)", int(m)) for m in ds["m"].values for n in names
+    ]
+    for row in rows:
+        sel = ds.sel(model=row[0].split()[0], m=int(row[1]))
+        for col, var in ((2, "post_w2_sq"), (3, "post_mean_w2_sq"), (4, "spread_w2_sq")):
+            assert _cell(row[col]) == pytest.approx(_t_interval(sel[var].values), rel=5e-3)
+        ratio = sel.post_mean_w2_sq.mean() / sel.spread_w2_sq.mean()
+        assert float(row[5]) == pytest.approx(float(ratio), rel=5e-3)  # 3 significant digits
+        for col, var in ((6, "log_score"), (7, "coverage90")):  # not clipped at 0
+            v = sel[var].values
+            lo, hi = stats.t.interval(0.95, len(v) - 1, loc=v.mean(), scale=stats.sem(v))
+            assert _cell(row[col]) == pytest.approx([v.mean(), lo, hi], rel=5e-3), var
+    # a model scored without draws at some m (joined from another run) has no row there
+    for k in ("post_w2_sq", "post_mean_w2_sq", "spread_w2_sq", "coverage90", "log_score"):
+        ds[k].loc[{"model": names[1], "m": int(ds["m"][0])}] = np.nan
+    ds.to_netcdf(tmp_path / "joined.nc")
+    md = write_report([tmp_path / "joined.nc"], tmp_path / "j").markdown.read_text()
+    rows = md_table(md, "| model (posterior) |")
+    assert len(rows) == len(names) * ds.sizes["m"] - 1
+    assert (f"{names[1]} (mc_dropout)", str(int(ds["m"][0]))) not in {(r[0], r[1]) for r in rows}
     # an evaluation without posterior scores has no such section
     plain = write_report([SURROGATE], tmp_path / "p").markdown.read_text()
     assert "## Posteriors" not in plain
