@@ -605,15 +605,20 @@ def test_a_study_on_smc_gives_one_dataset_on_every_executor_and_after_a_kill(tmp
 
 
 def test_evaluate_scores_the_smc_posterior_mean_single_draws_and_barycenter():
+    """The point estimate is the posterior's exact mean (its weighted particles): the mean of
+    100 of its draws scores within 10 % of it (measured 0.3 and 1.5 %), and, W2^2 being convex
+    under mixtures, at most the draws' mean W2^2."""
     from infotaxis_bench.evaluation import evaluate
 
     kw = dict(n_test=2, m_values=(6,), h=0.2, progress=False)
     cfg = {"smc": {"n_particles": 32, "n_moves": 1}}
     ds = evaluate(
-        "circle", models=("exact", "smc=exact@smc"), draws=(6, 1), posterior_configs=cfg, **kw
+        "circle", models=("exact", "smc=exact@smc"), draws=(100, 1), posterior_configs=cfg, **kw
     )
     smc = ds.sel(model="smc")
     assert np.all(np.isfinite(smc.w2_sq)) and np.all(np.isfinite(smc.bary_w2_sq))
+    np.testing.assert_allclose(smc.post_mean_w2_sq, smc.w2_sq, rtol=0.1)
+    assert np.all(smc.post_mean_w2_sq <= smc.post_w2_sq * (1 + 1e-9))
     assert np.all(np.isnan(ds.sel(model="exact").bary_w2_sq))  # only for exact@POSTERIOR
     # the point estimate is the posterior's mean, the same without draws
     alone = evaluate("circle", models=("smc=exact@smc",), posterior_configs=cfg, **kw)
