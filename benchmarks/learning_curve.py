@@ -10,6 +10,7 @@ Writes `OUT.csv` (run, step, m, mean W2^2 and its 95 % bootstrap interval) and `
 
 Usage:
   python benchmarks/learning_curve.py --runs cnwf=runs/cnwf-circle-v3 --n 40 --out reports/accuracy/learning-curve-circle
+  python benchmarks/learning_curve.py --runs cnwf=runs/cnwf-circle-v3 --n 40 --out ... --resume
   python benchmarks/learning_curve.py --runs cnwf=runs/cnwf-circle-v3,transformer=runs/transformer-circle-v3 --n 100 --out ...
 """
 
@@ -42,6 +43,12 @@ def main() -> None:
     ap.add_argument("--m", default="20,100")
     ap.add_argument("--out", required=True)
     ap.add_argument("--every", type=int, default=1, help="score every k-th snapshot")
+    ap.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the rows of an existing OUT.csv and score only the snapshots it lacks "
+        "(the same --n, --m and test seed: scoring is deterministic per snapshot)",
+    )
     args = ap.parse_args()
     import torch
     from scipy.stats import bootstrap
@@ -52,16 +59,28 @@ def main() -> None:
     torch.set_num_threads(1)
     ms = tuple(int(v) for v in args.m.split(","))
     rows = []
+    out = Path(args.out)
+    if args.resume and out.with_suffix(".csv").exists():
+        with open(out.with_suffix(".csv")) as fh:
+            for r in csv.DictReader(fh):
+                rows.append({k: (v if k == "run" else float(v)) for k, v in r.items()})
+                rows[-1]["step"], rows[-1]["m"] = int(rows[-1]["step"]), int(rows[-1]["m"])
+    done = {(r["run"], r["step"]) for r in rows}
     curves = {}
     for spec in args.runs.split(","):
         label, _, rest = spec.partition("=")
         run, _, snapdir = rest.partition(":")
         run = Path(run)
-        snaps = snapshots(Path(snapdir) if snapdir else run)[:: args.every]
+        found = snapshots(Path(snapdir) if snapdir else run)
+        snaps = found[:: args.every]
+        if found and snaps[-1] != found[-1]:
+            snaps.append(found[-1])  # the curve always ends at the run's last snapshot
         if (run / "curves.csv").exists():
             with open(run / "curves.csv") as fh:
                 curves[label] = list(csv.DictReader(fh))
         for step, path in snaps:
+            if (label, step) in done:
+                continue
             kind = read_checkpoint(path)["model"]  # cnwf or transformer
             ds = evaluate(
                 args.scenario,
@@ -90,7 +109,7 @@ def main() -> None:
                     f"{label} step {step} m {m}: W2^2 {w.mean():.4f} [{ci.low:.4f}, {ci.high:.4f}]",
                     flush=True,
                 )
-    out = Path(args.out)
+    rows.sort(key=lambda r: (r["run"], r["step"], r["m"]))
     out.parent.mkdir(parents=True, exist_ok=True)
     with open(out.with_suffix(".csv"), "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=["run", "step", "m", "w2_sq", "lo", "hi"])
