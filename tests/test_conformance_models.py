@@ -32,7 +32,7 @@ POST = POSTERIORS.names()
 TINY_NET = {"d_model": 16, "heads": 2, "enc_depth": 1}
 #: small options so the suite runs fast; a plug-in posterior runs with its defaults
 FAST = {
-    "smc": {"n_particles": 64, "n_moves": 1, "n_angles": 8},
+    "smc": {"n_particles": 64, "n_moves": 1, "n_angles": 8, "tau": 0.0},
     "variational": {"steps": 3},
     "refined": {"steps": 3, "calibration": None},
 }
@@ -115,7 +115,7 @@ COMPATIBLE = {
     "forward model; 'transformer' has none",
     ("refined", "exact"): "posterior needs a learned surrogate",
     ("smc", "exact"): None,
-    ("smc", "cnwf"): "posterior 'smc' needs the exact-physics surrogate",
+    ("smc", "cnwf"): None,
     ("smc", "transformer"): "posterior 'smc' needs the exact-physics surrogate",
     ("variational", "cnwf"): None,
     ("variational", "transformer"): None,

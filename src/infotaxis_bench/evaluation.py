@@ -117,10 +117,15 @@ def _via_posterior(post, model, scenario, obs_list, f_true, seed, draws, keep, k
         rng = np.random.default_rng([test_seed, i, m, 2])
         ps = post.sample(model, obs, S, T, rng)
         f = posterior_mean(ps)
-        flow = ps.info["posterior"].map_flow()  # exact and smc both carry their state
+        state = ps.info["posterior"]  # exact and smc both carry their state
         fs.append(f)
-        us.append(scenario.solve(f, flow))
-        fw.append(scenario.solve(ft, flow))
+        if hasattr(state, "forward"):  # a learned forward map (cnwf@smc): its own fields
+            us.append(state.forward(f))
+            fw.append(state.forward(ft))
+        else:
+            flow = state.map_flow()
+            us.append(scenario.solve(f, flow))
+            fw.append(scenario.solve(ft, flow))
         if draws:
             keep[(*key, i)] = (PosteriorSamples(ps.source, ps.field, ps.sigma), rng)
     return np.array(fs), np.array(us), np.array(fw), np.ones(len(fs), dtype=bool)
@@ -257,10 +262,12 @@ def evaluate(
     for k, (label, name) in enumerate(zip(labels, kinds, strict=True)):
         name, _, pname = name.partition("@")
         kinds[k] = name
-        if pname and draws is None and name != "exact":
+        # exact@POSTERIOR and NAME@smc score the posterior's mean as the point estimate
+        scored_by_mean = pname and (name == "exact" or pname == "smc")
+        if pname and draws is None and not scored_by_mean:
             raise UserInputError(f"{label}: a posterior (@{pname}) is only used with draws=(S, T)")
         posteriors[label] = pname or ("exact" if name == "exact" else "mc_dropout")
-        if pname and name == "exact":
+        if scored_by_mean:
             via_posterior.add(label)
     posterior_configs = posterior_configs or {}
     for what, given in (("checkpoints", checkpoints), ("posterior options", posterior_configs)):

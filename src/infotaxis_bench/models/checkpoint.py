@@ -34,9 +34,11 @@ def build_model(
         raise unknown_name("model", name, list(MODEL_CLASSES))
     if isinstance(config, dict):
         config = SurrogateConfig(**config)
-    return MODEL_CLASSES[name](
+    model = MODEL_CLASSES[name](
         FineMesh(scenario.domain), config or SurrogateConfig(), domain=scenario.domain
     )
+    model.scenario = scenario  # the prior a posterior through its forward map samples (smc)
+    return model
 
 
 def stored_config(config: dict) -> dict:

@@ -92,7 +92,8 @@ class ResponseMap:
 
     `spacing` the lattice step (default `scenario.width / 2`), `n_angles` the angle grid of a
     continuous flow (ignored for a finite family), `product` the lattice product
-    (`"separable"` or the reference `"dense"`).
+    (`"separable"` or the reference `"dense"`). `flows` replaces the scenario's family by a
+    given finite one (the tables are then filled by the caller, `fill`).
     """
 
     def __init__(
@@ -101,6 +102,7 @@ class ResponseMap:
         spacing: float | None = None,
         n_angles: int = 144,
         product: str = "separable",
+        flows: list | None = None,
     ) -> None:
         if product not in PRODUCTS:
             raise UserInputError(
@@ -116,8 +118,10 @@ class ResponseMap:
         if not (isinstance(n_angles, int | np.integer) and n_angles >= 4):
             raise UserInputError(f"n_angles must be an integer >= 4, got {n_angles!r}")
         self.spacing = s
-        self.continuous = scenario.flow_param == "theta"
-        if self.continuous:
+        self.continuous = flows is None and scenario.flow_param == "theta"
+        if flows is not None:  # a given finite family (`posteriors/smc_learned.py`: one)
+            self.flows = list(flows)
+        elif self.continuous:
             self.angles = np.arange(n_angles) * 2 * np.pi / n_angles
             self.flows = [scenario.flow(t) for t in self.angles]
         else:
@@ -278,6 +282,17 @@ class ResponseMap:
                 Y[:, q * k : (q + 1) * k] = MI.T @ z  # (n, k)
             R = self._product(Y)  # (L_active, chunk k)
             out[j0 : j0 + len(js), self._active] = R.reshape(-1, len(js), k).transpose(1, 0, 2)
+        return out
+
+    def fill(self, Y: np.ndarray) -> np.ndarray:
+        """A table `(1, L, k)` (float32) of one flow from its nodal adjoint vectors `Y (n, k)`:
+        `r_i(c) = g^(c) . Y[:, i]` at every lattice centre (the lattice product by
+        `self.product`), for a forward map given by its adjoints rather than by an FEM
+        solve (the learned model of `posteriors/smc_learned.py`)."""
+        Y = np.asarray(Y, dtype=np.float32).reshape(self.domain.n, -1)
+        out = np.zeros((1, len(self.lattice), Y.shape[1]), dtype=np.float32)
+        if Y.shape[1]:
+            out[0, self._active] = self._product(Y)
         return out
 
     def responses(self, table: np.ndarray, flow: np.ndarray, centres: np.ndarray) -> np.ndarray:

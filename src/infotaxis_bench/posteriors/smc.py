@@ -63,6 +63,9 @@ from .smc_config import (  # noqa: F401 - the options and estimate, importable f
     memory_estimate,
 )
 from .smc_engine import Population, SMCEngine, SMCState  # noqa: F401
+from .smc_learned import LearnedSMCEngine, LearnedState, is_learned_forward
+from .smc_learned import noise as learned_noise
+from .smc_learned import update as learned_update
 
 #: engines of this process by (mesh, scenario, configuration); the oldest is dropped first
 _ENGINES: dict[tuple, SMCEngine] = {}
@@ -82,7 +85,8 @@ class _Kept:
 
 @POSTERIORS.register("smc")
 class SMCPosterior(Posterior):
-    """Tempered SMC on the exact-physics model (surrogate 'exact'); options as `SMCConfig`."""
+    """Tempered SMC on the exact-physics model (surrogate 'exact') or through a CNWF's learned
+    forward map (`cnwf@smc`, `smc_learned.py`); options as `SMCConfig`."""
 
     name = "smc"
 
@@ -96,21 +100,23 @@ class SMCPosterior(Posterior):
     def check(self, surrogate) -> None:
         from ..models.exact import ExactPhysicsModel
 
-        if not isinstance(surrogate, ExactPhysicsModel):
+        if not (isinstance(surrogate, ExactPhysicsModel) or is_learned_forward(surrogate)):
             name = getattr(surrogate, "name", type(surrogate).__name__)
             raise UserInputError(
-                f"posterior 'smc' needs the exact-physics surrogate ('exact'), got {name!r}"
+                f"posterior 'smc' needs the exact-physics surrogate ('exact') or a learned "
+                f"forward model ('cnwf'), got {name!r}"
             )
         check_memory(surrogate.scenario, self.config)
 
-    def engine(self, scenario) -> SMCEngine:
+    def engine(self, scenario, learned: bool = False) -> SMCEngine:
         """The engine for `scenario` under this configuration, shared by every SMC posterior
         of the process with the same configuration (its factorisations and tables are the
-        bulk of the memory: a study with three SMC arms holds them once)."""
-        key = (scenario.domain.hash, repr(scenario.describe()), repr(asdict(self.config)))
+        bulk of the memory: a study with three SMC arms holds them once); `learned`: the
+        engine of a learned forward map (`smc_learned.py`)."""
+        key = (scenario.domain.hash, repr(scenario.describe()), repr(asdict(self.config)), learned)
         eng = self._engines.get(key) or _ENGINES.get(key)
         if eng is None:
-            eng = SMCEngine(scenario, self.config)
+            eng = (LearnedSMCEngine if learned else SMCEngine)(scenario, self.config)
             _ENGINES[key] = eng
             while len(_ENGINES) > _MAX_ENGINES:
                 _ENGINES.pop(next(iter(_ENGINES)))
@@ -213,11 +219,21 @@ class SMCPosterior(Posterior):
         """`PosteriorSamples(source (S, n), field (S, 1, n))`: S exact joint draws."""
         self.check(surrogate)
         check_request(surrogate, obs, n_source, n_field)
-        state = self.update(surrogate.scenario, obs, rng)
+        sigma = obs.sigma
+        if is_learned_forward(surrogate):
+            sc = surrogate.scenario
+            tau = learned_noise(self, surrogate, sc, len(obs))
+            state = learned_update(self.engine(sc, learned=True), surrogate, obs, tau, rng)
+            sigma = float(np.sqrt(obs.sigma**2 + tau**2))
+        else:
+            state = self.update(surrogate.scenario, obs, rng)
         eng = state.engine
         ns, flow, c, b = state.draw(int(n_source), rng)
         source = eng.responses.sources(c, b)
-        fields = eng.responses.fields(source, flow)
+        if isinstance(state, LearnedState):
+            fields = state.forward(source)
+        else:
+            fields = eng.responses.fields(source, flow)
         info = {
             "posterior": state,
             "p_n": state.p_n,
@@ -230,4 +246,6 @@ class SMCPosterior(Posterior):
             "n": ns,
             "flow": flow,
         }
-        return PosteriorSamples(source, fields[:, None, :], float(obs.sigma), info=info)
+        if isinstance(state, LearnedState):
+            info["tau"] = float(np.sqrt(max(sigma**2 - obs.sigma**2, 0.0)))
+        return PosteriorSamples(source, fields[:, None, :], sigma, info=info)

@@ -30,7 +30,10 @@ class SMCConfig:
     `jumps`: one joint population over the counts instead of one population per count: a
     common tempering schedule, resampling across counts (particles go to the counts the
     readings favour) and birth/death moves between neighbouring counts (`_jump`);
-    `p(n | D)` is then the share of particles of each count."""
+    `p(n | D)` is then the share of particles of each count. `tau`: with a learned forward
+    map (`cnwf@smc`, `posteriors/smc_learned.py`) the model-discrepancy noise added to the
+    sensor noise, `"fit"` (per sensor count, on validation instances) or a number; unused
+    with the exact surrogate."""
 
     n_particles: int = 512
     ess: float = 0.5
@@ -43,8 +46,12 @@ class SMCConfig:
     flow: float | None = None
     kernels: str = "numba"
     jumps: bool = False
+    tau: object = "fit"
 
     def __post_init__(self) -> None:
+        from .smc_learned import check_tau
+
+        check_tau(self.tau)
         if not isinstance(self.jumps, bool | np.bool_):
             raise UserInputError(f"smc: jumps must be true or false, got {self.jumps!r}")
         if self.kernels not in KERNELS:

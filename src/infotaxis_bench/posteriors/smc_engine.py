@@ -132,7 +132,7 @@ class SMCEngine:
         self.domain = scenario.domain
         self.model = GenerativeModel(scenario)
         product = "separable" if cfg.kernels == "numba" else "dense"
-        self.responses = ResponseMap(scenario, cfg.spacing, cfg.n_angles, product)
+        self.responses = self._response_map(ResponseMap, product)
         self.K = scenario.max_sources
         self.fast = cfg.kernels == "numba"
         if self.fast:
@@ -151,6 +151,10 @@ class SMCEngine:
                     f"smc: flow must be a hypothesis index in 0..{self.responses.n_flows - 1}, "
                     f"got {cfg.flow!r}"
                 )
+
+    def _response_map(self, cls, product: str):
+        """The forward map's tables (the exact FEM map of the scenario's flows)."""
+        return cls(self.scenario, self.cfg.spacing, self.cfg.n_angles, product)
 
     # ---- likelihood -----------------------------------------------------------------------
     def _resp(self, table, flow, centres, c0: int = 0) -> np.ndarray:

@@ -1,0 +1,133 @@
+"""`cnwf@smc`: the SMC sampler through the CNWF's learned forward map
+(`posteriors/smc_learned.py`)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from infotaxis_bench.errors import UserInputError
+from infotaxis_bench.models.checkpoint import build_model
+from infotaxis_bench.posteriors import get_posterior
+from infotaxis_bench.posteriors.smc_learned import LearnedSMCEngine, adjoints, fit_tau
+from infotaxis_bench.sensing import Observations
+
+TINY_NET = {"d_model": 16, "heads": 2, "enc_depth": 1}
+
+
+@pytest.fixture(scope="module")
+def linear_cnwf(tiny_circle):
+    """A tiny untrained CNWF without the nonlinear flux: its forward map is exactly linear."""
+    torch.manual_seed(0)
+    return build_model(
+        "cnwf", tiny_circle, {**TINY_NET, "extra": {"n_coarse": 6, "nonlinear": False}}
+    )
+
+
+@pytest.fixture(scope="module")
+def readings(tiny_circle):
+    rng = np.random.default_rng(3)
+    inst = tiny_circle.sample(rng)
+    dom = tiny_circle.domain
+    x = rng.uniform(dom.points.min(0), dom.points.max(0), (200, 2))
+    x = x[dom.contains(x)][:12]
+    return inst, Observations(x, inst.sense(x, rng), tiny_circle.sigma)
+
+
+def test_adjoints_reproduce_the_cnwf_forward_map_at_the_sensors(linear_cnwf, readings):
+    """`f . Y[:, i]` is the CNWF's own field `G(f)` (its Newton solve, dropout off) read at
+    sensor i, for any source: the adjoint identity H W^T L^-1 W M f = f . (M W^T L^-T W H^T).
+    Fails with the transposed solve (L instead of L^T) or without the mass matrix."""
+    model = linear_cnwf
+    _, obs = readings
+    Y, W, L = adjoints(model, obs)
+    assert np.abs(L - L.T).max() > 1e-3 * np.abs(L).max()  # the advection makes L non-symmetric
+    rng = np.random.default_rng(0)
+    f = rng.random((3, model.domain.n))
+    with torch.no_grad():
+        model.eval()
+        ctx = model.context(*model.tensors([obs]))
+        f_t = torch.as_tensor(f, dtype=model.mesh.points.dtype)
+        u, conv = model.field_from_context(ctx.repeat(3), f_t)
+        model.train()
+    assert bool(conv.all())
+    H = model.domain.interpolation_matrix(obs.x)
+    want = (H @ u.double().numpy().T).T  # (3, k)
+    got = f @ Y
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-6 * np.abs(want).max())
+
+
+def test_the_table_reads_unit_bumps_through_the_learned_map(linear_cnwf, readings, tiny_circle):
+    """The engine's table (lattice product + cubic interpolation) against the learned map of a
+    unit bump at off-lattice centres: within the interpolation's error."""
+    model = linear_cnwf
+    _, obs = readings
+    eng = LearnedSMCEngine(tiny_circle, get_posterior("smc").config)
+    Y, _, _ = adjoints(model, obs)
+    T = eng.responses.fill(Y)
+    assert T.shape == (1, len(eng.responses.lattice), len(obs))
+    c = eng.model.region.sample((5,), np.random.default_rng(1))
+    r = eng.responses.responses(T, np.zeros(5), c)
+    g = eng.responses.sources(c[:, None, :], np.ones((5, 1)))  # unit-integral bumps
+    want = g @ Y
+    scale = np.abs(want).max()
+    assert np.abs(r - want).max() < 2e-2 * scale, (np.abs(r - want).max(), scale)
+
+
+def test_cnwf_at_smc_draws_from_the_scenarios_prior_through_the_learned_map(
+    linear_cnwf, readings, tiny_circle
+):
+    """The draws are sources of the scenario's prior (unit mass), their fields are the learned
+    map's, the noise is sqrt(sigma^2 + tau^2) with the tau given, the posterior's `forward`
+    is the learned field, and it is deterministic for a seed."""
+    model = linear_cnwf
+    _, obs = readings
+    post = get_posterior("smc", n_particles=64, n_moves=1, tau=0.03)
+    ps = post.sample(model, obs, 6, 1, np.random.default_rng(0))
+    w = tiny_circle.domain.weights
+    np.testing.assert_allclose(ps.source @ w, 1.0, rtol=1e-6)
+    state = ps.info["posterior"]
+    np.testing.assert_allclose(ps.field[:, 0], state.forward(ps.source), rtol=1e-10)
+    assert ps.sigma == pytest.approx(np.hypot(obs.sigma, 0.03))
+    assert ps.info["tau"] == pytest.approx(0.03)
+    again = get_posterior("smc", n_particles=64, n_moves=1, tau=0.03).sample(
+        model, obs, 6, 1, np.random.default_rng(0)
+    )
+    np.testing.assert_array_equal(ps.source, again.source)
+
+
+def test_tau_fit_is_the_rms_discrepancy_and_bad_tau_is_refused(linear_cnwf, tiny_circle):
+    """`tau="fit"` is positive for an untrained model (its map is wrong) and cached per m; a
+    negative or non-numeric tau is refused with what is expected."""
+    model = linear_cnwf
+    tau = fit_tau(model, tiny_circle, 8)
+    assert tau > 0 and fit_tau(model, tiny_circle, 8) == tau
+    for bad in (-0.1, "auto", None, True):
+        with pytest.raises(UserInputError, match="tau must be"):
+            get_posterior("smc", tau=bad)
+
+
+def test_evaluate_scores_cnwf_at_smc_by_its_posterior_mean(linear_cnwf, tiny_circle, tmp_path):
+    """`evaluate` accepts `cnwf@smc` without draws (like `exact@smc`) and scores the posterior
+    mean, not the CNWF's own estimate (the two rows differ), with the forward error of the
+    learned map (finite, where the plain exact-physics entries use the FEM)."""
+    from infotaxis_bench.evaluation import evaluate
+    from infotaxis_bench.models.checkpoint import save_checkpoint
+
+    path = tmp_path / "tiny.pt"
+    save_checkpoint(path, linear_cnwf, tiny_circle)
+    opts = {"n_particles": 32, "n_moves": 1, "tau": 0.02}
+    ds = evaluate(
+        "circle",
+        ("own=cnwf", "mc=cnwf@smc"),
+        n_test=2,
+        m_values=(8,),
+        checkpoints={"own": str(path), "mc": str(path)},
+        posterior_configs={"mc": opts},
+        h=tiny_circle.domain.mesh.params["h"],
+    )
+    w = ds["w2_sq"].sel(m=8)
+    assert np.all(np.isfinite(w.values))
+    assert not np.allclose(w.sel(model="own").values, w.sel(model="mc").values)
+    assert np.all(np.isfinite(ds["forward_error"].sel(model="mc").values))
