@@ -163,10 +163,11 @@ def test_tables_grow_by_columns(smooth):
 
 
 # ---- the sampler ------------------------------------------------------------------------------
-def test_registered_for_the_exact_surrogate_only(tiny_circle):
+def test_registered_for_the_exact_surrogate_and_a_learned_forward_map_only(tiny_circle):
+    """A surrogate that is neither `exact` nor a CNWF (no coarse operator) is refused, named."""
     assert "smc" in POSTERIORS
-    cnwf_like = type("Learned", (), {"name": "cnwf"})()
-    with pytest.raises(UserInputError, match="needs the exact-physics surrogate"):
+    cnwf_like = type("Learned", (), {"name": "cnwf", "has_forward_model": False})()
+    with pytest.raises(UserInputError, match="needs the exact-physics surrogate.*got 'cnwf'"):
         get_posterior("smc").sample(cnwf_like, Observations.empty(), 4, 1, np.random.default_rng())
     with pytest.raises(UserInputError, match="n_particles"):
         get_posterior("smc", n_particles=0)
