@@ -6,11 +6,10 @@ bumps are resolved as at the default mesh) for the numerical identities.
 
 from __future__ import annotations
 
-import copy
-
 import numpy as np
 import pyro
 import pytest
+from _jumps import prior_mc_share, stationary_share
 from scipy import stats
 
 from infotaxis_bench.errors import UserInputError
@@ -417,10 +416,8 @@ def test_jumps_between_counts_keep_the_exact_posterior_of_the_count(smooth, exac
     jump sampler's particles (the drawn counts), averaged over 3 seeds, and the stationary
     share of the jump kernel alone. It fails with each count's share left out of `log_z`.
     Not detected here: a birth/death ratio without its proposal term p(c)/q(c), because with
-    these weak readings the particles' kernel density is close to the uniform prior (the
-    simulation-based calibration is the other check of the kernel)."""
-    from scipy.special import logsumexp
-
+    these weak readings the particles' kernel density is close to the uniform prior
+    (`test_smc_jumps.py` checks that term)."""
     theta, counts = 0.7, (1, 2)
     rng = np.random.default_rng(5)
     inst = smooth.sample(rng, n_sources=2)
@@ -431,23 +428,8 @@ def test_jumps_between_counts_keep_the_exact_posterior_of_the_count(smooth, exac
     obs = Observations(x, d, sigma)
     eng = get_posterior("smc", n_particles=64, counts=counts, flow=theta).engine(smooth)
     T = eng.responses.table(x)
-    lo, hi = smooth.amplitude_range
-    gen = np.random.default_rng(0)
-    log_z = []
-    for n in counts:
-        ll = []
-        for _ in range(8):
-            P = 50_000
-            c = np.stack([eng.model.region.sample((P,), gen) for _ in range(n)], 1)
-            a = gen.uniform(lo, hi, (P, n))
-            Z = eng.responses.mass(c.reshape(-1, 2)).reshape(P, n)
-            r = eng.responses.responses(T, np.full(P * n, theta), c.reshape(-1, 2))
-            beta = a * Z / (a * Z).sum(1, keepdims=True)
-            pred = np.einsum("pn,pnk->pk", beta, r.reshape(P, n, -1))
-            ll.append(-0.5 * np.sum(((d - pred) / sigma) ** 2, 1))
-        ll = np.concatenate(ll)
-        log_z.append(logsumexp(ll) - np.log(len(ll)))
-    ref = np.exp(log_z[0] - logsumexp(log_z))  # p(n = 1 | D); measured 0.027
+    ref = prior_mc_share(eng, T, d, sigma, theta, counts, 400_000, np.random.default_rng(0))
+    # p(n = 1 | D); measured 0.027
     assert 0.01 < ref < 0.1  # a case where both counts matter to the second digit
     got, draws = [], []
     for seed in range(3):
@@ -464,26 +446,7 @@ def test_jumps_between_counts_keep_the_exact_posterior_of_the_count(smooth, exac
     # the jump kernel alone at phi = 1 (the SMC's weights carry most of the count's mass, so
     # the run above barely depends on the jumps): every particle starts at n = 2, and the
     # birth/death and fixed-count sweeps must carry the reference share to n = 1
-    eng = post.engine(smooth)
-    pops = [copy.deepcopy(p) for p in s.info["posterior"].pops]
-    two = pops[1]
-    for name in ("flow", "centres", "amp", "Z", "R"):
-        src = getattr(two, name)
-        setattr(two, name, np.concatenate([src, src[: 600 - len(src)]]))
-        setattr(pops[0], name, getattr(pops[0], name)[:0])
-    ll_o = [np.zeros(0), eng._split_ll(two.amp, two.Z, two.R, d, len(d), sigma)[0]]
-    ll_n = [np.zeros(0), np.zeros(600)]
-    gen = np.random.default_rng(1)
-    shares = []
-    for it in range(120):
-        eng._jump(pops, T, d, len(d), sigma, 1.0, ll_o, ll_n, gen)
-        for q, pop in enumerate(pops):
-            if len(pop.flow):
-                ll_o[q], ll_n[q] = eng._move_compiled(
-                    pop, T, d, len(d), sigma, 1.0, ll_o[q], ll_n[q], gen
-                )
-        if it >= 40:
-            shares.append(len(pops[0].flow) / 600)
+    shares, _ = stationary_share(post.engine(smooth), s.info["posterior"].pops, T, d, sigma)
     assert abs(np.mean(shares) - ref) < 0.35 * ref, (np.mean(shares), ref)
 
 

@@ -15,6 +15,16 @@ KERNELS = ("numba", "numpy")
 _MOVES = ("centre", "amplitude", "flow")
 
 
+def check_tau(tau) -> None:
+    if tau == "fit":
+        return
+    if isinstance(tau, bool) or not isinstance(tau, int | float) or not (tau >= 0 and tau < 1e3):
+        raise UserInputError(
+            f'smc: tau must be "fit" or a number >= 0 (the model discrepancy of a learned '
+            f"forward map, in field units), got {tau!r}"
+        )
+
+
 @dataclass(frozen=True)
 class SMCConfig:
     """`n_particles` per source count; `ess` the tempering target (fraction of N); `n_moves`
@@ -49,8 +59,6 @@ class SMCConfig:
     tau: object = "fit"
 
     def __post_init__(self) -> None:
-        from .smc_learned import check_tau
-
         check_tau(self.tau)
         if not isinstance(self.jumps, bool | np.bool_):
             raise UserInputError(f"smc: jumps must be true or false, got {self.jumps!r}")

@@ -38,7 +38,6 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from ..errors import UserInputError
 from ..sensing import Observations
 from .base import GLOBAL_STATE_LOCK
 from .smc_engine import SMCEngine, SMCState
@@ -155,13 +154,3 @@ def update(engine: LearnedSMCEngine, model, obs: Observations, tau: float, rng) 
             engine.assimilate(pop, table, obs.d, 0, s, rng)
             pops.append(pop)
     return LearnedState(engine, pops, len(obs), W, L, _mass_apply(model))
-
-
-def check_tau(tau) -> None:
-    if tau == "fit":
-        return
-    if isinstance(tau, bool) or not isinstance(tau, int | float) or not (tau >= 0 and tau < 1e3):
-        raise UserInputError(
-            f'smc: tau must be "fit" or a number >= 0 (the model discrepancy of a learned '
-            f"forward map, in field units), got {tau!r}"
-        )
