@@ -23,6 +23,10 @@ Parts (`--part`, comma list; default all):
 * `moves`: birth/death jumps between counts (`jumps=True`) against the fixed-count populations
   on the same instances and sensor sets: mean p(true n), posterior-mean W2² and its paired
   ratio (per-instance rows saved with `--save`, so the settings can run in separate processes).
+* `table`: the response table for 100 readings, side by side in one process on the same
+  sensors and LU factors: the adjoint solves by SuperLU or compiled (`ResponseMap(solves=)`),
+  the product's factors with their subnormal float tails (`_FLUSH = 0`, as before
+  2026-12-17) or flushed, and the dense product for reference; median seconds and ratios.
 * `compile`: the kernels' one-time compilation, cold (an empty numba cache) and warm (the
   cache filled), each in a fresh process.
 
@@ -383,6 +387,58 @@ def compile_cost(sc, ex, args):
     ]
 
 
+def table_parts(sc, ex, args):
+    from infotaxis_bench.models import responses
+    from infotaxis_bench.models.responses import ResponseMap
+
+    variants = {  # name: (product, solves, flush)
+        "dense, SuperLU, subnormals kept": ("dense", "superlu", 0.0),
+        "dense, SuperLU, flushed": ("dense", "superlu", responses._FLUSH),
+        "separable, SuperLU, subnormals kept": ("separable", "superlu", 0.0),
+        "separable, SuperLU, flushed": ("separable", "superlu", responses._FLUSH),
+        "separable, compiled solves, flushed (default)": (
+            "separable", "compiled", responses._FLUSH
+        ),
+    }  # fmt: skip
+    flush0 = responses._FLUSH
+    maps = {}
+    for name, (product, solves, flush) in variants.items():
+        responses._FLUSH = flush  # the factors are built, and cached, under this setting
+        rm = ResponseMap(sc, product=product, solves=solves)
+        if maps:
+            rm._factors = next(iter(maps.values()))[0]._factors  # one set of LU factors
+        _ = rm._unit_bumps if product == "dense" else rm._separable
+        maps[name] = (rm, flush)
+    ref = next(iter(maps.values()))[0]
+    for j in range(ref.n_flows):
+        ref.factor(j)
+    maps[name][0].table(sc.domain.points[:2])  # compile (or load) the solves' kernel
+    times = {k: [] for k in maps}
+    for seed in range(args.n):
+        rng = np.random.default_rng(seed)
+        x = _sensors(sc, sc.sample(rng), 100, rng).x
+        order = list(maps) if seed % 2 == 0 else list(maps)[::-1]
+        for k in order:
+            rm, flush = maps[k]
+            responses._FLUSH = flush
+            t = time.perf_counter()
+            rm.table(x)
+            times[k].append(time.perf_counter() - t)
+    responses._FLUSH = flush0
+    base = np.array(times[list(maps)[0]])
+    rows = [
+        f"| response table, 100 readings, {ref.n_flows} flows ({args.n} instances) | median s "
+        "| first row / this row, median [min, max] |",
+        "|---|---|---|",
+    ]
+    for k, v in times.items():
+        r = base / np.array(v)
+        rows.append(
+            f"| {k} | {np.median(v):.2f} | {np.median(r):.2f}x [{r.min():.2f}, {r.max():.2f}] |"
+        )
+    return rows
+
+
 #: the settings `--part moves` compares (`--moves` picks some, e.g. one per process)
 MOVES = {"fixed": {}, "jumps": {"jumps": True}}
 
@@ -470,6 +526,7 @@ PARTS = {
     "calibration": calibration,
     "sbc": sbc,
     "kernels": kernels,
+    "table": table_parts,
     "compile": compile_cost,
 }
 

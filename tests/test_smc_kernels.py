@@ -206,3 +206,51 @@ def test_separable_lattice_product_matches_the_dense_one(name, spacing):
     assert np.abs(sep - dense).max() < 1e-5 * np.abs(dense).max()
     with pytest.raises(UserInputError, match="lattice product must be one of separable, dense"):
         ResponseMap(sc, product="fft")
+
+
+@pytest.mark.parametrize("lower", [True, False])
+def test_compiled_triangular_solve_matches_scipy(lower):
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import spsolve_triangular
+
+    rng = np.random.default_rng(3)
+    n = 60
+    T = sp.random(n, n, density=0.1, random_state=4).toarray()
+    T = (np.tril(T, -1) if lower else np.triu(T, 1)) + np.diag(rng.uniform(1, 2, n))
+    T = sp.csr_matrix(T)
+    B = rng.standard_normal((n, 5))
+    X = B.copy()
+    kernels.tri_solve(T.indptr, T.indices, T.data, X, lower)
+    assert np.allclose(X, spsolve_triangular(T, B, lower=lower), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["circle", "hallway"])
+def test_compiled_adjoint_solves_match_superlu(name):
+    sc = get_scenario(name, h={"circle": 0.2, "hallway": 0.35}[name], width=0.3)
+    x = sc.domain.points[np.random.default_rng(9).choice(sc.domain.n, 7, replace=False)]
+    ref = ResponseMap(sc, n_angles=8, solves="superlu")
+    fast = ResponseMap(sc, n_angles=8)
+    assert fast.solves == "compiled"
+    a, b = ref.table(x), fast.table(x)
+    assert np.abs(a).max() > 0
+    assert np.abs(a - b).max() < 1e-6 * np.abs(a).max()
+    with pytest.raises(UserInputError, match="adjoint solves must be one of compiled, superlu"):
+        ResponseMap(sc, solves="dense")
+
+
+def test_product_factors_hold_no_subnormal_floats():
+    """The far tails of the Gaussians are flushed to 0: subnormal float32 entries made the
+    lattice products 10-15x slower (the default circle lattice held 4-7 % of them)."""
+    from infotaxis_bench.models import responses
+
+    rm = ResponseMap(get_scenario("circle"))
+    _, Kx, Ky = rm._separable
+    tiny = np.finfo(np.float32).tiny
+    for a in (Kx, Ky, rm._unit_bumps):
+        assert not np.any((a != 0) & (np.abs(a) < tiny))
+    # what is left is the bumps: unit integrals, the Gaussian's peak row by row
+    assert np.allclose(rm._unit_bumps @ rm.domain.weights, 1.0, rtol=1e-6)
+    assert np.all(Kx.max(1) == 1.0) and np.count_nonzero(Kx) > 0.5 * Kx.size
+    Y = np.full((4, 3), 1e-39, dtype=np.float32)
+    Y[0] = 1.0
+    assert np.count_nonzero(responses._flush(Y, axis=0)) == 3

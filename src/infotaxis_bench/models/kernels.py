@@ -371,3 +371,27 @@ def raster_contains(c, R, lo, hi, step, width):
         ) - width
         out[p] = v >= 0
     return out
+
+
+@_jit
+def tri_solve(indptr, indices, data, B, lower):
+    """Solve `T X = B` in place for a sparse triangular `T (n, n)` in CSR (`indptr`,
+    `indices`, `data`) and `B (n, k)` C-contiguous float64: rows forward (`lower`) or backward,
+    each row's off-diagonal entries referring to rows already solved. The inner loop runs along
+    a row of `B`, so the `k` right-hand sides are solved together in contiguous memory
+    (SuperLU's multi-right-hand-side solve visits them one at a time)."""
+    n, k = B.shape
+    for ii in range(n):
+        i = ii if lower else n - 1 - ii
+        diag = 0.0
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            if j == i:
+                diag = data[p]
+            else:
+                v = data[p]
+                for q in range(k):
+                    B[i, q] -= v * B[j, q]
+        inv = 1.0 / diag
+        for q in range(k):
+            B[i, q] *= inv

@@ -50,9 +50,26 @@ from ..errors import UserInputError
 _KEYS_A = -0.5
 #: the lattice products of `ResponseMap.table`
 PRODUCTS = ("separable", "dense")
+#: the table's adjoint solves: the compiled triangular solves on SuperLU's factors (all
+#: right-hand sides at once, `models/kernels.py`) or SuperLU's own solve (the reference)
+SOLVES = ("compiled", "superlu")
 #: the separable product's grid: at most this fraction of the bump width per step (and an
 #: integer number of steps per lattice step), and points per axis of the spreading
 _GRID_STEP, _SPREAD = 0.25, 8
+#: entries of the products' float32 factors under this fraction of their largest are set to 0:
+#: a Gaussian's far tail (past 7.4 widths) and an adjoint's upstream decay otherwise hold
+#: subnormal floats, which the CPU multiplies 10-100x slower than normal ones (the dense
+#: product ran 15x slower for 7 % of its entries subnormal); the change is far under
+#: float32's own rounding (6e-8 of the largest)
+_FLUSH = 1e-12
+
+
+def _flush(a: np.ndarray, axis=None) -> np.ndarray:
+    """`a` with entries under `_FLUSH` of the largest magnitude (along `axis`) set to 0, in
+    place; returns `a`."""
+    top = np.max(np.abs(a), axis=axis, keepdims=axis is not None)
+    a[np.abs(a) < _FLUSH * top] = 0.0
+    return a
 
 
 def _lagrange(t: np.ndarray, offsets: np.ndarray) -> np.ndarray:
@@ -103,12 +120,17 @@ class ResponseMap:
         n_angles: int = 144,
         product: str = "separable",
         flows: list | None = None,
+        solves: str = "compiled",
     ) -> None:
         if product not in PRODUCTS:
             raise UserInputError(
                 f"lattice product must be one of {', '.join(PRODUCTS)}, got {product!r}"
             )
-        self.product = product
+        if solves not in SOLVES:
+            raise UserInputError(
+                f"adjoint solves must be one of {', '.join(SOLVES)}, got {solves!r}"
+            )
+        self.product, self.solves = product, solves
         self.scenario = scenario
         self.domain = scenario.domain
         self.width = float(scenario.width)
@@ -155,7 +177,7 @@ class ResponseMap:
         """`G^ (L_active, n)`: unit-integral bumps at the active lattice points (float32)."""
         g = self.bumps(self.lattice[self._active])
         z = g @ self.domain.weights
-        return (g / np.maximum(z, 1e-300)[:, None]).astype(np.float32)
+        return _flush((g / np.maximum(z, 1e-300)[:, None]).astype(np.float32), axis=1)
 
     @cached_property
     def _separable(self) -> tuple:
@@ -181,11 +203,14 @@ class ResponseMap:
         g = -0.5 * (h / self.width) ** 2
         Kx = np.exp(g * (r * np.arange(nx)[:, None] - np.arange(gx)[None]) ** 2)
         Ky = np.exp(g * (r * np.arange(ny)[:, None] - np.arange(gy)[None]) ** 2)
-        return S, Kx.astype(np.float32), Ky.astype(np.float32)
+        return S, _flush(Kx.astype(np.float32), 1), _flush(Ky.astype(np.float32), 1)
 
     def _product(self, Y: np.ndarray) -> np.ndarray:
         """`G^ Y (L_active, c)`: the unit bumps at the active lattice centres against nodal
-        columns `Y (n, c)` (float32)."""
+        columns `Y (n, c)` (float32; entries under `_FLUSH` of a column's largest are set to 0
+        in place)."""
+        if Y.size:
+            _flush(Y, axis=0)
         if self.product == "dense":
             return self._unit_bumps @ Y
         S, Kx, Ky = self._separable
@@ -276,13 +301,28 @@ class ResponseMap:
             for q, j in enumerate(js):
                 fac = self.factor(j)
                 rhs = HI if fac.perm is None else HI[fac.perm]
-                z = fac.lu.solve(rhs, trans="T")
+                z = self._adjoint(fac.lu, rhs)
                 if fac.perm is not None:
                     z[fac.perm] = z.copy()
                 Y[:, q * k : (q + 1) * k] = MI.T @ z  # (n, k)
             R = self._product(Y)  # (L_active, chunk k)
             out[j0 : j0 + len(js), self._active] = R.reshape(-1, len(js), k).transpose(1, 0, 2)
         return out
+
+    def _adjoint(self, lu, rhs: np.ndarray) -> np.ndarray:
+        """`A^{-T} rhs` for a SuperLU factorisation `Pr A Pc = L U` of `A`: by `self.solves`.
+        Compiled: `A^T = Pc U^T L^T Pr`, so `U^T w = Pc^T rhs`, `L^T y = w`, `x = Pr^T y`, with
+        `U`'s CSC arrays read as the CSR of the lower `U^T` and `L`'s as the upper `L^T`."""
+        if self.solves == "superlu":
+            return lu.solve(rhs, trans="T")
+        from . import kernels
+
+        W = np.empty(rhs.shape)
+        W[lu.perm_c] = rhs
+        U, L = lu.U, lu.L
+        kernels.tri_solve(U.indptr, U.indices, U.data, W, True)
+        kernels.tri_solve(L.indptr, L.indices, L.data, W, False)
+        return W[lu.perm_r]
 
     def fill(self, Y: np.ndarray) -> np.ndarray:
         """A table `(1, L, k)` (float32) of one flow from its nodal adjoint vectors `Y (n, k)`:

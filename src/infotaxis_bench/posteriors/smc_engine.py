@@ -154,7 +154,8 @@ class SMCEngine:
 
     def _response_map(self, cls, product: str):
         """The forward map's tables (the exact FEM map of the scenario's flows)."""
-        return cls(self.scenario, self.cfg.spacing, self.cfg.n_angles, product)
+        solves = "compiled" if self.cfg.kernels == "numba" else "superlu"
+        return cls(self.scenario, self.cfg.spacing, self.cfg.n_angles, product, solves=solves)
 
     # ---- likelihood -----------------------------------------------------------------------
     def _resp(self, table, flow, centres, c0: int = 0) -> np.ndarray:
