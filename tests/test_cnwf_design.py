@@ -58,7 +58,9 @@ def test_scale_free_rank_counts_dependence_not_size(tiny_circle):
     x = model.mesh.nodes_normalised[:, 0].double()
     P = 6
     edges = torch.linspace(float(x.min()), float(x.max()) + 1e-9, P + 1, dtype=torch.float64)
-    W = torch.stack([((x >= a) & (x < b)).double() for a, b in zip(edges[:-1], edges[1:], strict=True)])
+    W = torch.stack(
+        [((x >= a) & (x < b)).double() for a, b in zip(edges[:-1], edges[1:], strict=True)]
+    )
     W = W * torch.logspace(0, -3, P, dtype=torch.float64)[:, None]  # masses over 1e6
     W = W[None].float()
     assert int(effective_rank(model.mesh, W, 1e-3)[0]) < P
