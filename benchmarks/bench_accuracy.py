@@ -63,6 +63,11 @@ def main() -> None:
         help="netCDFs of runs with --first (without --extend) on the instances after this run's: "
         "joined after it in order, so parts of one test set can run side by side",
     )
+    ap.add_argument(
+        "--baseline",
+        default=None,
+        help="the model label the ratio table divides by (default: the first transformer)",
+    )
     ap.add_argument("--out", default=None, help="netCDF path (default runs/accuracy-SCENARIO.nc)")
     ap.add_argument(
         "--md", default=None, help="markdown path (default reports/accuracy/SCENARIO.md)"
@@ -133,6 +138,10 @@ def main() -> None:
         ds["n_sources"] = prev["n_sources"]
         ds.attrs = attrs
         note += f" Models {', '.join(map(str, prev['model'].values))} from the earlier run `{args.append}` on the same instances and sensor sets."
+    if args.baseline:
+        if args.baseline not in [str(v) for v in ds["model"].values]:
+            raise SystemExit(f"--baseline {args.baseline!r} is not one of the models")
+        ds.attrs["baseline"] = args.baseline
     Path("runs").mkdir(exist_ok=True)
     out_nc = args.out or f"runs/accuracy-{args.scenario}.nc"
     atomic_write(out_nc, lambda tmp: ds.to_netcdf(tmp))

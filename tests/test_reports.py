@@ -309,6 +309,27 @@ def test_surrogate_report(tmp_path):
     assert_self_contained(files)
 
 
+def test_surrogate_ratios_divide_by_the_named_baseline(tmp_path):
+    """With two transformers in one file (an old and a retrained one), the ratio table divides
+    by the one the `baseline` attribute names, not by the first transformer."""
+    ds = xr.load_dataset(SURROGATE)
+    new = ds.sel(model=["transformer"]).assign_coords(model=["transformer_v3"])
+    new["w2_sq"] = new["w2_sq"] * 2.0
+    both = xr.concat([ds, new], dim="model")
+    both = both.assign_coords(model=np.array(["cnwf", "transformer", "transformer_v3"], object))
+    both.attrs = dict(ds.attrs)
+    for baseline, t in ((None, "transformer"), ("transformer_v3", "transformer_v3")):
+        if baseline:
+            both.attrs["baseline"] = baseline
+        path = tmp_path / f"{t}.nc"
+        both.to_netcdf(path)
+        rows = md_table(write_report([path], tmp_path / t).markdown.read_text(), "| models |")
+        assert rows and all(r[0].endswith(f" / {t}") for r in rows)
+        for r in (r for r in rows if r[0] == f"cnwf / {t}"):
+            c, b = (both["w2_sq"].sel(model=n, m=int(r[1])).values for n in ("cnwf", t))
+            assert _cell(r[2])[0] == pytest.approx(c.mean() / b.mean(), rel=5e-3)
+
+
 def test_surrogate_report_shows_posterior_scores_when_present(tmp_path):
     ds = xr.load_dataset(SURROGATE)
     rng = np.random.default_rng(0)

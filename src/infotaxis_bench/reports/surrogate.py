@@ -86,13 +86,16 @@ def _find_model(names: list[str], want: str) -> int | None:
 
 def surrogate_ratio_table(entries: list[Entry]) -> Table | None:
     """Every model's ratio of mean W2² and of mean W2 to the transformer's, per m (paired
-    bootstrap interval over the test instances); none without a transformer. The Gaussian
-    `exact` reference is left out (it is not a rival)."""
+    bootstrap interval over the test instances); none without a transformer. The transformer
+    is the model named by the dataset's `baseline` attribute when it has one (several
+    transformers in one file), else the first whose name starts with "transformer". The
+    Gaussian `exact` reference is left out (it is not a rival)."""
     rows = []
     for e in entries:
         ds = e.ds
         names = _models(ds)
-        t = _find_model(names, "transformer")
+        want = ds.attrs.get("baseline")
+        t = names.index(want) if want in names else _find_model(names, "transformer")
         if t is None:
             continue
         others = [k for k, n in enumerate(names) if k != t and n != "exact"]
