@@ -412,7 +412,8 @@ def table_parts(sc, ex, args):
     ref = next(iter(maps.values()))[0]
     for j in range(ref.n_flows):
         ref.factor(j)
-    maps[name][0].table(sc.domain.points[:2])  # compile (or load) the solves' kernel
+    compiled = maps["separable, compiled solves, flushed (default)"][0]
+    compiled.table(sc.domain.points[:2])  # compile (or load) the solves' kernel
     times = {k: [] for k in maps}
     for seed in range(args.n):
         rng = np.random.default_rng(seed)

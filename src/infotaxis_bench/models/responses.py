@@ -329,7 +329,8 @@ class ResponseMap:
         `r_i(c) = g^(c) . Y[:, i]` at every lattice centre (the lattice product by
         `self.product`), for a forward map given by its adjoints rather than by an FEM
         solve (the learned model of `posteriors/smc_learned.py`)."""
-        Y = np.asarray(Y, dtype=np.float32).reshape(self.domain.n, -1)
+        # a copy: the product flushes its columns' negligible entries in place
+        Y = np.array(Y, dtype=np.float32).reshape(self.domain.n, -1)
         out = np.zeros((1, len(self.lattice), Y.shape[1]), dtype=np.float32)
         if Y.shape[1]:
             out[0, self._active] = self._product(Y)
