@@ -1,9 +1,10 @@
-"""Surrogate accuracy against the baseline and the exact reference (issue 3's Table I target).
+"""Surrogate accuracy against the baseline and the exact reference (the Table I target).
 
 Runs `infotaxis_bench.evaluation.evaluate` for the shipped CNWF, the shipped transformer and
 the exact-physics reference on the same held-out instances and sensor sets, writes the numbers
-to `runs/accuracy-SCENARIO.nc` (not committed) and the markdown table to
-`reports/accuracy/SCENARIO.md`.
+to `--out` (default `runs/accuracy-SCENARIO.nc`, not committed) and the markdown table beside
+it (`OUT.md`), or to `--md` (a committed report, e.g. `reports/accuracy/SCENARIO.md`, is
+rewritten only when named).
 
 Usage: python benchmarks/bench_accuracy.py --scenario circle [--n-test 100] [--m 5,10,20,50,100]
        [--models cnwf,cnwf_prev=cnwf,transformer,exact --checkpoint cnwf_prev=PATH]
@@ -70,7 +71,10 @@ def main() -> None:
     )
     ap.add_argument("--out", default=None, help="netCDF path (default runs/accuracy-SCENARIO.nc)")
     ap.add_argument(
-        "--md", default=None, help="markdown path (default reports/accuracy/SCENARIO.md)"
+        "--md",
+        default=None,
+        help="markdown path (default: beside the netCDF, OUT.md; a report under reports/ is "
+        "written only when named here, so a quick run never replaces a committed table)",
     )
     ap.add_argument(
         "--checkpoint",
@@ -164,7 +168,7 @@ def main() -> None:
             "",
         ]
     )
-    md = Path(args.md or f"reports/accuracy/{args.scenario}.md")
+    md = Path(args.md) if args.md else Path(out_nc).with_suffix(".md")
     md.parent.mkdir(parents=True, exist_ok=True)
     atomic_write(md, lambda tmp: Path(tmp).write_text(text))
     print(text)
