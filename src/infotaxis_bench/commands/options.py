@@ -226,7 +226,7 @@ RULES: dict[str, Rule] = {
         ),
         positive_int,
     ),
-    **dict.fromkeys(("h", "lr", "max_minutes"), positive_float),
+    **dict.fromkeys(("h", "lr", "max_minutes", "ot_eps"), positive_float),
     **dict.fromkeys(("lambda_ot", "teacher", "velocity_weight"), nonneg_float),
     "source_coupling": unit_interval,
     "m": positive_ints,

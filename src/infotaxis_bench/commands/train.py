@@ -23,6 +23,7 @@ FIELDS = (
     "batch",
     "lr",
     "lambda_ot",
+    "ot_eps",
     "teacher",
     "velocity_weight",
     "source_coupling",
@@ -87,6 +88,13 @@ def add_parser(sub):
     )
     p.add_argument(
         "--lambda-ot", type=float, default=None, help="weight of the entropic W2^2 term (2.0)"
+    )
+    p.add_argument(
+        "--ot-eps",
+        type=float,
+        default=None,
+        help="entropic regularisation of the OT term, a squared length (default: 0.01 at the "
+        "circle's extent of 2, scaled with the domain's extent squared)",
     )
     p.add_argument(
         "--teacher", type=float, default=None, help="weight of the G(f_true) field term (cnwf; 1.0)"

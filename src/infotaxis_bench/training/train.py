@@ -69,6 +69,9 @@ class TrainConfig:
     device: str = "cpu"
     init_from: str | None = None
     lambda_ot: float = 2.0
+    # the OT loss's entropic regularisation (a squared length); None = `default_ot_eps` of the
+    # domain: 0.01 on the circle, scaled with the domain's extent squared elsewhere
+    ot_eps: float | None = None
     teacher: float = 1.0
     # CNWF: supervise the learned velocity with the data's flow; None = 1.0 for the CNWF, 0 otherwise
     velocity_weight: float | None = None
@@ -101,6 +104,12 @@ class TrainConfig:
         for name in ("n_train", "n_val", "batch", "max_steps", "eval_every", "checkpoint_every"):
             if getattr(self, name) <= 0:
                 raise UserInputError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.ot_eps is not None and not (
+            isinstance(self.ot_eps, int | float) and 0.0 < self.ot_eps < 10.0
+        ):
+            raise UserInputError(
+                f"ot_eps must be a number in (0, 10) (a squared length), got {self.ot_eps!r}"
+            )
         if not (0.0 <= self.source_coupling <= 1.0):
             raise UserInputError(f"source_coupling must be in [0, 1], got {self.source_coupling}")
         if self.max_minutes is not None and self.max_minutes <= 0:
@@ -183,6 +192,18 @@ def _load_data(cfg: TrainConfig, scenario, out: Path, progress: bool):
 
 SCHEDULES = ("wsd", "cosine")
 
+
+def default_ot_eps(points) -> float:
+    """The OT loss's entropic regularisation for a domain: 0.01 for an extent (largest side of
+    the bounding box) of 2, the circle's, scaled with the extent squared and rounded to two
+    significant figures (the hallway, extent 6: 0.09). A fixed 0.01 on the hallway left 42 %
+    of the Gibbs kernel exactly zero and the loss 15 % below the exact W2² (median);
+    `benchmarks/bench_ot.py` measures the bias (reports/benchmarks.md, "Training OT loss")."""
+    extent = float(np.ptp(np.asarray(points, dtype=float), axis=0).max())
+    eps = 0.01 * (extent / 2.0) ** 2
+    return float(f"{eps:.2g}")
+
+
 # settings a resumed run must share with the stored one (budgets and step caps may change:
 # with the `wsd` schedule a new max_steps set before the decay phase gives the run it would
 # have been from the start)
@@ -197,6 +218,7 @@ RESUME_KEYS = (
     "lr",
     "weight_decay",
     "lambda_ot",
+    "ot_eps",
     "teacher",
     "velocity_weight",
     "source_coupling",
@@ -237,7 +259,9 @@ class Trainer:
         self.opt = torch.optim.AdamW(
             self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay
         )
-        self.ot = SinkhornLoss(dom.points, dom.weights).to(self.device)
+        if cfg.ot_eps is None:  # resolved here, so checkpoints store the value used
+            cfg.ot_eps = default_ot_eps(dom.points)
+        self.ot = SinkhornLoss(dom.points, dom.weights, eps=cfg.ot_eps).to(self.device)
         self.sampler = ObservationSampler(
             dom, cfg.m_range, self.scenario.sigma, cfg.sensor_layout, cfg.m_dist
         )
@@ -267,7 +291,7 @@ class Trainer:
         stored = blob.get("train_config", {})
         mine = json.loads(json.dumps(asdict(self.cfg)))
         # a key added after the run started counts as its default then
-        stored = {"source_coupling": 1.0, **stored}
+        stored = {"source_coupling": 1.0, "ot_eps": 0.01, **stored}
         changed = [k for k in RESUME_KEYS if k in stored and stored[k] != mine.get(k)]
         if changed:
             diffs = ", ".join(f"{k}: {stored[k]!r} -> {mine.get(k)!r}" for k in changed)
