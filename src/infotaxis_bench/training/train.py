@@ -196,9 +196,9 @@ SCHEDULES = ("wsd", "cosine")
 def default_ot_eps(points) -> float:
     """The OT loss's entropic regularisation for a domain: 0.01 for an extent (largest side of
     the bounding box) of 2, the circle's, scaled with the extent squared and rounded to two
-    significant figures (the hallway, extent 6: 0.09). A fixed 0.01 on the hallway left 42 %
-    of the Gibbs kernel exactly zero and the loss 15 % below the exact W2² (median);
-    `benchmarks/bench_ot.py` measures the bias (reports/benchmarks.md, "Training OT loss")."""
+    significant figures (the hallway, extent 6: 0.09). A fixed 0.01 on the hallway left much
+    of the Gibbs kernel exactly zero and the loss biased low; `benchmarks/bench_ot.py`
+    measures the bias (reports/benchmarks.md, "Training OT loss")."""
     extent = float(np.ptp(np.asarray(points, dtype=float), axis=0).max())
     eps = 0.01 * (extent / 2.0) ** 2
     return float(f"{eps:.2g}")
