@@ -141,8 +141,15 @@ def plot(summary, ms, path, n) -> None:
             x = [s["n_train"] for s in ss]
             y = [s["mean"] for s in ss]
             err = [[s["mean"] - s["lo"] for s in ss], [s["hi"] - s["mean"] for s in ss]]
-            style = "-o" if ss and ss[0]["model"] == "cnwf" else "--s"
-            ax.errorbar(x, y, yerr=err, fmt=style, ms=5, capsize=3, label=label)
+            if not ss:
+                continue
+            # colour by model, marker and line by step budget
+            colour = "C0" if ss[0]["model"] == "cnwf" else "C3"
+            k = sorted({s["step"] for s in summary}).index(ss[0]["step"])
+            style = ("-o", "--*", ":^", "-.s")[k % 4]
+            ax.errorbar(
+                x, y, yerr=err, fmt=style, color=colour, ms=6 + 3 * (k > 0), capsize=3, label=label
+            )
         ax.set(xscale="log", yscale="log", xlabel="training instances", ylabel="test W2² (exact)")
         ax.set_title(f"m = {m}: {n} test instances (seed 2026)")
         ax.legend(fontsize=8)
