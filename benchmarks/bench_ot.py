@@ -52,10 +52,11 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|---|---|")
     for eps in eps_list:
-        zeros = float((SinkhornLoss(dom.points, dom.weights, eps=eps).K == 0).double().mean())
         name = f"{eps:g}" + (" (training default)" if eps == default else "")
-        for log in (False, True):
+        for log in (False, True):  # the kernel form first: its kernel gives the zeros' share
             loss = SinkhornLoss(dom.points, dom.weights, eps=eps, log_domain=log)
+            if not log:
+                zeros = float((loss.K == 0).double().mean())
             t = time.perf_counter()
             S = loss(A[: args.n], A[args.n :]).detach().numpy()
             ms = 1e3 * (time.perf_counter() - t) / args.n

@@ -73,45 +73,44 @@ def score(points, n, ms, rows, scenario):
 def table(rows, ms) -> tuple[list[dict], str]:
     from infotaxis_bench.stats import mean_interval, ratio_interval
 
-    key = lambda r: (r["label"], r["n_train"], r["m"])  # noqa: E731
     groups: dict = {}
     for r in rows:
-        groups.setdefault(key(r), {})[r["instance"]] = (r["w2_sq"], r["model"], r["step"])
-    summary = []
-    for (label, n, m), vals in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1])):
-        w = np.array([v[0] for _, v in sorted(vals.items())])
+        g = groups.setdefault(
+            (r["label"], r["n_train"], r["m"]), {"model": r["model"], "step": r["step"], "w": {}}
+        )
+        g["w"][r["instance"]] = r["w2_sq"]
+    summary = {}
+    for key in sorted(groups, key=lambda k: k[:2]):
+        g = groups[key]
+        w = np.array([g["w"][i] for i in sorted(g["w"])])
         mean, lo, hi, _ = mean_interval(w, nonnegative=True)
-        model, step = next(iter(vals.values()))[1:]
-        summary.append(
-            dict(label=label, model=model, step=step, n_train=n, m=m, mean=float(mean),
-                 lo=float(lo), hi=float(hi), w=w)
+        label, n, m = key
+        summary[key] = dict(
+            label=label, model=g["model"], step=g["step"], n_train=n, m=m, mean=float(mean),
+            lo=float(lo), hi=float(hi), w=w,
         )  # fmt: skip
     lines = [
         "| model, steps | n train | " + " | ".join(f"W2² m = {m}" for m in ms) + " |",
         "|---|---|" + "---|" * len(ms),
     ]
-    for label in dict.fromkeys(s["label"] for s in summary):
-        for n in sorted({s["n_train"] for s in summary if s["label"] == label}):
+    for label in dict.fromkeys(k[0] for k in summary):
+        for n in sorted({k[1] for k in summary if k[0] == label}):
             cells = []
             for m in ms:
-                s = [x for x in summary if (x["label"], x["n_train"], x["m"]) == (label, n, m)]
-                cells.append(
-                    f"{s[0]['mean']:.3f} [{s[0]['lo']:.3f}, {s[0]['hi']:.3f}]" if s else "–"
-                )
+                s = summary.get((label, n, m))
+                cells.append(f"{s['mean']:.3f} [{s['lo']:.3f}, {s['hi']:.3f}]" if s else "–")
             lines.append(f"| {label} | {n:,} | " + " | ".join(cells) + " |")
     # the paired CNWF / transformer ratio where both were scored at one size and step
+    transformer = {
+        (s["n_train"], s["m"], s["step"]): s
+        for s in summary.values()
+        if s["model"] == "transformer"
+    }
     ratio_lines = []
-    for s in summary:
-        if s["model"] != "cnwf":
-            continue
-        tr = [
-            x
-            for x in summary
-            if x["model"] == "transformer"
-            and (x["n_train"], x["m"], x["step"]) == (s["n_train"], s["m"], s["step"])
-        ]
-        if tr and len(tr[0]["w"]) == len(s["w"]):
-            r, lo, hi = ratio_interval(s["w"], tr[0]["w"])
+    for s in summary.values():
+        tr = transformer.get((s["n_train"], s["m"], s["step"]))
+        if s["model"] == "cnwf" and tr and len(tr["w"]) == len(s["w"]):
+            r, lo, hi = ratio_interval(s["w"], tr["w"])
             ratio_lines.append(
                 f"| {s['step']:,} | {s['n_train']:,} | {s['m']} | {r:.2f} [{lo:.2f}, {hi:.2f}] |"
             )
@@ -122,7 +121,7 @@ def table(rows, ms) -> tuple[list[dict], str]:
             "|---|---|---|---|",
             *ratio_lines,
         ]
-    return summary, "\n".join(lines) + "\n"
+    return list(summary.values()), "\n".join(lines) + "\n"
 
 
 def plot(summary, ms, path, n) -> None:

@@ -191,6 +191,8 @@ def _load_data(cfg: TrainConfig, scenario, out: Path, progress: bool):
 
 
 SCHEDULES = ("wsd", "cosine")
+# the OT loss's eps on the circle (extent 2), and of every run made before `ot_eps` existed
+OT_EPS_CIRCLE = 0.01
 
 
 def default_ot_eps(points) -> float:
@@ -200,7 +202,7 @@ def default_ot_eps(points) -> float:
     of the Gibbs kernel exactly zero and the loss biased low; `benchmarks/bench_ot.py`
     measures the bias (reports/benchmarks.md, "Training OT loss")."""
     extent = float(np.ptp(np.asarray(points, dtype=float), axis=0).max())
-    eps = 0.01 * (extent / 2.0) ** 2
+    eps = OT_EPS_CIRCLE * (extent / 2.0) ** 2
     return float(f"{eps:.2g}")
 
 
@@ -291,7 +293,7 @@ class Trainer:
         stored = blob.get("train_config", {})
         mine = json.loads(json.dumps(asdict(self.cfg)))
         # a key added after the run started counts as its default then
-        stored = {"source_coupling": 1.0, "ot_eps": 0.01, **stored}
+        stored = {"source_coupling": 1.0, "ot_eps": OT_EPS_CIRCLE, **stored}
         changed = [k for k in RESUME_KEYS if k in stored and stored[k] != mine.get(k)]
         if changed:
             diffs = ", ".join(f"{k}: {stored[k]!r} -> {mine.get(k)!r}" for k in changed)
