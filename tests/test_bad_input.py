@@ -285,6 +285,13 @@ CASES = [
         files=S,
     ),
     case(
+        "run-smc-freeze",
+        'run s.py --posterior smc --posterior-config {"freeze":0.7} --out r.nc',
+        "smc: freeze must be a number in [0, 0.5)",
+        "got 0.7",
+        files=S,
+    ),
+    case(
         "run-posterior-unknown",
         "run s.py --posterior smcc --out r.nc",
         "unknown posterior 'smcc'; known: exact",

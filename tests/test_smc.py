@@ -6,6 +6,8 @@ bumps are resolved as at the default mesh) for the numerical identities.
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pyro
 import pytest
@@ -404,6 +406,35 @@ def test_sequential_updates_and_reading_order_give_the_same_posterior(smooth, ex
         assert np.abs(other[0] - once[0]).max() < 0.1 * once[0].max()
 
 
+def test_kept_histories_share_their_table_and_a_branch_never_overwrites_one(smooth, exact):
+    """A chain of updates (a closed loop) appends its sensors' columns to one shared buffer in
+    place; an update from an older history, or a second branch from the same one, writes a
+    buffer of its own. Every kept history's table stays the fresh table of its own readings."""
+    post = get_posterior("smc", n_particles=16, n_moves=1, n_angles=16, cache=8)
+    rng = np.random.default_rng(4)
+    _, obs = readings(smooth, 9, rng)
+    _, other = readings(smooth, 3, rng)
+
+    def take(x, d):
+        o = Observations(x, d, obs.sigma)
+        post.sample(exact, o, 1, 1, np.random.default_rng(len(x)))
+        return post._kept[list(post._kept)[-1]]
+
+    a = take(obs.x[:3], obs.d[:3])
+    b = take(obs.x[:6], obs.d[:6])  # continues a: the same buffer, grown in place
+    c = take(obs.x, obs.d)  # continues b
+    assert b.columns is a.columns and c.columns is a.columns
+    # a second branch from b (its buffer is filled past b): a buffer of its own
+    br = take(np.vstack([obs.x[:6], other.x]), np.concatenate([obs.d[:6], other.d]))
+    assert br.columns is not a.columns
+    # and a branch from a, the oldest
+    old = take(np.vstack([obs.x[:3], other.x]), np.concatenate([obs.d[:3], other.d]))
+    assert old.columns is not a.columns and old.columns is not br.columns
+    rm = post.engine(smooth).responses
+    for kept in post._kept.values():
+        np.testing.assert_array_equal(kept.table, rm.table(kept.obs.x))
+
+
 def _centroids(c, b):
     """Centres of mass `(S, 2)` of draws `c (S, K, 2)`, `b (S, K)` (`SMCState.draw`)."""
     return np.einsum("sk,skd->sd", b, c)
@@ -661,3 +692,46 @@ def test_a_scenario_can_narrow_the_count_prior_and_the_admissible_region():
         for _ in range(40)
     }
     assert counts == {2, 3}
+
+
+def test_negligible_counts_are_frozen_in_updates_and_the_posterior_is_unchanged(smooth, exact):
+    """`freeze`: after informative readings of one source, the counts of negligible mass are
+    reweighted without sweeps in the next update (flagged `frozen`); their evidence still takes
+    the new readings' increment, and the posterior (p(n | D), the mean source) agrees with every
+    count swept, within Monte Carlo error."""
+    from infotaxis_bench.posteriors.smc import _rebuild_thawed
+
+    rng = np.random.default_rng(31)
+    one = smooth.sample(np.random.default_rng(3), n_sources=1)
+    inst, obs = readings(smooth, 24, rng, one)
+    head = Observations(obs.x[:20], obs.d[:20], obs.sigma)
+    kw = dict(n_particles=200, n_moves=2, counts=(1, 2, 3), n_angles=16)
+    out = {}
+    # a threshold above the default, so that this small case has a count below it
+    for name, cut in (("on", 1e-3), ("off", 0.0)):
+        post = get_posterior("smc", freeze=cut, **kw)
+        s0 = post.sample(exact, head, 4, 1, np.random.default_rng(0))
+        s1 = post.sample(exact, obs, 4, 1, np.random.default_rng(1))
+        out[name] = (s0, s1)
+    s0, s1 = out["on"]
+    negligible = s0.info["p_n"][:3] < 1e-3
+    assert negligible.any(), s0.info["p_n"]  # the case this test is about
+    np.testing.assert_array_equal(s1.info["frozen"], negligible)
+    assert not out["off"][1].info["frozen"].any()
+    # the frozen counts' evidence moved by the new readings, to about the swept value
+    lz0, lz1, lz_off = (s.info["log_evidence"][:3] for s in (s0, s1, out["off"][1]))
+    assert np.all(lz1[negligible] != lz0[negligible])
+    assert np.all(np.abs(lz1 - lz_off)[negligible] < 3.0), (lz1, lz_off)
+    a, b = (_summary(out[k][1], smooth.domain) for k in ("on", "off"))
+    assert np.abs(a[1] - b[1]).max() < 0.05
+    assert np.linalg.norm(a[2] - b[2]) < 0.03
+    # a frozen count that has mass again is rebuilt from the prior, with moves
+    state = s1.info["posterior"]
+    pops = [copy.deepcopy(p) for p in state.pops]
+    q = int(np.flatnonzero(negligible)[0])
+    pops[q].log_z = max(p.log_z for p in pops)  # as if the readings now favoured it
+    eng = state.engine
+    T = eng.responses.table(obs.x)
+    assert _rebuild_thawed(eng, pops, T, obs, np.random.default_rng(2)) == 1
+    assert not pops[q].frozen and pops[q].stages > 1
+    assert abs(pops[q].log_z - lz_off[q]) < 3.0  # its own evidence, not the one set by hand

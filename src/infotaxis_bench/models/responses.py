@@ -151,6 +151,9 @@ class ResponseMap:
         self.n_flows = len(self.flows)
         self.origin, self.shape = lattice_shape(self.domain.points, s)  # shape (nx, ny)
         self._factors: dict[int, object] = {}
+        # the compiled solves' triangular factors of each flow (SuperLU's `L` and `U` build
+        # new matrices on every access)
+        self._triangles: dict[int, tuple] = {}
 
     # ---- lattice --------------------------------------------------------------------------
     @cached_property
@@ -278,13 +281,20 @@ class ResponseMap:
             self._factors[j] = fac
         return fac
 
-    def table(self, x: np.ndarray) -> np.ndarray:
+    def table(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Responses `(F, L, k)` (float32) of unit bumps at every lattice centre, read at sensors
-        `x (k, 2)` under every tabulated flow (the lattice product by `self.product`). Raises
-        `UserInputError` for points outside Omega."""
+        `x (k, 2)` under every tabulated flow (the lattice product by `self.product`), written
+        into `out` (a float32 `(F, L, k)` array or view) if given. Raises `UserInputError` for
+        points outside Omega (before anything is written)."""
         x = np.asarray(x, dtype=float).reshape(-1, 2)
         k = len(x)
-        out = np.zeros((self.n_flows, len(self.lattice), k), dtype=np.float32)
+        shape = (self.n_flows, len(self.lattice), k)
+        if out is None:
+            out = np.zeros(shape, dtype=np.float32)
+        elif out.shape != shape or out.dtype != np.float32:
+            raise ValueError(
+                f"table: out must be float32 of shape {shape}, got {out.dtype} {out.shape}"
+            )
         if k == 0:
             return out
         Hm = self.domain.interpolation_matrix(x)  # raises for points outside Omega
@@ -301,28 +311,39 @@ class ResponseMap:
             for q, j in enumerate(js):
                 fac = self.factor(j)
                 rhs = HI if fac.perm is None else HI[fac.perm]
-                z = self._adjoint(fac.lu, rhs)
+                z = self._adjoint(fac.lu, rhs, j)
                 if fac.perm is not None:
                     z[fac.perm] = z.copy()
                 Y[:, q * k : (q + 1) * k] = MI.T @ z  # (n, k)
             R = self._product(Y)  # (L_active, chunk k)
             out[j0 : j0 + len(js), self._active] = R.reshape(-1, len(js), k).transpose(1, 0, 2)
+        out[:, self._inactive] = 0.0
         return out
 
-    def _adjoint(self, lu, rhs: np.ndarray) -> np.ndarray:
+    @cached_property
+    def _inactive(self) -> np.ndarray:
+        return np.setdiff1d(np.arange(len(self.lattice)), self._active)
+
+    def _adjoint(self, lu, rhs: np.ndarray, j: int | None = None) -> np.ndarray:
         """`A^{-T} rhs` for a SuperLU factorisation `Pr A Pc = L U` of `A`: by `self.solves`.
         Compiled: `A^T = Pc U^T L^T Pr`, so `U^T w = Pc^T rhs`, `L^T y = w`, `x = Pr^T y`, with
-        `U`'s CSC arrays read as the CSR of the lower `U^T` and `L`'s as the upper `L^T`."""
+        `U`'s CSC arrays read as the CSR of the lower `U^T` and `L`'s as the upper `L^T`
+        (kept per tabulated flow `j`, when given)."""
         if self.solves == "superlu":
             return lu.solve(rhs, trans="T")
         from . import kernels
 
+        tri = self._triangles.get(j) if j is not None else None
+        if tri is None:
+            tri = (lu.perm_c, lu.perm_r, lu.U, lu.L)
+            if j is not None:
+                self._triangles[j] = tri
+        perm_c, perm_r, U, L = tri
         W = np.empty(rhs.shape)
-        W[lu.perm_c] = rhs
-        U, L = lu.U, lu.L
+        W[perm_c] = rhs
         kernels.tri_solve(U.indptr, U.indices, U.data, W, True)
         kernels.tri_solve(L.indptr, L.indices, L.data, W, False)
-        return W[lu.perm_r]
+        return W[perm_r]
 
     def fill(self, Y: np.ndarray) -> np.ndarray:
         """A table `(1, L, k)` (float32) of one flow from its nodal adjoint vectors `Y (n, k)`:

@@ -76,11 +76,63 @@ def _key(obs: Observations) -> bytes:
     return obs.x.tobytes() + obs.d.tobytes() + np.float64(obs.sigma).tobytes()
 
 
+def _rebuild_thawed(eng: SMCEngine, pops: list[Population], table, obs, rng) -> int:
+    """Rebuild from the prior, in place, every frozen population whose count's posterior mass
+    among `pops` is `eng.cfg.freeze` or more (its particles, degenerate after the importance
+    steps, no longer carry a negligible count); returns how many were rebuilt."""
+    p_n = SMCState(eng, pops, len(obs), 0).p_n
+    rebuilt = 0
+    for q, pop in enumerate(pops):
+        if pop.frozen and p_n[pop.n - 1] >= eng.cfg.freeze:
+            pops[q] = eng.prior_population(pop.n, rng)
+            eng.assimilate(pops[q], table, obs.d, 0, obs.sigma, rng)
+            rebuilt += 1
+    return rebuilt
+
+
+class _Columns:
+    """A response table's sensor columns in a growable float32 buffer `(F, L, capacity)`,
+    shared by the kept histories that continue one another: a history of `m` readings reads
+    the view `[:, :, :m]`, and an update appends its new sensors' columns in place when the
+    buffer is filled exactly to its base's `m` and has room (a closed loop's histories then
+    hold one table, not one each, and an update copies nothing). A branch (an update of an
+    older history, or of another robot's) gets a buffer of its own. The slack is a quarter of
+    the columns, at least 8."""
+
+    def __init__(self, F: int, L: int, capacity: int) -> None:
+        self.buf = np.zeros((F, L, capacity), dtype=np.float32)
+        self.filled = 0
+
+    @classmethod
+    def build(cls, responses, x: np.ndarray, base: tuple[_Columns, int] | None = None):
+        """The columns of `base`'s first `m` sensors followed by those of sensors `x`, and
+        the new count (in `base`'s buffer when it can grow there)."""
+        F, L, k = responses.n_flows, len(responses.lattice), len(x)
+        cols, m0 = base if base is not None else (None, 0)
+        m = m0 + k
+        if cols is None or cols.filled != m0 or cols.buf.shape[2] < m:
+            grown = cls(F, L, m + max(8, m // 4))
+            if cols is not None:
+                grown.buf[:, :, :m0] = cols.buf[:, :, :m0]
+            cols = grown
+        # written only past every history that reads this buffer (filled == m0)
+        responses.table(x, out=cols.buf[:, :, m0:m])
+        cols.filled = m
+        return cols, m
+
+    def view(self, m: int) -> np.ndarray:
+        return self.buf[:, :, :m]
+
+
 @dataclass
 class _Kept:
     obs: Observations
-    table: np.ndarray
+    columns: _Columns
     state: SMCState
+
+    @property
+    def table(self) -> np.ndarray:
+        return self.columns.view(len(self.obs))
 
 
 @POSTERIORS.register("smc")
@@ -167,8 +219,11 @@ class SMCPosterior(Posterior):
         if base is not None and not np.array_equal(order, np.arange(len(obs))):
             obs = Observations(obs.x[order], obs.d[order], obs.sigma)
         m0 = 0 if base is None else len(base.obs)
-        new = eng.responses.table(obs.x[m0:])  # raises for sensors outside Omega: nothing kept
-        table = new if base is None else np.concatenate([base.table, new], axis=2)
+        # raises for sensors outside Omega before anything is written: nothing kept
+        columns, _ = _Columns.build(
+            eng.responses, obs.x[m0:], None if base is None else (base.columns, m0)
+        )
+        table = columns.view(len(obs))
         restarts = 0 if base is None else base.state.restarts
         if eng.cfg.jumps:
             pops = None
@@ -182,14 +237,19 @@ class SMCPosterior(Posterior):
             if pops is None:
                 pops = [eng.prior_population(n, rng) for n in eng.counts]
                 eng.assimilate_joint(pops, table, obs.d, 0, obs.sigma, rng)
-            return self._keep(eng, obs, table, pops, restarts)
+            return self._keep(eng, obs, columns, pops, restarts)
+        # counts whose posterior mass was negligible are reweighted without sweeps; one that
+        # regains mass is then rebuilt from the prior (`SMCConfig.freeze`)
+        cut = eng.cfg.freeze
+        p_old = base.state.p_n if base is not None and cut > 0 else None
         pops = []
         for q, n in enumerate(eng.counts):
             pop = None
             if base is not None:
                 pop = copy.deepcopy(base.state.pops[q])
+                moves = p_old is None or p_old[n - 1] >= cut
                 if not eng.assimilate(
-                    pop, table, obs.d, m0, obs.sigma, rng, eng.cfg.max_bridge_stages
+                    pop, table, obs.d, m0, obs.sigma, rng, eng.cfg.max_bridge_stages, moves
                 ):
                     pop = None
                     restarts += 1
@@ -197,12 +257,14 @@ class SMCPosterior(Posterior):
                 pop = eng.prior_population(n, rng)
                 eng.assimilate(pop, table, obs.d, 0, obs.sigma, rng)
             pops.append(pop)
-        return self._keep(eng, obs, table, pops, restarts)
+        if p_old is not None:
+            restarts += _rebuild_thawed(eng, pops, table, obs, rng)
+        return self._keep(eng, obs, columns, pops, restarts)
 
-    def _keep(self, eng, obs, table, pops, restarts) -> SMCState:
+    def _keep(self, eng, obs, columns, pops, restarts) -> SMCState:
         state = SMCState(eng, pops, len(obs), restarts)
         key = _key(obs)
-        self._kept[key] = _Kept(obs, table, state)
+        self._kept[key] = _Kept(obs, columns, state)
         self._kept.move_to_end(key)
         while len(self._kept) > self.config.cache:
             self._kept.popitem(last=False)
@@ -243,6 +305,7 @@ class SMCPosterior(Posterior):
             "accept": np.array([p.accept for p in state.pops]),
             "stages": int(sum(p.stages for p in state.pops)),
             "restarts": int(state.restarts),
+            "frozen": np.array([p.frozen for p in state.pops]),
             "n": ns,
             "flow": flow,
         }

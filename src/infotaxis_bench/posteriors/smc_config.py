@@ -43,7 +43,12 @@ class SMCConfig:
     `p(n | D)` is then the share of particles of each count. `tau`: with a learned forward
     map (`cnwf@smc`, `posteriors/smc_learned.py`) the model-discrepancy noise added to the
     sensor noise, `"fit"` (per sensor count, on validation instances) or a number; unused
-    with the exact surrogate."""
+    with the exact surrogate. `freeze`: in an update (a kept history continued with new
+    readings; fixed counts only), a count whose posterior mass `p(n | D)` was below it is
+    reweighted to the new readings in one importance step, without the MCMC sweeps that cost
+    the time, and its evidence is that step's estimate; a frozen count whose mass comes back
+    to `freeze` or above is rebuilt from the prior in the same call (counted in `restarts`).
+    The posterior's draws, mean and flows move by at most that mass; 0 turns it off."""
 
     n_particles: int = 512
     ess: float = 0.5
@@ -57,6 +62,7 @@ class SMCConfig:
     kernels: str = "numba"
     jumps: bool = False
     tau: object = "fit"
+    freeze: float = 1e-8
 
     def __post_init__(self) -> None:
         check_tau(self.tau)
@@ -77,6 +83,12 @@ class SMCConfig:
             v = getattr(self, name)
             if not (isinstance(v, int | np.integer) and v >= 1):
                 raise UserInputError(f"smc: {name} must be a positive integer, got {v!r}")
+        f = self.freeze
+        if isinstance(f, bool) or not isinstance(f, int | float) or not 0 <= f < 0.5:
+            raise UserInputError(
+                f"smc: freeze must be a number in [0, 0.5) (a posterior mass of a source "
+                f"count; 0 turns it off), got {f!r}"
+            )
         if self.n_particles < 8:
             raise UserInputError(f"smc: n_particles must be >= 8, got {self.n_particles}")
         if not 0 < self.ess < 1:
@@ -121,7 +133,9 @@ def memory_estimate(
     L = float(nx) * float(ny)
     kept = cfg.cache + 2  # the kept histories, the call's own and one concatenation
     out = {
-        "response tables": kept * F * L * m * 4.0,
+        # each history's buffer has room for a quarter more sensors (`smc._Columns`); a chain
+        # of histories shares one, so this is the bound for histories that all branch
+        "response tables": kept * F * L * (m + max(8, m // 4)) * 4.0,
         "flow factorisations": F * _lu_bytes(n_nodes),
         "lattice": L * 48.0,
     }
@@ -183,7 +197,8 @@ def check_memory(scenario, cfg: SMCConfig) -> None:
         for _ in range(60):
             mid = np.sqrt(lo * hi)
             lo, hi = (lo, mid) if fits(base, spacing=mid) else (mid, hi)
-        up = float(f"{hi * 1.001:.3g}")  # rounded up: the stated value fits
+        e = 10.0 ** (np.floor(np.log10(hi)) - 2)
+        up = float(f"{np.ceil(hi * 1.0001 / e) * e:.3g}")  # 3 figures, rounded up: it fits
         return f"at least {up:g}"
 
     b = bound(cfg)

@@ -48,6 +48,7 @@ class Population:
     stages: int = 0
     schedule: list = field(default_factory=list)  # the tempering steps of the last update
     jumped: float = np.nan  # jumps=True: the share of particles that changed count last stage
+    frozen: bool = False  # the last update reweighted it without moves (`SMCConfig.freeze`)
 
     def beta(self, amp=None, Z=None) -> np.ndarray:
         w = (self.amp if amp is None else amp) * (self.Z if Z is None else Z)
@@ -165,7 +166,7 @@ class SMCEngine:
         if self.fast:
             flat, L = self._flat(table)
             r = self._k.responses(
-                flat, L, c0, flat.shape[1], np.repeat(flow, n), _c2(centres), *self._geo
+                flat, L, c0, table.shape[2], np.repeat(flow, n), _c2(centres), *self._geo
             )
         else:
             r = self.responses.responses(
@@ -175,7 +176,24 @@ class SMCEngine:
 
     @staticmethod
     def _flat(table) -> tuple[np.ndarray, int]:
+        """The table's rows `(F * L, k')` for the kernels, which read the first `k` columns
+        (`k` the readings); a prefix view `buf[:, :, :k]` of a C-contiguous float32 buffer
+        (the kept histories' shared columns, `smc._Columns`) is read in place, with
+        `k' >= k` its capacity."""
         F, L, k = table.shape
+        buf = table.base
+        if (
+            table.dtype == np.float32
+            and not table.flags.c_contiguous
+            and isinstance(buf, np.ndarray)
+            and buf.ndim == 3
+            and buf.dtype == np.float32
+            and buf.flags.c_contiguous
+            and buf.shape[:2] == (F, L)
+            and table.strides == buf.strides
+            and table.ctypes.data == buf.ctypes.data
+        ):
+            return buf.reshape(F * L, buf.shape[2]), L
         return np.ascontiguousarray(table, dtype=np.float32).reshape(F * L, k), L
 
     @cached_property
@@ -224,10 +242,14 @@ class SMCEngine:
         steps = {"centre": 0.5 * w, "amplitude": 0.2, "flow": 0.3}
         return Population(n, flow, c, a, Z, np.zeros((N, n, 0)), np.zeros(N), 0.0, steps)
 
-    def assimilate(self, pop: Population, table, d, m0: int, sigma: float, rng, limit=None):
+    def assimilate(
+        self, pop: Population, table, d, m0: int, sigma: float, rng, limit=None, moves=True
+    ):
         """Temper `pop` (posterior given the first `m0` readings) to the posterior given all of
         `d`; `table (F, L, m)` the responses at all sensors. Returns False (pop unusable) if
-        the bridge needs more than `limit` stages."""
+        the bridge needs more than `limit` stages. `moves=False` (a count of negligible
+        posterior mass, `SMCConfig.freeze`): one importance step to the new posterior, the
+        evidence's increment estimated by the particles as they are, resampled, no sweeps."""
         N = len(pop.flow)
         m = len(d)
         if m > m0:
@@ -242,8 +264,9 @@ class SMCEngine:
             ll_n = self._loglik(pop.beta(), pop.R[:, :, m0:], d[m0:], sigma)
         phi, stages = 0.0, 0
         pop.schedule = [0.0]
+        pop.frozen = not moves
         while phi < 1.0:
-            dphi = self._next_step(ll_n, 1.0 - phi)
+            dphi = self._next_step(ll_n, 1.0 - phi) if moves else 1.0
             logw = dphi * ll_n
             pop.log_z += float(logsumexp(logw) - np.log(N))
             phi = 1.0 if dphi >= 1.0 - phi else phi + dphi
@@ -255,8 +278,9 @@ class SMCEngine:
             for name in ("flow", "centres", "amp", "Z", "R"):
                 setattr(pop, name, getattr(pop, name)[idx])
             ll_o, ll_n = ll_o[idx], ll_n[idx]
-            move = self._move_compiled if self.fast else self._move
-            ll_o, ll_n = move(pop, table, d, m0, sigma, phi, ll_o, ll_n, rng)
+            if moves:
+                move = self._move_compiled if self.fast else self._move
+                ll_o, ll_n = move(pop, table, d, m0, sigma, phi, ll_o, ll_n, rng)
             stages += 1
             pop.stages += 1
             if limit is not None and stages > limit and phi < 1.0:
