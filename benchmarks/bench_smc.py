@@ -417,7 +417,8 @@ def freeze(sc, ex, args):
             pn[k].append(float(s.info["p_n"][len(inst.source_xy) - 1]))
         print(f"<!-- seed {seed}: {len(inst.source_xy)} sources, updates off "
               f"{times['off'][-1]:.2f} s, on {times['on'][-1]:.2f} s, frozen counts per update "
-              f"{frozen[-1]:.2f} -->", flush=True)  # fmt: skip
+              f"{frozen[-1]:.2f}, p(true n) off {pn['off'][-1]:.3f}, on {pn['on'][-1]:.3f} -->",
+              flush=True)  # fmt: skip
     r = np.array(times["off"]) / np.array(times["on"])
     wr, lo, hi = ratio_interval(np.array(w2["on"]), np.array(w2["off"]))
     return [

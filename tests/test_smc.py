@@ -539,7 +539,9 @@ def test_simulation_based_calibration(smooth, exact, jumps):
 def _smc_study(**changes):
     from infotaxis_bench.studies import Arm, Study
 
-    cfg = {"n_particles": 32, "n_moves": 1}
+    # a coarse angle grid: each process and worker builds the tables of every angle, and the
+    # test is about the executors, not the accuracy
+    cfg = {"n_particles": 32, "n_moves": 1, "n_angles": 16}
     arms = [
         Arm("bald", surrogate="exact", posterior="smc", posterior_config=cfg),
         Arm(
