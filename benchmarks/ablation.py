@@ -16,7 +16,15 @@ Each run writes `OUT/LABEL/` (resumable: re-running the command continues unfini
 the table reports the last validation at m = 20 and 100 (field error, forward error, entropic
 W2^2) and the basis' effective rank. Runs are sequential, one thread each.
 
+With `--score N` each row's step-`--steps` weights (`OUT/LABEL/snapshots/`) are also scored
+on the first N Table-I test instances (seed 2026) at m = 20 and 100: the exact W2² of the
+deterministic source estimate, and each row's paired ratio to `arch 2` with its 95 % paired
+bootstrap interval (`stats.ratio_interval`). Per-instance scores go to `OUT/scores.csv` (kept:
+a row already scored is not scored again), the table to `--md`. `--score-only` scores the
+finished rows without training.
+
 Usage: python benchmarks/ablation.py --steps 2000 --out runs/ablation [--only basis,flux]
+       [--score 100 --md reports/accuracy/ablation-circle.md] [--score-only]
 """
 
 from __future__ import annotations
@@ -53,6 +61,9 @@ def main() -> None:
         "--only", default="", help="comma-separated: basis, moves, flux, fourier, dropout, m"
     )
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--score", type=int, default=0, help="test instances to score (0: none)")
+    ap.add_argument("--score-only", action="store_true", help="score finished rows, no training")
+    ap.add_argument("--md", default="", help="where to write the scored table (markdown)")
     args = ap.parse_args()
     import torch
 
@@ -64,6 +75,9 @@ def main() -> None:
     for k in ("m_range", "val_m"):
         recipe[k] = tuple(recipe[k])
     labels = ["arch 2"] + ([KEYS[k] for k in args.only.split(",")] if args.only else list(ROWS)[1:])
+    if args.score_only:
+        score(labels, args)
+        return
     results = {}
     for label in labels:
         mc_over, tc_over = ROWS[label]
@@ -105,6 +119,77 @@ def main() -> None:
             f"{last.get(cols[-1], float('nan')):.1f}"
         ]
         print(f"| {label} | " + " | ".join(cells) + f" | {res['elapsed_s'] / 60:.1f} |")
+    if args.score:
+        score(labels, args)
+
+
+SCORE_FIELDS = ["label", "step", "m", "instance", "w2_sq"]
+
+
+def score(labels, args, ms=(20, 100)) -> None:
+    """Test W2² of each row's step-`args.steps` weights, and its paired ratio to `arch 2`."""
+    import csv
+
+    import numpy as np
+
+    from infotaxis_bench.evaluation import evaluate
+    from infotaxis_bench.stats import mean_interval, ratio_interval
+
+    path = Path(args.out) / "scores.csv"
+    rows = list(csv.DictReader(path.open())) if path.exists() else []
+    have = {(r["label"], int(r["step"])) for r in rows}
+    for label in labels:
+        w = Path(args.out) / label.replace(" ", "-") / "snapshots" / f"step-{args.steps:06d}.pt"
+        if (label, args.steps) in have:
+            continue
+        if not w.is_file():
+            print(f"{label}: no weights at step {args.steps} ({w}); not scored", flush=True)
+            continue
+        ds = evaluate("circle", models=("pt=cnwf",), n_test=args.score, m_values=ms,
+                      checkpoints={"pt": str(w)}, progress=False)  # fmt: skip
+        for m in ms:
+            for i, v in enumerate(ds["w2_sq"].sel(m=m).values.ravel()):
+                rows.append({"label": label, "step": args.steps, "m": m, "instance": i,
+                             "w2_sq": v})  # fmt: skip
+        tmp = path.with_suffix(".tmp")
+        with tmp.open("w", newline="") as f:
+            wr = csv.DictWriter(f, SCORE_FIELDS)
+            wr.writeheader()
+            wr.writerows(rows)
+        tmp.replace(path)  # atomic: an interrupted scoring keeps the rows before it
+        print(f"{label}: scored", flush=True)
+    by = {}
+    for r in rows:
+        if int(r["step"]) == args.steps:
+            by.setdefault((r["label"], int(r["m"])), {})[int(r["instance"])] = float(r["w2_sq"])
+    lines = [
+        f"Test W2² at step {args.steps:,} (first {args.score} Table-I instances, seed 2026), "
+        "and the paired ratio to `arch 2`:",
+        "",
+        "| run | " + " | ".join(f"W2² m = {m} | / arch 2, m = {m}" for m in ms) + " |",
+        "|---|" + "---|---|" * len(ms),
+    ]
+    for label in labels:
+        cells = []
+        for m in ms:
+            got, base = by.get((label, m)), by.get(("arch 2", m))
+            if not got:
+                cells += ["–", "–"]
+                continue
+            w = np.array([got[i] for i in sorted(got)])
+            mean, lo, hi, _ = mean_interval(w, nonnegative=True)
+            cells.append(f"{mean:.3f} [{lo:.3f}, {hi:.3f}]")
+            if base and label != "arch 2" and sorted(base) == sorted(got):
+                b = np.array([base[i] for i in sorted(base)])
+                r, rlo, rhi = ratio_interval(w, b)
+                cells.append(f"{r:.2f} [{rlo:.2f}, {rhi:.2f}]")
+            else:
+                cells.append("1" if label == "arch 2" else "–")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.md:
+        Path(args.md).write_text(text)
 
 
 if __name__ == "__main__":
