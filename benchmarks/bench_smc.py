@@ -29,10 +29,11 @@ Parts (`--part`, comma list; default all):
   2026-12-17) or flushed, and the dense product for reference; median seconds and ratios.
 * `compile`: the kernels' one-time compilation, cold (an empty numba cache) and warm (the
   cache filled), each in a fresh process.
-* `freeze`: a closed loop's updates (+5 readings from 20 to 100) with the counts of
-  negligible mass frozen (`freeze`, the default) against every count swept (`freeze=0`),
-  side by side in one process: update times, frozen counts, restarts, and the paired
-  posterior-mean W2² and p(true n) at 100 readings.
+* `updates`: a closed loop's updates (+5 readings from 20 to 100), side by side in one
+  process: every count swept and every flow's columns computed (the sampler before
+  `freeze` and `on_demand`), the negligible counts frozen, and the defaults (frozen counts,
+  columns on demand): update times, frozen counts, restarts, the paired posterior-mean W2²
+  and p(true n) at 100 readings.
 
 Usage: python benchmarks/bench_smc.py --scenario circle [--part speed,particles] [--n 20]
 Results are printed as markdown rows for `reports/benchmarks.md`.
@@ -364,12 +365,14 @@ def _copy_kept(src, dst) -> None:
         dst._kept[key] = _Kept(k.obs, cols, k.state)
 
 
-def freeze(sc, ex, args):
-    """A closed loop's updates, with the negligible counts frozen (`freeze`, the default
-    1e-8) against every count swept (`freeze=0`), side by side in one process: from one
-    posterior of the first 20 readings, 16 updates of +5 readings to 100, the two settings'
-    turns alternating per instance; the time of the updates, the frozen counts, the restarts,
-    and at 100 readings the posterior-mean W2² (paired ratio) and p(true n)."""
+def updates(sc, ex, args):
+    """A closed loop's updates, side by side in one process: every count swept and every
+    flow's columns computed (`freeze=0, on_demand=False`, the sampler before these options),
+    the negligible counts frozen (`freeze`, 1e-8), and the defaults (frozen counts and
+    columns on demand). From one posterior of the first 20 readings, 16 updates of +5
+    readings to 100, the settings' turns rotating per instance; the updates' time, the frozen
+    counts, the restarts, and at 100 readings the posterior-mean W2² (paired ratio to the
+    first setting) and p(true n)."""
     import copy
 
     from infotaxis_bench.metrics import cost_matrix, w2_squared
@@ -379,26 +382,33 @@ def freeze(sc, ex, args):
 
     d = sc.domain
     C = cost_matrix(d.points)
-    names = ("off", "on")
-    posts = {"off": get_posterior("smc", freeze=0.0), "on": get_posterior("smc")}
+    configs = {
+        "all swept, all columns": {"freeze": 0.0, "on_demand": False},
+        "frozen counts": {"on_demand": False},
+        "frozen counts, columns on demand (default)": {},
+    }
+    names = list(configs)
+    posts = {k: get_posterior("smc", **c) for k, c in configs.items()}
     engs = {k: p.engine(sc) for k, p in posts.items()}
-    engs["on"].responses._factors = engs["off"].responses._factors  # one set of LU factors
+    for k in names[1:]:  # one set of LU factors
+        engs[k].responses._factors = engs[names[0]].responses._factors
     times = {k: [] for k in names}
     per_update = {k: [] for k in names}
-    frozen, restarts = [], {k: 0 for k in names}
+    frozen, restarts = {k: [] for k in names}, {k: 0 for k in names}
     w2, pn = {k: [] for k in names}, {k: [] for k in names}
     for seed in range(args.n):
         rng = np.random.default_rng([seed, 105])
         inst = sc.sample(rng)
         obs = _sensors(sc, inst, 100, rng)
-        posts["off"]._kept.clear()
-        posts["off"].sample(ex, Observations(obs.x[:20], obs.d[:20], obs.sigma), 1, 1,
-                            np.random.default_rng(seed))  # fmt: skip
-        start = copy.copy(posts["off"]._kept)
-        for k in names if seed % 2 == 0 else names[::-1]:
+        first = posts[names[0]]
+        first._kept.clear()
+        first.sample(ex, Observations(obs.x[:20], obs.d[:20], obs.sigma), 1, 1,
+                     np.random.default_rng(seed))  # fmt: skip
+        start = type("H", (), {"_kept": copy.copy(first._kept)})()
+        turn = seed % len(names)
+        for k in names[turn:] + names[:turn]:
             post = posts[k]
-            holder = type("H", (), {"_kept": start})()
-            _copy_kept(holder, post)
+            _copy_kept(start, post)
             t_all, fr = 0.0, 0
             for m in range(25, 101, 5):
                 o = Observations(obs.x[:m], obs.d[:m], obs.sigma)
@@ -409,33 +419,33 @@ def freeze(sc, ex, args):
                 per_update[k].append(dt)
                 fr += int(s.info["frozen"].sum())
             times[k].append(t_all)
+            frozen[k].append(fr / 16)
             restarts[k] += s.info["restarts"]
-            if k == "on":
-                frozen.append(fr / 16)
             w2[k].append(w2_squared(s.info["posterior"].mean_source(), inst.f, d.points,
                                     d.weights, C, 1e-6))  # fmt: skip
             pn[k].append(float(s.info["p_n"][len(inst.source_xy) - 1]))
-        print(f"<!-- seed {seed}: {len(inst.source_xy)} sources, updates off "
-              f"{times['off'][-1]:.2f} s, on {times['on'][-1]:.2f} s, frozen counts per update "
-              f"{frozen[-1]:.2f}, p(true n) off {pn['off'][-1]:.3f}, on {pn['on'][-1]:.3f} -->",
+        print(f"<!-- seed {seed}: {len(inst.source_xy)} sources; updates "
+              + ", ".join(f"{times[k][-1]:.2f} s" for k in names)
+              + "; p(true n) " + ", ".join(f"{pn[k][-1]:.3f}" for k in names) + " -->",
               flush=True)  # fmt: skip
-    r = np.array(times["off"]) / np.array(times["on"])
-    wr, lo, hi = ratio_interval(np.array(w2["on"]), np.array(w2["off"]))
-    return [
-        f"| quantity ({args.n} instances, 16 updates of +5 from 20 to 100 readings) | freeze "
-        "off (every count swept) | freeze 1e-8 (default) |",
-        "|---|---|---|",
-        f"| median update time | {np.median(per_update['off']):.3f} s | "
-        f"{np.median(per_update['on']):.3f} s |",
-        f"| the 16 updates, per instance: median time | {np.median(times['off']):.2f} s | "
-        f"{np.median(times['on']):.2f} s (off / on {np.median(r):.2f}x [{r.min():.2f}, "
-        f"{r.max():.2f}]) |",
-        f"| frozen counts per update (of {len(engs['on'].counts)}) | 0 | {np.mean(frozen):.2f} |",
-        f"| restarts | {restarts['off']} | {restarts['on']} |",
-        f"| posterior-mean W2² at 100 readings | {np.mean(w2['off']):.4f} | "
-        f"{np.mean(w2['on']):.4f} (on / off {wr:.2f} [{lo:.2f}, {hi:.2f}]) |",
-        f"| mean p(true n) at 100 readings | {np.mean(pn['off']):.3f} | {np.mean(pn['on']):.3f} |",
+    base = names[0]
+    rows = [
+        f"| setting ({args.n} instances, 16 updates of +5 from 20 to 100 readings) | median "
+        "update | the 16 updates per instance, median | speed-up, median [min, max] | frozen "
+        "counts per update | restarts | posterior-mean W2² at 100 | W2² ratio (paired) | mean "
+        "p(true n) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
+    for k in names:
+        r = np.array(times[base]) / np.array(times[k])
+        wr, lo, hi = ratio_interval(np.array(w2[k]), np.array(w2[base]))
+        rows.append(
+            f"| {k} | {np.median(per_update[k]):.3f} s | {np.median(times[k]):.2f} s | "
+            f"{np.median(r):.2f}x [{r.min():.2f}, {r.max():.2f}] | {np.mean(frozen[k]):.2f} | "
+            f"{restarts[k]} | {np.mean(w2[k]):.4f} | {wr:.2f} [{lo:.2f}, {hi:.2f}] | "
+            f"{np.mean(pn[k]):.3f} |"
+        )
+    return rows
 
 
 _PROBE = """
@@ -619,7 +629,7 @@ PARTS = {
     "kernels": kernels,
     "table": table_parts,
     "compile": compile_cost,
-    "freeze": freeze,
+    "updates": updates,
 }
 
 

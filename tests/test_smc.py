@@ -431,8 +431,38 @@ def test_kept_histories_share_their_table_and_a_branch_never_overwrites_one(smoo
     old = take(np.vstack([obs.x[:3], other.x]), np.concatenate([obs.d[:3], other.d]))
     assert old.columns is not a.columns and old.columns is not br.columns
     rm = post.engine(smooth).responses
-    for kept in post._kept.values():
-        np.testing.assert_array_equal(kept.table, rm.table(kept.obs.x))
+    for kept in post._kept.values():  # the columns computed so far (they come on demand)
+        full, done = rm.table(kept.obs.x), np.minimum(kept.columns.done, len(kept.obs))
+        assert done.max() == len(kept.obs)
+        for j, a in enumerate(done):
+            # the same values; float32 products of other shapes round differently (1e-7)
+            np.testing.assert_allclose(kept.table[j, :, :a], full[j, :, :a], rtol=1e-5, atol=1e-7)
+
+
+def test_columns_on_demand_give_the_complete_tables_draws_draw_for_draw(smooth, exact):
+    """`on_demand`: an update computes its new columns only for the flows its sweeps read, and
+    refuses a flow proposal by a likelihood bound before its columns exist; the posterior is
+    the complete table's, particle for particle, with fewer columns computed."""
+    rng = np.random.default_rng(12)
+    _, obs = readings(smooth, 30, rng, smooth.sample(np.random.default_rng(5), n_sources=2))
+    kw = dict(n_particles=64, n_moves=2, n_angles=36, counts=(1, 2, 3))
+    got = {}
+    for lazy in (True, False):
+        post = get_posterior("smc", on_demand=lazy, **kw)
+        for m in (12, 18, 24, 30):  # a closed loop's updates from 12 readings
+            o = Observations(obs.x[:m], obs.d[:m], obs.sigma)
+            s = post.sample(exact, o, 8, 1, np.random.default_rng(m))
+        cols = post._kept[list(post._kept)[-1]].columns
+        got[lazy] = (s, cols.computed, cols.done.copy())
+    (a, n_lazy, done), (b, n_full, _) = got[True], got[False]
+    np.testing.assert_array_equal(a.source, b.source)
+    # the tables' float32 columns round differently when computed for other flow sets
+    np.testing.assert_allclose(a.info["log_evidence"], b.info["log_evidence"], rtol=1e-6)
+    for pa, pb in zip(a.info["posterior"].pops, b.info["posterior"].pops, strict=True):
+        np.testing.assert_array_equal(pa.centres, pb.centres)
+        np.testing.assert_array_equal(pa.flow, pb.flow)
+    assert n_lazy < 0.8 * n_full, (n_lazy, n_full)  # measured 29 % here
+    assert done.min() < 30  # some flow was never read after the first call
 
 
 def _centroids(c, b):

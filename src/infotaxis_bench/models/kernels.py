@@ -292,6 +292,46 @@ def flow_move(
 
 
 @_jit
+def flow_bound(
+    table, L, new, ok, centres, amp, Z, d, m0, sigma, done, origin, step, nx, ny, n_flows,
+    continuous,
+):  # fmt: skip
+    """Upper bounds `(lo, ln)` on `flow_move`'s log-likelihoods where a flow's table columns
+    are computed for its first `done[f]` sensors only: the readings a particle's flow stencil
+    has columns for are scored as `flow_move` scores them, each of the others at its largest
+    possible value (`-log(sqrt(2 pi) sigma)`, a reading fitted exactly). A proposal refused
+    by its bound is refused by its likelihood, so the Metropolis decision needs the missing
+    columns only where the bound does not refuse."""
+    N, n = amp.shape
+    m = d.shape[0]
+    lo, ln = np.zeros(N), np.zeros(N)
+    R = np.empty((n, m))
+    idx = np.empty(16, np.int64)
+    w, wx, wy = np.empty(16), np.empty(4), np.empty(4)
+    beta, pred = np.empty(n), np.empty(m)
+    inv, const = 1.0 / sigma, 0.5 * np.log(_TWO_PI * sigma * sigma)
+    for p in _order(new, centres[:, 0], origin, step, ny, n_flows, continuous):
+        if not ok[p]:
+            continue
+        j0, j1, fw0, fw1 = _flow_stencil(new[p], n_flows, continuous)
+        a = m
+        if fw0 != 0.0 and done[j0] < a:
+            a = done[j0]
+        if fw1 != 0.0 and done[j1] < a:
+            a = done[j1]
+        for j in range(n):
+            cx, cy = centres[p, j, 0], centres[p, j, 1]
+            _stencil(cx, cy, origin[0], origin[1], step, nx, ny, idx, w, wx, wy)
+            _gather(table, L, 0, a, j0, j1, fw0, fw1, idx, w, R[j, :a])
+        _beta(amp, Z, p, beta)
+        k0 = m0 if m0 < a else a
+        lo_p, ln_p = _split_ll(beta, R[:, :a], -1, pred, d[:a], k0, inv, const, pred)
+        lo[p] = lo_p - (m0 - k0) * const
+        ln[p] = ln_p - (m - (a if a > m0 else m0)) * const
+    return lo, ln
+
+
+@_jit
 def _kde_exponents(c, pts, g):
     P, Q = c.shape[0], pts.shape[0]
     out = np.empty((P, Q))

@@ -281,21 +281,23 @@ class ResponseMap:
             self._factors[j] = fac
         return fac
 
-    def table(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    def table(self, x: np.ndarray, out: np.ndarray | None = None, flows=None) -> np.ndarray:
         """Responses `(F, L, k)` (float32) of unit bumps at every lattice centre, read at sensors
-        `x (k, 2)` under every tabulated flow (the lattice product by `self.product`), written
-        into `out` (a float32 `(F, L, k)` array or view) if given. Raises `UserInputError` for
-        points outside Omega (before anything is written)."""
+        `x (k, 2)` under every tabulated flow (the lattice product by `self.product`), or under
+        the tabulated flows of index `flows` only (`(len(flows), L, k)`, in that order); written
+        into `out` (a float32 array or view of that shape) if given. Raises `UserInputError`
+        for points outside Omega (before anything is written)."""
         x = np.asarray(x, dtype=float).reshape(-1, 2)
         k = len(x)
-        shape = (self.n_flows, len(self.lattice), k)
+        flows = np.arange(self.n_flows) if flows is None else np.asarray(flows, dtype=np.int64)
+        shape = (len(flows), len(self.lattice), k)
         if out is None:
             out = np.zeros(shape, dtype=np.float32)
         elif out.shape != shape or out.dtype != np.float32:
             raise ValueError(
                 f"table: out must be float32 of shape {shape}, got {out.dtype} {out.shape}"
             )
-        if k == 0:
+        if k == 0 or not len(flows):
             return out
         Hm = self.domain.interpolation_matrix(x)  # raises for points outside Omega
         solver = self.scenario.solver
@@ -305,18 +307,18 @@ class ResponseMap:
         # flows in chunks of about 2048 columns (512 for the separable product, whose grid
         # holds 4x the lattice): one large matrix product per chunk
         per = max(1, (2048 if self.product == "dense" else 512) // k)
-        for j0 in range(0, self.n_flows, per):
-            js = range(j0, min(self.n_flows, j0 + per))
+        for c0 in range(0, len(flows), per):
+            js = flows[c0 : c0 + per]
             Y = np.empty((self.domain.n, len(js) * k), dtype=np.float32)
             for q, j in enumerate(js):
-                fac = self.factor(j)
+                fac = self.factor(int(j))
                 rhs = HI if fac.perm is None else HI[fac.perm]
-                z = self._adjoint(fac.lu, rhs, j)
+                z = self._adjoint(fac.lu, rhs, int(j))
                 if fac.perm is not None:
                     z[fac.perm] = z.copy()
                 Y[:, q * k : (q + 1) * k] = MI.T @ z  # (n, k)
             R = self._product(Y)  # (L_active, chunk k)
-            out[j0 : j0 + len(js), self._active] = R.reshape(-1, len(js), k).transpose(1, 0, 2)
+            out[c0 : c0 + len(js), self._active] = R.reshape(-1, len(js), k).transpose(1, 0, 2)
         out[:, self._inactive] = 0.0
         return out
 

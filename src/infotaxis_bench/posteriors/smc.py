@@ -93,32 +93,60 @@ def _rebuild_thawed(eng: SMCEngine, pops: list[Population], table, obs, rng) -> 
 class _Columns:
     """A response table's sensor columns in a growable float32 buffer `(F, L, capacity)`,
     shared by the kept histories that continue one another: a history of `m` readings reads
-    the view `[:, :, :m]`, and an update appends its new sensors' columns in place when the
-    buffer is filled exactly to its base's `m` and has room (a closed loop's histories then
-    hold one table, not one each, and an update copies nothing). A branch (an update of an
-    older history, or of another robot's) gets a buffer of its own. The slack is a quarter of
-    the columns, at least 8."""
+    the view `[:, :, :m]`, and an update appends its new sensors in place when the buffer is
+    filled exactly to its base's `m` and has room (a closed loop's histories then hold one
+    table, not one each, and an update copies nothing). A branch (an update of an older
+    history, or of another robot's) gets a buffer of its own. The slack is a quarter of the
+    columns, at least 8.
+
+    Columns on demand: flow `j`'s columns are computed for its first `done[j]` sensors only;
+    `ensure` computes the rest for the flows a sweep is about to read (`SMCConfig.on_demand`).
+    A column's values depend only on its sensor and flow, so filling a lagging flow's columns
+    below `filled` never changes what another history of the buffer reads."""
 
     def __init__(self, F: int, L: int, capacity: int) -> None:
         self.buf = np.zeros((F, L, capacity), dtype=np.float32)
+        self.x = np.zeros((capacity, 2))
+        self.done = np.zeros(F, dtype=np.int64)
         self.filled = 0
+        self.computed = 0  # (flow, sensor) columns computed into this buffer
 
     @classmethod
-    def build(cls, responses, x: np.ndarray, base: tuple[_Columns, int] | None = None):
+    def build(cls, responses, x, base: tuple[_Columns, int] | None = None, lazy: bool = False):
         """The columns of `base`'s first `m` sensors followed by those of sensors `x`, and
-        the new count (in `base`'s buffer when it can grow there)."""
+        the new count (in `base`'s buffer when it can grow there). With `lazy`, the new
+        sensors are only registered (their columns come with `ensure`)."""
+        x = np.asarray(x, dtype=float).reshape(-1, 2)
         F, L, k = responses.n_flows, len(responses.lattice), len(x)
         cols, m0 = base if base is not None else (None, 0)
         m = m0 + k
+        if k:
+            responses.domain.interpolation_matrix(x)  # raises for points outside Omega
         if cols is None or cols.filled != m0 or cols.buf.shape[2] < m:
             grown = cls(F, L, m + max(8, m // 4))
             if cols is not None:
                 grown.buf[:, :, :m0] = cols.buf[:, :, :m0]
+                grown.x[:m0] = cols.x[:m0]
+                grown.done[:] = np.minimum(cols.done, m0)
             cols = grown
-        # written only past every history that reads this buffer (filled == m0)
-        responses.table(x, out=cols.buf[:, :, m0:m])
+        # registered only past every history that reads this buffer (filled == m0)
+        cols.x[m0:m] = x
         cols.filled = m
+        if not lazy:
+            cols.ensure(responses, np.arange(F), m)
         return cols, m
+
+    def ensure(self, responses, flows, m: int) -> None:
+        """Compute the missing columns `done[j]:m` of the tabulated flows `flows` (indices),
+        the flows that lag by the same sensors in one call."""
+        flows = np.unique(np.asarray(flows, dtype=np.int64))
+        flows = flows[self.done[flows] < m]
+        for start in np.unique(self.done[flows]):
+            js = flows[self.done[flows] == start]
+            t = responses.table(self.x[start:m], flows=js)
+            self.buf[js, :, start:m] = t
+            self.done[js] = m
+            self.computed += len(js) * (m - start)
 
     def view(self, m: int) -> np.ndarray:
         return self.buf[:, :, :m]
@@ -219,11 +247,21 @@ class SMCPosterior(Posterior):
         if base is not None and not np.array_equal(order, np.arange(len(obs))):
             obs = Observations(obs.x[order], obs.d[order], obs.sigma)
         m0 = 0 if base is None else len(base.obs)
-        # raises for sensors outside Omega before anything is written: nothing kept
+        # raises for sensors outside Omega before anything is written: nothing kept. An
+        # update's new columns come on demand (the flows its sweeps read); a call from the
+        # prior reads every flow, so it computes them all
+        lazy = base is not None and eng.fast and eng.cfg.on_demand
         columns, _ = _Columns.build(
-            eng.responses, obs.x[m0:], None if base is None else (base.columns, m0)
+            eng.responses, obs.x[m0:], None if base is None else (base.columns, m0), lazy
         )
         table = columns.view(len(obs))
+        eng._cols = columns if lazy else None
+        try:
+            return self._assimilate(eng, obs, base, m0, columns, table, rng)
+        finally:
+            eng._cols = None
+
+    def _assimilate(self, eng, obs, base, m0, columns, table, rng) -> SMCState:
         restarts = 0 if base is None else base.state.restarts
         if eng.cfg.jumps:
             pops = None

@@ -48,7 +48,11 @@ class SMCConfig:
     reweighted to the new readings in one importance step, without the MCMC sweeps that cost
     the time, and its evidence is that step's estimate; a frozen count whose mass comes back
     to `freeze` or above is rebuilt from the prior in the same call (counted in `restarts`).
-    The posterior's draws, mean and flows move by at most that mass; 0 turns it off."""
+    The posterior's draws, mean and flows move by at most that mass; 0 turns it off.
+    `on_demand` (compiled kernels): an update computes its new sensors' table columns only
+    for the flows its sweeps read, and a flow proposal is first judged by an upper bound of
+    its likelihood that needs no missing column; the draws are those of the complete table,
+    draw for draw (`smc._Columns`)."""
 
     n_particles: int = 512
     ess: float = 0.5
@@ -63,9 +67,12 @@ class SMCConfig:
     jumps: bool = False
     tau: object = "fit"
     freeze: float = 1e-8
+    on_demand: bool = True
 
     def __post_init__(self) -> None:
         check_tau(self.tau)
+        if not isinstance(self.on_demand, bool | np.bool_):
+            raise UserInputError(f"smc: on_demand must be true or false, got {self.on_demand!r}")
         if not isinstance(self.jumps, bool | np.bool_):
             raise UserInputError(f"smc: jumps must be true or false, got {self.jumps!r}")
         if self.kernels not in KERNELS:

@@ -153,6 +153,18 @@ class SMCEngine:
                     f"got {cfg.flow!r}"
                 )
 
+    #: the kept table buffer (`smc._Columns`) of the update in progress when its columns come
+    #: on demand (`SMCConfig.on_demand`), else None: every flow's columns are in the table
+    _cols = None
+
+    def _ensure(self, flows, m: int) -> None:
+        """Compute, on demand, the columns at the first `m` sensors of the tabulated flows in
+        the stencils of flow values `flows` (a no-op when the table is complete)."""
+        if self._cols is None or not len(flows):
+            return
+        fi, _ = self.responses.flow_stencil(flows[np.isfinite(flows)])
+        self._cols.ensure(self.responses, fi.ravel(), m)
+
     def _response_map(self, cls, product: str):
         """The forward map's tables (the exact FEM map of the scenario's flows)."""
         solves = "compiled" if self.cfg.kernels == "numba" else "superlu"
@@ -252,6 +264,7 @@ class SMCEngine:
         evidence's increment estimated by the particles as they are, resampled, no sweeps."""
         N = len(pop.flow)
         m = len(d)
+        self._ensure(pop.flow, m)
         if m > m0:
             Rn = self._resp(table, pop.flow, pop.centres, m0)
             pop.R = np.concatenate([pop.R, Rn], axis=2)
@@ -318,6 +331,7 @@ class SMCEngine:
         ll_o, ll_n = [], []
         for pop in pops:
             N = len(pop.flow)
+            self._ensure(pop.flow, m)
             if m > m0:
                 Rn = (
                     self._resp(table, pop.flow, pop.centres, m0)
@@ -564,6 +578,8 @@ class SMCEngine:
         N, n = pop.amp.shape
         model, rm, K = self.model, self.responses, self._k
         flat, L = self._flat(table)
+        if self._cols is not None and not np.may_share_memory(flat, self._cols.buf):
+            raise RuntimeError("smc: columns on demand need the table read in place")
         geo, d, sigma = self._geo, np.ascontiguousarray(d, dtype=float), float(sigma)
         lo_a, hi_a = self.scenario.amplitude_range
         acc = {k: [] for k in _MOVES}
@@ -574,10 +590,11 @@ class SMCEngine:
         # the flows' kernel density at the current flows, kept up to date like kde_c
         kde_f = kf.log_kde(pop.flow) if rm.continuous and self.cfg.flow is None else None
 
-        def accept(name, ok, lo_new, ln_new, log_q=0.0, walk=None):
+        def accept(name, ok, lo_new, ln_new, log_q=0.0, walk=None, u=None):
             return _metropolis(
-                rng, acc, walks, name, ll_o + phi * ll_n, ok, lo_new + phi * ln_new + log_q, walk
-            )
+                rng, acc, walks, name, ll_o + phi * ll_n, ok, lo_new + phi * ln_new + log_q,
+                walk, u,
+            )  # fmt: skip
 
         for sweep in range(self.cfg.n_moves):
             if sweep:
@@ -606,10 +623,25 @@ class SMCEngine:
                 continue
             f_new, log_q = kf.propose(pop.flow, rng, kde_f)
             ok = np.isfinite(f_new)
+            u = None
+            cols = self._cols
+            if cols is not None and np.any(cols.done < len(d)):
+                # columns on demand: the acceptance's uniforms first (the same stream
+                # position as in `accept`), then the proposals whose likelihood bound is not
+                # refused get their flows' columns; the others are refused as the full
+                # likelihood would refuse them (the decision is the same, draw for draw)
+                u = rng.random(N)
+                lo_b, ln_b = K.flow_bound(
+                    flat, L, f_new, ok, pop.centres, pop.amp, pop.Z, d, m0, sigma, cols.done,
+                    *geo,
+                )  # fmt: skip
+                bound = lo_b + phi * ln_b + log_q - (ll_o + phi * ll_n)
+                ok &= np.log(u) < bound + 1e-9 * (1.0 + np.abs(bound))
+                self._ensure(f_new[ok], len(d))
             R_new, lo, ln = K.flow_move(
                 flat, L, f_new, ok, pop.centres, pop.amp, pop.Z, d, m0, sigma, *geo
             )
-            a = accept("flow", ok, lo, ln, log_q, kf.walk)
+            a = accept("flow", ok, lo, ln, log_q, kf.walk, u)
             pop.flow[a], pop.R[a] = f_new[a], R_new[a]
             if kde_f is not None:
                 kde_f[a] = kf.kde_new[a]
@@ -618,13 +650,14 @@ class SMCEngine:
         return ll_o, ll_n
 
 
-def _metropolis(rng, acc, walks, name, cur, ok, prop, walk=None) -> np.ndarray:
+def _metropolis(rng, acc, walks, name, cur, ok, prop, walk=None, u=None) -> np.ndarray:
     """Metropolis-Hastings acceptance `(N,)` of proposals with tempered log target plus log
-    proposal ratio `prop` (refused where not `ok`) against the current `cur`; records the
-    move's acceptance in `acc[name]` and, for the step adaptation, the random walk's own rate
-    in `walks[name]` (the other proposals' rate says nothing about its scale)."""
+    proposal ratio `prop` (refused where not `ok`) against the current `cur`, by uniforms `u`
+    (drawn here if not given); records the move's acceptance in `acc[name]` and, for the step
+    adaptation, the random walk's own rate in `walks[name]` (the other proposals' rate says
+    nothing about its scale)."""
     prop = np.where(ok, prop, -np.inf)
-    a = np.log(rng.random(len(cur))) < prop - cur
+    a = np.log(rng.random(len(cur)) if u is None else u) < prop - cur
     acc[name].append(a.mean())
     walks[name].append(a.mean() if walk is None else a[walk].mean() if walk.any() else np.nan)
     return a
