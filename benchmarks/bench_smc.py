@@ -356,12 +356,14 @@ def kernels(sc, ex, args):
 def _copy_kept(src, dst) -> None:
     """`dst`'s kept histories := copies of `src`'s, each with a table buffer of its own (so
     neither setting's update finds the other's columns in its buffer)."""
-    from infotaxis_bench.posteriors.smc import _Columns, _Kept
+    import copy
+
+    from infotaxis_bench.posteriors.smc import _Kept
 
     dst._kept.clear()
     for key, k in src._kept.items():
-        cols = _Columns.__new__(_Columns)
-        cols.buf, cols.filled = k.columns.buf.copy(), k.columns.filled
+        cols = copy.copy(k.columns)
+        cols.buf, cols.x, cols.done = cols.buf.copy(), cols.x.copy(), cols.done.copy()
         dst._kept[key] = _Kept(k.obs, cols, k.state)
 
 
