@@ -23,6 +23,11 @@ bootstrap interval (`stats.ratio_interval`). Per-instance scores go to `OUT/scor
 a row already scored is not scored again), the table to `--md`. `--score-only` scores the
 finished rows without training.
 
+The `arch 2` row is the recipe unchanged, so at 3,000 steps it is the run of
+`models/cnwf-circle-n8192-3k/` (the same data, seed and settings, step for step): copying that
+run's `last.pt`, `curves.csv` and `snapshots/step-003000.pt` into `OUT/arch-2/` reuses it
+instead of training it again (the trainer finds the run finished).
+
 Usage: python benchmarks/ablation.py --steps 2000 --out runs/ablation [--only basis,flux]
        [--score 100 --md reports/accuracy/ablation-circle.md] [--score-only]
 """
