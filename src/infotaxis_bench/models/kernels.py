@@ -265,6 +265,15 @@ def centre_move(
 
 
 @_jit
+def _gather_sources(table, L, c1, j0, j1, fw0, fw1, cs, origin, step, nx, ny, idx, w, wx, wy, out):
+    """`out[j, :c1]` := the table columns `:c1` of source `j` at `cs[j] (n, 2)` under one flow
+    stencil, for every source of a particle."""
+    for j in range(cs.shape[0]):
+        _stencil(cs[j, 0], cs[j, 1], origin[0], origin[1], step, nx, ny, idx, w, wx, wy)
+        _gather(table, L, 0, c1, j0, j1, fw0, fw1, idx, w, out[j, :c1])
+
+
+@_jit
 def flow_move(
     table, L, new, ok, centres, amp, Z, d, m0, sigma, origin, step, nx, ny, n_flows, continuous
 ):
@@ -282,10 +291,10 @@ def flow_move(
         if not ok[p]:
             continue
         j0, j1, fw0, fw1 = _flow_stencil(new[p], n_flows, continuous)
-        for j in range(n):
-            cx, cy = centres[p, j, 0], centres[p, j, 1]
-            _stencil(cx, cy, origin[0], origin[1], step, nx, ny, idx, w, wx, wy)
-            _gather(table, L, 0, m, j0, j1, fw0, fw1, idx, w, R_new[p, j])
+        _gather_sources(
+            table, L, m, j0, j1, fw0, fw1, centres[p], origin, step, nx, ny, idx, w, wx, wy,
+            R_new[p],
+        )  # fmt: skip
         _beta(amp, Z, p, beta)
         lo[p], ln[p] = _split_ll(beta, R_new[p], -1, pred, d, m0, inv, const, pred)
     return R_new, lo, ln
@@ -319,10 +328,9 @@ def flow_bound(
             a = done[j0]
         if fw1 != 0.0 and done[j1] < a:
             a = done[j1]
-        for j in range(n):
-            cx, cy = centres[p, j, 0], centres[p, j, 1]
-            _stencil(cx, cy, origin[0], origin[1], step, nx, ny, idx, w, wx, wy)
-            _gather(table, L, 0, a, j0, j1, fw0, fw1, idx, w, R[j, :a])
+        _gather_sources(
+            table, L, a, j0, j1, fw0, fw1, centres[p], origin, step, nx, ny, idx, w, wx, wy, R
+        )
         _beta(amp, Z, p, beta)
         k0 = m0 if m0 < a else a
         lo_p, ln_p = _split_ll(beta, R[:, :a], -1, pred, d[:a], k0, inv, const, pred)

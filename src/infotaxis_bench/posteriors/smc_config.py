@@ -138,7 +138,8 @@ def memory_estimate(
     F = _n_flows(scenario, cfg) if n_flows is None or scenario.flow_param == "theta" else n_flows
     _, (nx, ny) = lattice_shape(dom.points, s)
     L = float(nx) * float(ny)
-    kept = cfg.cache + 2  # the kept histories, the call's own and one concatenation
+    # the kept histories, the call's own, and a branch's new buffer while its base's is alive
+    kept = cfg.cache + 2
     out = {
         # each history's buffer has room for a quarter more sensors (`smc._Columns`); a chain
         # of histories shares one, so this is the bound for histories that all branch
