@@ -26,7 +26,8 @@ Parts (`--part`, comma list; default all):
 * `table`: the response table for 100 readings, side by side in one process on the same
   sensors and LU factors: the adjoint solves by SuperLU or compiled (`ResponseMap(solves=)`),
   the product's factors with their subnormal float tails (`_FLUSH = 0`, as before
-  2026-12-17) or flushed, and the dense product for reference; median seconds and ratios.
+  2026-12-17) or flushed, the separable product's spreading by scipy or compiled, and the
+  dense product for reference; median seconds and ratios.
 * `compile`: the kernels' one-time compilation, cold (an empty numba cache) and warm (the
   cache filled), each in a fresh process.
 * `updates`: a closed loop's updates (+5 readings from 20 to 100), side by side in one
@@ -493,44 +494,55 @@ def compile_cost(sc, ex, args):
 
 
 def table_parts(sc, ex, args):
-    from infotaxis_bench.models import responses
+    import scipy.sparse as sp
+
+    from infotaxis_bench.models import kernels, responses
     from infotaxis_bench.models.responses import ResponseMap
 
-    variants = {  # name: (product, solves, flush)
-        "dense, SuperLU, subnormals kept": ("dense", "superlu", 0.0),
-        "dense, SuperLU, flushed": ("dense", "superlu", responses._FLUSH),
-        "separable, SuperLU, subnormals kept": ("separable", "superlu", 0.0),
-        "separable, SuperLU, flushed": ("separable", "superlu", responses._FLUSH),
-        "separable, compiled solves, flushed (default)": (
-            "separable", "compiled", responses._FLUSH
+    compiled_spread = kernels.csr_dense
+
+    def scipy_spread(indptr, indices, data, Y):  # the compiled solves with scipy's spreading
+        return sp.csr_matrix((data, indices, indptr), shape=(len(indptr) - 1, len(Y))) @ Y
+
+    variants = {  # name: (product, solves, flush, spreading when the solves are compiled)
+        "dense, SuperLU, subnormals kept": ("dense", "superlu", 0.0, None),
+        "dense, SuperLU, flushed": ("dense", "superlu", responses._FLUSH, None),
+        "separable, SuperLU, subnormals kept": ("separable", "superlu", 0.0, None),
+        "separable, SuperLU, flushed": ("separable", "superlu", responses._FLUSH, None),
+        "separable, compiled solves, scipy spreading, flushed": (
+            "separable", "compiled", responses._FLUSH, scipy_spread
+        ),
+        "separable, compiled solves and spreading, flushed (default)": (
+            "separable", "compiled", responses._FLUSH, compiled_spread
         ),
     }  # fmt: skip
     flush0 = responses._FLUSH
     maps = {}
-    for name, (product, solves, flush) in variants.items():
+    for name, (product, solves, flush, spread) in variants.items():
         responses._FLUSH = flush  # the factors are built, and cached, under this setting
         rm = ResponseMap(sc, product=product, solves=solves)
         if maps:
             rm._factors = next(iter(maps.values()))[0]._factors  # one set of LU factors
         _ = rm._unit_bumps if product == "dense" else rm._separable
-        maps[name] = (rm, flush)
+        maps[name] = (rm, flush, spread)
     ref = next(iter(maps.values()))[0]
     for j in range(ref.n_flows):
         ref.factor(j)
-    compiled = maps["separable, compiled solves, flushed (default)"][0]
-    compiled.table(sc.domain.points[:2])  # compile (or load) the solves' kernel
+    compiled = maps["separable, compiled solves and spreading, flushed (default)"][0]
+    compiled.table(sc.domain.points[:2])  # compile (or load) the kernels
     times = {k: [] for k in maps}
     for seed in range(args.n):
         rng = np.random.default_rng(seed)
         x = _sensors(sc, sc.sample(rng), 100, rng).x
         order = list(maps) if seed % 2 == 0 else list(maps)[::-1]
         for k in order:
-            rm, flush = maps[k]
+            rm, flush, spread = maps[k]
             responses._FLUSH = flush
+            kernels.csr_dense = spread or compiled_spread
             t = time.perf_counter()
             rm.table(x)
             times[k].append(time.perf_counter() - t)
-    responses._FLUSH = flush0
+    responses._FLUSH, kernels.csr_dense = flush0, compiled_spread
     base = np.array(times[list(maps)[0]])
     rows = [
         f"| response table, 100 readings, {ref.n_flows} flows ({args.n} instances) | median s "

@@ -208,6 +208,21 @@ def test_separable_lattice_product_matches_the_dense_one(name, spacing):
         ResponseMap(sc, product="fft")
 
 
+def test_compiled_spreading_matches_scipys_sparse_product_bit_for_bit():
+    """The separable product's spreading `S @ Y` (nodes to the fine grid, float32) by the
+    compiled kernel sums in scipy's order, so the tables of both `solves` agree exactly in
+    that step; on the table as a whole both are the same to float32 rounding."""
+    sc = get_scenario("circle", h=0.2, width=0.3)
+    rm = ResponseMap(sc, n_angles=8)
+    S = rm._separable[0]
+    Y = np.random.default_rng(2).standard_normal((sc.domain.n, 37)).astype(np.float32)
+    got = kernels.csr_dense(S.indptr, S.indices, S.data, Y)
+    assert got.dtype == np.float32 and np.array_equal(got, S @ Y)
+    x = sc.domain.points[np.random.default_rng(8).choice(sc.domain.n, 9, replace=False)]
+    ref = ResponseMap(sc, n_angles=8, solves="superlu").table(x)
+    assert np.abs(rm.table(x) - ref).max() <= 1e-6 * np.abs(ref).max()
+
+
 @pytest.mark.parametrize("lower", [True, False])
 def test_compiled_triangular_solve_matches_scipy(lower):
     import scipy.sparse as sp

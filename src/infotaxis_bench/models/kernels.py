@@ -422,6 +422,26 @@ def raster_contains(c, R, lo, hi, step, width):
 
 
 @_jit
+def csr_dense(indptr, indices, data, Y):
+    """`S @ Y (R, c)` for a sparse `S (R, n)` in CSR (`indptr`, `indices`, `data`) and a
+    dense C-contiguous `Y (n, c)`, in `Y`'s dtype: each output row sums its nonzeros' rows of
+    `Y` in the CSR order, as scipy's `csr_matvecs` does, so the two agree bit for bit; the
+    inner loop runs along a row of `Y` and vectorises (scipy's does not for float32)."""
+    R, c = indptr.shape[0] - 1, Y.shape[1]
+    out = np.empty((R, c), Y.dtype)
+    for r in range(R):
+        o = out[r]
+        for k in range(c):
+            o[k] = 0.0
+        for p in range(indptr[r], indptr[r + 1]):
+            v = data[p]
+            y = Y[indices[p]]
+            for k in range(c):
+                o[k] += v * y[k]
+    return out
+
+
+@_jit
 def tri_solve(indptr, indices, data, B, lower):
     """Solve `T X = B` in place for a sparse triangular `T (n, n)` in CSR (`indptr`,
     `indices`, `data`) and `B (n, k)` C-contiguous float64: rows forward (`lower`) or backward,

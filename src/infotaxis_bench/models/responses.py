@@ -51,7 +51,8 @@ _KEYS_A = -0.5
 #: the lattice products of `ResponseMap.table`
 PRODUCTS = ("separable", "dense")
 #: the table's adjoint solves: the compiled triangular solves on SuperLU's factors (all
-#: right-hand sides at once, `models/kernels.py`) or SuperLU's own solve (the reference)
+#: right-hand sides at once, `models/kernels.py`; the separable product's spreading is then
+#: compiled too) or SuperLU's own solve and scipy's sparse product (the reference)
 SOLVES = ("compiled", "superlu")
 #: the separable product's grid: at most this fraction of the bump width per step (and an
 #: integer number of steps per lattice step), and points per axis of the spreading
@@ -218,7 +219,13 @@ class ResponseMap:
             return self._unit_bumps @ Y
         S, Kx, Ky = self._separable
         (nx, gx), (ny, gy), c = Kx.shape, Ky.shape, Y.shape[1]
-        V = (S @ Y).reshape(gx, gy, c)
+        if self.solves == "compiled":  # the spreading by the compiled kernel
+            from . import kernels
+
+            V = kernels.csr_dense(S.indptr, S.indices, S.data, np.ascontiguousarray(Y))
+        else:
+            V = S @ Y
+        V = V.reshape(gx, gy, c)
         if nx * gy * (gx + ny) <= ny * gx * (gy + nx):  # the cheaper order: x first
             A = (Kx @ V.reshape(gx, gy * c)).reshape(nx, gy, c)
             R = np.matmul(Ky[None], A)  # (nx, ny, c)
