@@ -683,7 +683,14 @@ def versus(sc, ex, args):
                     t = time.perf_counter()
                     mcd.sample(cnwf, o, 64, 1, np.random.default_rng([seed, j]))
                     up["cnwf"].append(time.perf_counter() - t)
-                sc_["cnwf"] = up["cnwf"][-1]  # a learned posterior has no history
+                # a learned posterior has no history: its time on the 100 readings, the
+                # median of three calls
+                reps = [up["cnwf"][-1]]
+                for j in range(2):
+                    t = time.perf_counter()
+                    mcd.sample(cnwf, sub[-1], 64, 1, np.random.default_rng([seed, 500 + j]))
+                    reps.append(time.perf_counter() - t)
+                sc_["cnwf"] = float(np.median(reps))
         for k in up:
             t_up[k] += up[k]
             t_scratch[k].append(sc_[k])
