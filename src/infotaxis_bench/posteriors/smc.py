@@ -143,8 +143,12 @@ class _Columns:
         flows = flows[self.done[flows] < m]
         for start in np.unique(self.done[flows]):
             js = flows[self.done[flows] == start]
-            t = responses.table(self.x[start:m], flows=js)
-            self.buf[js, :, start:m] = t
+            if js[-1] - js[0] + 1 == len(js):  # a run of flows: written in place
+                responses.table(
+                    self.x[start:m], flows=js, out=self.buf[js[0] : js[-1] + 1, :, start:m]
+                )
+            else:
+                self.buf[js, :, start:m] = responses.table(self.x[start:m], flows=js)
             self.done[js] = m
             self.computed += len(js) * (m - start)
 
