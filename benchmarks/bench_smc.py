@@ -638,7 +638,7 @@ def moves(sc, ex, args):
 
 def versus(sc, ex, args):
     """`exact@smc` against the shipped CNWF's 64-draw MC-dropout posterior, side by side in one
-    process on the same readings (issue targets are stated as this ratio, so it holds on a
+    process on the same readings (the speed targets are stated as this ratio, so it holds on a
     loaded machine): a closed loop's chain of updates (from a posterior of the first 20
     readings, +5 readings to 100, the sampler's kept history) and the posterior from scratch
     on the 100 readings; the two posteriors take turns first per instance. Median seconds and
