@@ -35,9 +35,9 @@ Parts (`--part`, comma list; default all):
   `freeze` and `on_demand`), the negligible counts frozen, and the defaults (frozen counts,
   columns on demand): update times, frozen counts, restarts, the paired posterior-mean W2²
   and p(true n) at 100 readings.
-* `versus`: `exact@smc` against the shipped CNWF's 64-draw MC-dropout posterior on the same
-  readings in one process (the speed targets' own ratio): a closed loop's +5 updates from 20
-  to 100 readings, and the posterior from scratch on 100.
+* `versus`: `exact@smc` and `cnwf@smc` against the shipped CNWF's 64-draw MC-dropout
+  posterior on the same readings in one process (the speed targets' own ratio): a closed
+  loop's +5 updates from 20 to 100 readings, and the posterior from scratch on 100.
 
 Usage: python benchmarks/bench_smc.py --scenario circle [--part speed,particles] [--n 20]
 Results are printed as markdown rows for `reports/benchmarks.md`.
@@ -637,47 +637,51 @@ def moves(sc, ex, args):
 
 
 def versus(sc, ex, args):
-    """`exact@smc` against the shipped CNWF's 64-draw MC-dropout posterior, side by side in one
-    process on the same readings (the speed targets are stated as this ratio, so it holds on a
-    loaded machine): a closed loop's chain of updates (from a posterior of the first 20
-    readings, +5 readings to 100, the sampler's kept history) and the posterior from scratch
-    on the 100 readings; the two posteriors take turns first per instance. Median seconds and
-    the per-instance median ratio exact / CNWF with its range."""
-    import copy
+    """`exact@smc` and `cnwf@smc` (the same sampler through the shipped CNWF's learned map)
+    against the shipped CNWF's 64-draw MC-dropout posterior, side by side in one process on the
+    same readings (the speed targets are stated as ratios to it, so they hold on a loaded
+    machine): a closed loop's chain of updates (from a posterior of the first 20 readings, +5
+    readings to 100, the sampler's kept history) and the posterior from scratch on the 100
+    readings; the three take turns first per instance. Median seconds and the per-instance
+    median ratio to the MC-dropout posterior with its range."""
 
     from infotaxis_bench.models import load_surrogate
     from infotaxis_bench.posteriors import get_posterior
     from infotaxis_bench.sensing import Observations
 
     cnwf = load_surrogate("cnwf", sc)
-    smc, mcd = get_posterior("smc"), get_posterior("mc_dropout")
+    mcd = get_posterior("mc_dropout")
+    smcs = {"exact": (get_posterior("smc"), ex), "learned": (get_posterior("smc"), cnwf)}
     warm = _sensors(sc, sc.sample(np.random.default_rng(10**6)), 25, np.random.default_rng(1))
-    smc.sample(ex, warm, 1, 1, np.random.default_rng(0))  # kernels, factors, lattice
+    for post, sur in smcs.values():
+        post.sample(sur, warm, 1, 1, np.random.default_rng(0))  # kernels, factors, lattice
     mcd.sample(cnwf, warm, 64, 1, np.random.default_rng(0))
-    t_up = {"exact": [], "cnwf": []}
-    t_scratch = {"exact": [], "cnwf": []}
-    ratio_up, ratio_scratch = [], []
+    names = ["exact", "learned", "cnwf"]
+    t_up = {k: [] for k in names}
+    t_scratch = {k: [] for k in names}
+    ratio_up = {k: [] for k in names[:2]}
+    ratio_scratch = {k: [] for k in names[:2]}
     for seed in range(args.n):
         rng = np.random.default_rng([seed, 205])
         inst = sc.sample(rng)
         obs = _sensors(sc, inst, 100, rng)
         sub = [Observations(obs.x[:m], obs.d[:m], obs.sigma) for m in range(20, 101, 5)]
-        smc._kept.clear()
-        smc.sample(ex, sub[0], 1, 1, np.random.default_rng(seed))
-        start = type("H", (), {"_kept": copy.copy(smc._kept)})()
-        up = {"exact": [], "cnwf": []}
+        up = {k: [] for k in names}
         sc_ = {}
-        for who in ("exact", "cnwf") if seed % 2 == 0 else ("cnwf", "exact"):
-            if who == "exact":
-                _copy_kept(start, smc)
+        turn = seed % len(names)
+        for who in names[turn:] + names[:turn]:
+            if who in smcs:
+                post, sur = smcs[who]
+                post._kept.clear()
+                post.sample(sur, sub[0], 1, 1, np.random.default_rng(seed))
                 for j, o in enumerate(sub[1:]):
                     t = time.perf_counter()
-                    smc.sample(ex, o, 1, 1, np.random.default_rng([seed, j]))
-                    up["exact"].append(time.perf_counter() - t)
-                smc._kept.clear()
+                    post.sample(sur, o, 1, 1, np.random.default_rng([seed, j]))
+                    up[who].append(time.perf_counter() - t)
+                post._kept.clear()
                 t = time.perf_counter()
-                smc.sample(ex, sub[-1], 1, 1, np.random.default_rng([seed, 999]))
-                sc_["exact"] = time.perf_counter() - t
+                post.sample(sur, sub[-1], 1, 1, np.random.default_rng([seed, 999]))
+                sc_[who] = time.perf_counter() - t
             else:
                 for j, o in enumerate(sub[1:]):
                     t = time.perf_counter()
@@ -691,24 +695,28 @@ def versus(sc, ex, args):
                     mcd.sample(cnwf, sub[-1], 64, 1, np.random.default_rng([seed, 500 + j]))
                     reps.append(time.perf_counter() - t)
                 sc_["cnwf"] = float(np.median(reps))
-        for k in up:
+        for k in names:
             t_up[k] += up[k]
             t_scratch[k].append(sc_[k])
-        ratio_up.append(np.median(up["exact"]) / np.median(up["cnwf"]))
-        ratio_scratch.append(sc_["exact"] / sc_["cnwf"])
-        print(f"<!-- seed {seed}: update {np.median(up['exact']):.3f} s / "
-              f"{np.median(up['cnwf']):.3f} s, scratch {sc_['exact']:.2f} s / "
-              f"{sc_['cnwf']:.3f} s -->", flush=True)  # fmt: skip
+        for k in names[:2]:
+            ratio_up[k].append(np.median(up[k]) / np.median(up["cnwf"]))
+            ratio_scratch[k].append(sc_[k] / sc_["cnwf"])
+        print(f"<!-- seed {seed}: update " + " / ".join(f"{np.median(up[k]):.3f}" for k in names)
+              + " s, scratch " + " / ".join(f"{sc_[k]:.2f}" for k in names) + " s -->",
+              flush=True)  # fmt: skip
     rng_r = lambda r: f"{np.median(r):.2f}x [{np.min(r):.2f}, {np.max(r):.2f}]"  # noqa: E731
-    return [
-        "| step | `exact@smc` median | CNWF 64-draw MC dropout median | exact / CNWF, median "
-        "[min, max] over instances |",
-        "|---|---|---|---|",
-        f"| update +5 readings (20 to 100, {16 * args.n} updates) | {np.median(t_up['exact']):.3f} s "
-        f"| {np.median(t_up['cnwf']):.3f} s | {rng_r(ratio_up)} |",
-        f"| from scratch, 100 readings ({args.n} instances) | {np.median(t_scratch['exact']):.2f} s "
-        f"| {np.median(t_scratch['cnwf']):.3f} s | {rng_r(ratio_scratch)} |",
+    rows = [
+        "| step | `exact@smc` median | `cnwf@smc` median | CNWF 64-draw MC dropout median "
+        "| exact / MC dropout, median [min, max] over instances | cnwf@smc / MC dropout |",
+        "|---|---|---|---|---|---|",
     ]
+    for label, t, ratio, fmt in (
+        (f"update +5 readings (20 to 100, {16 * args.n} updates)", t_up, ratio_up, ".3f"),
+        (f"from scratch, 100 readings ({args.n} instances)", t_scratch, ratio_scratch, ".2f"),
+    ):
+        cells = " | ".join(f"{np.median(t[k]):{fmt}} s" for k in names)
+        rows.append(f"| {label} | {cells} | {rng_r(ratio['exact'])} | {rng_r(ratio['learned'])} |")
+    return rows
 
 
 PARTS = {
