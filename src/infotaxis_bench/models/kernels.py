@@ -228,6 +228,17 @@ def loglik(amp, Z, R, d, m0, sigma):
 
 
 @_jit
+def _workspace(n, m, sigma):
+    """A move kernel's per-particle work space (a centre's lattice stencil `idx, w` and its
+    axis weights `wx, wy`, the simplex weights `beta (n,)`, the prediction `pred (m,)`) and
+    the Gaussian likelihood's `1 / sigma` and `log(sqrt(2 pi) sigma)`."""
+    idx = np.empty(16, np.int64)
+    w, wx, wy = np.empty(16), np.empty(4), np.empty(4)
+    beta, pred = np.empty(n), np.empty(m)
+    return idx, w, wx, wy, beta, pred, 1.0 / sigma, 0.5 * np.log(_TWO_PI * sigma * sigma)
+
+
+@_jit
 def centre_move(
     table, L, mass_table, flows, new, ok, k, amp, Z, R, d, m0, sigma,
     origin, step, nx, ny, n_flows, continuous,
@@ -240,10 +251,7 @@ def centre_move(
     r_new = np.empty((N, m))
     z_new = np.empty(N)
     lo, ln = np.zeros(N), np.zeros(N)
-    idx = np.empty(16, np.int64)
-    w, wx, wy = np.empty(16), np.empty(4), np.empty(4)
-    beta, pred = np.empty(n), np.empty(m)
-    inv, const = 1.0 / sigma, 0.5 * np.log(_TWO_PI * sigma * sigma)
+    idx, w, wx, wy, beta, pred, inv, const = _workspace(n, m, sigma)
     for p in _order(flows, new, origin, step, ny, n_flows, continuous):
         if not ok[p]:
             continue
@@ -283,10 +291,7 @@ def flow_move(
     m = d.shape[0]
     R_new = np.empty((N, n, m))
     lo, ln = np.zeros(N), np.zeros(N)
-    idx = np.empty(16, np.int64)
-    w, wx, wy = np.empty(16), np.empty(4), np.empty(4)
-    beta, pred = np.empty(n), np.empty(m)
-    inv, const = 1.0 / sigma, 0.5 * np.log(_TWO_PI * sigma * sigma)
+    idx, w, wx, wy, beta, pred, inv, const = _workspace(n, m, sigma)
     for p in _order(new, centres[:, 0], origin, step, ny, n_flows, continuous):
         if not ok[p]:
             continue
@@ -315,10 +320,7 @@ def flow_bound(
     m = d.shape[0]
     lo, ln = np.zeros(N), np.zeros(N)
     R = np.empty((n, m))
-    idx = np.empty(16, np.int64)
-    w, wx, wy = np.empty(16), np.empty(4), np.empty(4)
-    beta, pred = np.empty(n), np.empty(m)
-    inv, const = 1.0 / sigma, 0.5 * np.log(_TWO_PI * sigma * sigma)
+    idx, w, wx, wy, beta, pred, inv, const = _workspace(n, m, sigma)
     for p in _order(new, centres[:, 0], origin, step, ny, n_flows, continuous):
         if not ok[p]:
             continue
