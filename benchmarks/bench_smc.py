@@ -35,6 +35,9 @@ Parts (`--part`, comma list; default all):
   `freeze` and `on_demand`), the negligible counts frozen, and the defaults (frozen counts,
   columns on demand): update times, frozen counts, restarts, the paired posterior-mean W2²
   and p(true n) at 100 readings.
+* `sweeps`: the compiled sweeps (`models/sweeps.py`) against the same kernels driven from
+  numpy, side by side in one process: the posterior from scratch on 100 readings, a closed
+  loop's +5 updates from 20 to 100, the posterior-mean source, and whether p(n) agrees.
 * `versus`: `exact@smc` and `cnwf@smc` against the shipped CNWF's 64-draw MC-dropout
   posterior on the same readings in one process (the speed targets' own ratio): a closed
   loop's +5 updates from 20 to 100 readings, and the posterior from scratch on 100.
@@ -454,6 +457,88 @@ def updates(sc, ex, args):
     return rows
 
 
+def sweeps(sc, ex, args):
+    """The compiled sweeps (`models.sweeps`: each sweep's centre and amplitude moves in one
+    call, the angle proposal compiled) against the same kernels driven from numpy
+    (`SMCEngine._fuse = False`, the sampler before 2026-12-18), side by side in one process on
+    the same readings and seeds, the order alternating per instance: the posterior from
+    scratch on 100 readings, a closed loop's 16 updates of +5 from 20 to 100, and the
+    posterior-mean source of the final state (compiled against numpy's nodal bumps). Both
+    paths draw the same random numbers, so their posteriors agree draw for draw up to
+    rounding: the table gives the share of instances with equal p(n) to 1e-9."""
+    import copy
+
+    from infotaxis_bench.posteriors import get_posterior
+    from infotaxis_bench.posteriors.smc_engine import SMCEngine
+    from infotaxis_bench.sensing import Observations
+
+    names = {True: "compiled sweeps", False: "numpy-driven sweeps"}
+    post = get_posterior("smc")
+    eng = post.engine(sc)
+    scratch, loop = {k: [] for k in names}, {k: [] for k in names}
+    same, mean_t = [], {"compiled": [], "numpy": []}
+    for seed in range(args.n):
+        rng = np.random.default_rng([seed, 105])
+        inst = sc.sample(rng)
+        obs = _sensors(sc, inst, 100, rng)
+        pn = {}
+        for fuse in (True, False) if seed % 2 else (False, True):
+            SMCEngine._fuse = fuse
+            post._kept.clear()
+            eng.responses.table(obs.x)  # the LU factors and bumps, outside the timing
+            t = time.perf_counter()
+            s = post.sample(ex, obs, 1, 1, np.random.default_rng(seed))
+            scratch[fuse].append(time.perf_counter() - t)
+            pn[fuse] = s.info["p_n"]
+        same.append(bool(np.allclose(pn[True], pn[False], atol=1e-9)))
+        post._kept.clear()
+        post.sample(ex, Observations(obs.x[:20], obs.d[:20], obs.sigma), 1, 1,
+                    np.random.default_rng(seed))  # fmt: skip
+        start = type("H", (), {"_kept": copy.copy(post._kept)})()
+        for fuse in (True, False) if seed % 2 else (False, True):
+            SMCEngine._fuse = fuse
+            _copy_kept(start, post)
+            t_all = 0.0
+            for m in range(25, 101, 5):
+                o = Observations(obs.x[:m], obs.d[:m], obs.sigma)
+                t = time.perf_counter()
+                s = post.sample(ex, o, 1, 1, np.random.default_rng([seed, m]))
+                t_all += time.perf_counter() - t
+            loop[fuse].append(t_all / 16)
+        state = s.info["posterior"]
+        for kind in ("compiled", "numpy"):
+            eng.fast = kind == "compiled"
+            state.__dict__.pop("_mean", None)
+            t = time.perf_counter()
+            state.mean_source()
+            mean_t[kind].append(time.perf_counter() - t)
+        eng.fast = True
+        print(
+            f"<!-- seed {seed}: scratch {scratch[True][-1]:.2f} / {scratch[False][-1]:.2f} s,"
+            f" update {loop[True][-1]:.3f} / {loop[False][-1]:.3f} s -->",
+            flush=True,
+        )
+    SMCEngine._fuse = True
+
+    def ratio(a, b):
+        r = np.array(a) / np.array(b)
+        return f"{np.median(r):.2f}x [{r.min():.2f}, {r.max():.2f}]"
+
+    return [
+        f"| {args.n} instances, median | compiled sweeps | numpy-driven | numpy-driven / "
+        "compiled, median [min, max] |",
+        "|---|---|---|---|",
+        f"| posterior from scratch, 100 readings | {np.median(scratch[True]):.2f} s | "
+        f"{np.median(scratch[False]):.2f} s | {ratio(scratch[False], scratch[True])} |",
+        f"| closed-loop update, +5 (20 to 100), mean of 16 | {np.median(loop[True]):.3f} s | "
+        f"{np.median(loop[False]):.3f} s | {ratio(loop[False], loop[True])} |",
+        f"| posterior-mean source (the final state) | {1e3 * np.median(mean_t['compiled']):.0f}"
+        f" ms | {1e3 * np.median(mean_t['numpy']):.0f} ms | "
+        f"{ratio(mean_t['numpy'], mean_t['compiled'])} |",
+        f"| from scratch: p(n) equal to 1e-9 | {sum(same)} of {args.n} instances | | |",
+    ]
+
+
 _PROBE = """
 import time
 t0 = time.perf_counter()
@@ -731,6 +816,7 @@ PARTS = {
     "compile": compile_cost,
     "updates": updates,
     "versus": versus,
+    "sweeps": sweeps,
 }
 
 

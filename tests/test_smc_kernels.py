@@ -123,6 +123,19 @@ def test_each_kernel_matches_the_reference_function(case):
     assert np.array_equal(a, b)
 
 
+def test_compiled_mean_source_matches_the_nodal_bumps(case):
+    """The posterior-mean source of a population (`SMCState.mean_source` on the compiled
+    path) against the reference's nodal bumps, a zero weight included."""
+    sc, eng, obs, table = case
+    pop = _population(eng["numpy"], 3, table, obs, 4, 8)
+    beta = pop.beta()
+    beta[::5, 1] = 0.0
+    rm, dom = eng["numpy"].responses, sc.domain
+    want = rm.sources(pop.centres, beta).mean(0)
+    got = kernels.mean_bumps(pop.centres, beta, dom.points, dom.weights, rm.width)
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12 * np.abs(want).max())
+
+
 def test_one_stage_of_moves_agrees_draw_for_draw(case):
     """The same population, phi and random numbers through both sweeps: the same proposals
     are accepted, so the same particles come out (a decision could flip only where the two

@@ -399,28 +399,60 @@ def region_sample(region, shape, rng):
 
 
 @_jit
+def raster_point(x, y, R, lo, hi, step, width):
+    """`AdmissibleRegion.contains` of one point (bilinear signed distance on a raster >= width)."""
+    if not (x >= lo[0] and x <= hi[0] and y >= lo[1] and y <= hi[1]):
+        return False
+    sx, sy = R.shape[0] - 2, R.shape[1] - 2
+    ux = (x - lo[0]) / step
+    uy = (y - lo[1]) / step
+    i = min(int(np.floor(ux)), sx)
+    j = min(int(np.floor(uy)), sy)
+    tx, ty = ux - i, uy - j
+    v = (
+        R[i, j] * (1 - tx) * (1 - ty)
+        + R[i + 1, j] * tx * (1 - ty)
+        + R[i, j + 1] * (1 - tx) * ty
+        + R[i + 1, j + 1] * tx * ty
+    ) - width
+    return v >= 0
+
+
+@_jit
 def raster_contains(c, R, lo, hi, step, width):
     """`AdmissibleRegion.contains` (bilinear signed distance on a raster >= width)."""
     P = c.shape[0]
     out = np.zeros(P, np.bool_)
-    sx, sy = R.shape[0] - 2, R.shape[1] - 2
     for p in range(P):
-        x, y = c[p, 0], c[p, 1]
-        if not (x >= lo[0] and x <= hi[0] and y >= lo[1] and y <= hi[1]):
-            continue
-        ux = (x - lo[0]) / step
-        uy = (y - lo[1]) / step
-        i = min(int(np.floor(ux)), sx)
-        j = min(int(np.floor(uy)), sy)
-        tx, ty = ux - i, uy - j
-        v = (
-            R[i, j] * (1 - tx) * (1 - ty)
-            + R[i + 1, j] * tx * (1 - ty)
-            + R[i, j + 1] * (1 - tx) * ty
-            + R[i + 1, j + 1] * tx * ty
-        ) - width
-        out[p] = v >= 0
+        out[p] = raster_point(c[p, 0], c[p, 1], R, lo, hi, step, width)
     return out
+
+
+@_jit
+def mean_bumps(centres, beta, points, weights, width):
+    """`mean over p of sum over k of beta[p, k] g(c_pk) / integral g(c_pk)` `(n,)`: the mean
+    nodal source of particles with centres `(N, K, 2)` and simplex weights `beta (N, K)`
+    (`ResponseMap.sources(...).mean(0)` in one pass, without the `(N, K, n)` bumps)."""
+    N, K = beta.shape
+    n = points.shape[0]
+    out = np.zeros(n)
+    g = np.empty(n)
+    e = -0.5 / (width * width)
+    for p in range(N):
+        for k in range(K):
+            if beta[p, k] == 0.0:
+                continue
+            cx, cy = centres[p, k, 0], centres[p, k, 1]
+            z = 0.0
+            for i in range(n):
+                dx = points[i, 0] - cx
+                dy = points[i, 1] - cy
+                g[i] = np.exp((dx * dx + dy * dy) * e)
+                z += g[i] * weights[i]
+            c = beta[p, k] / max(z, 1e-300)
+            for i in range(n):
+                out[i] += c * g[i]
+    return out / N
 
 
 @_jit

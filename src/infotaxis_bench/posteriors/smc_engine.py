@@ -19,6 +19,8 @@ from .base import _systematic
 from .smc_config import _MOVES, TARGET_ACCEPT, SMCConfig, check_memory
 from .smc_proposals import (
     P_JUMP_KDE,
+    P_KDE,
+    P_WALK,
     _builtin_region,
     _c2,
     _CentreProposal,
@@ -26,6 +28,15 @@ from .smc_proposals import (
     _insert,
     _remove,
 )
+
+
+def _c3(c) -> np.ndarray:
+    """Centres `(N, K, 2)` as a C-contiguous float64 array (the compiled kernels' layout)."""
+    return np.ascontiguousarray(c, dtype=float)
+
+
+#: the proposal mixture's weights (random walk, kernel density) for the compiled sweeps
+_MIX = np.array([P_WALK, P_KDE])
 
 
 @dataclass
@@ -81,9 +92,17 @@ class SMCState:
 
     @cached_property
     def _mean(self) -> np.ndarray:
-        rm, out = self.engine.responses, np.zeros(self.engine.domain.n)
+        eng = self.engine
+        rm, out = eng.responses, np.zeros(eng.domain.n)
         for p, w in zip(self.pops, self._weights, strict=True):
-            if w > 1e-10:
+            if w <= 1e-10:
+                continue
+            if eng.fast:
+                dom = eng.domain
+                out += w * eng._k.mean_bumps(
+                    _c3(p.centres), p.beta(), dom.points, dom.weights, float(rm.width)
+                )
+            else:
                 out += w * rm.sources(p.centres, p.beta()).mean(0)
         return out
 
@@ -152,6 +171,10 @@ class SMCEngine:
                     f"smc: flow must be a hypothesis index in 0..{self.responses.n_flows - 1}, "
                     f"got {cfg.flow!r}"
                 )
+
+    #: the compiled sweeps (`models.sweeps`) where the region allows; False drives them from
+    #: numpy (the side-by-side benchmark, `bench_smc.py --part sweeps`)
+    _fuse = True
 
     #: the kept table buffer (`smc._Columns`) of the update in progress when its columns come
     #: on demand (`SMCConfig.on_demand`), else None: every flow's columns are in the table
@@ -493,9 +516,10 @@ class SMCEngine:
     def _next_step(self, ll_n: np.ndarray, room: float) -> float:
         """The largest step <= `room` keeping the ESS of `exp(step * ll_n)` >= `ess * N`."""
         target = self.cfg.ess * len(ll_n)
+        rel = ll_n - ll_n.max()
 
         def ess(s):
-            w = np.exp(s * (ll_n - ll_n.max()))
+            w = np.exp(s * rel)
             return w.sum() ** 2 / np.dot(w, w)
 
         if ess(room) >= target:
@@ -573,15 +597,18 @@ class SMCEngine:
         return ll_o, ll_n
 
     def _move_compiled(self, pop, table, d, m0, sigma, phi, ll_o, ll_n, rng):
-        """`_move` with the gathers, masses, likelihoods, kernel densities and the raster test
-        in the compiled kernels; the same proposals and random numbers, in the same order."""
+        """`_move` with the compiled kernels: the same proposals and random numbers, in the
+        same order. With the built-in region (`smc_proposals._builtin_region`) each sweep's
+        centre and amplitude moves run as one compiled call (`models.sweeps`), and so does
+        the circle's angle proposal; otherwise the moves are driven from numpy and only the
+        gathers, masses, likelihoods, kernel densities and raster tests are compiled."""
         N, n = pop.amp.shape
         model, rm, K = self.model, self.responses, self._k
         flat, L = self._flat(table)
         if self._cols is not None and not np.may_share_memory(flat, self._cols.buf):
             raise RuntimeError("smc: columns on demand need the table read in place")
         geo, d, sigma = self._geo, np.ascontiguousarray(d, dtype=float), float(sigma)
-        lo_a, hi_a = self.scenario.amplitude_range
+        ll_o, ll_n = np.array(ll_o, dtype=float), np.array(ll_n, dtype=float)
         acc = {k: [] for k in _MOVES}
         walks = {k: [] for k in _MOVES}
         kc = _CentreProposal(pop.centres, pop.steps["centre"], model.region, rng, K)
@@ -589,39 +616,29 @@ class SMCEngine:
         kde_c = kc.log_kde(pop.centres.reshape(-1, 2)).reshape(N, n)
         # the flows' kernel density at the current flows, kept up to date like kde_c
         kde_f = kf.log_kde(pop.flow) if rm.continuous and self.cfg.flow is None else None
-
-        def accept(name, ok, lo_new, ln_new, log_q=0.0, walk=None, u=None):
-            return _metropolis(
-                rng, acc, walks, name, ll_o + phi * ll_n, ok, lo_new + phi * ln_new + log_q,
-                walk, u,
-            )  # fmt: skip
-
+        fused = self._fuse and _builtin_region(model.region)
         for sweep in range(self.cfg.n_moves):
             if sweep:
                 _adapt_steps(pop, walks)
-            for k in range(n):
-                c_k, log_q, kde_k = kc.propose(
-                    pop.centres[:, k], kde_c[:, k], pop.steps["centre"], rng
+            if fused:
+                ll_o, ll_n = self._sweep_fused(
+                    pop, flat, L, kc, kde_c, d, m0, sigma, phi, ll_o, ll_n, rng, acc, walks
                 )
-                ok = self._contains(c_k)
-                r_k, z_k, lo, ln = K.centre_move(
-                    flat, L, rm.mass_table, pop.flow, c_k, ok, k, pop.amp, pop.Z, pop.R,
-                    d, m0, sigma, *geo,
-                )  # fmt: skip
-                a = accept("centre", ok, lo, ln, log_q, kc.walk)
-                pop.centres[a, k], pop.R[a, k], pop.Z[a, k] = c_k[a], r_k[a], z_k[a]
-                kde_c[a, k] = kde_k[a]
-                ll_o, ll_n = np.where(a, lo, ll_o), np.where(a, ln, ll_n)
-            a_new = pop.amp + pop.steps["amplitude"] * rng.standard_normal((N, n))
-            ok = self._contains(pop.centres.reshape(-1, 2)).reshape(N, n).all(1)
-            ok &= np.all((a_new >= lo_a) & (a_new <= hi_a), axis=1)
-            lo, ln = K.loglik(a_new, pop.Z, pop.R, d, m0, sigma)
-            a = accept("amplitude", ok, lo, ln)
-            pop.amp[a] = a_new[a]
-            ll_o, ll_n = np.where(a, lo, ll_o), np.where(a, ln, ll_n)
+            else:
+                ll_o, ll_n = self._sweep_driven(
+                    pop, flat, L, kc, kde_c, d, m0, sigma, phi, ll_o, ll_n, rng, acc, walks
+                )
             if self.cfg.flow is not None:
                 continue
-            f_new, log_q = kf.propose(pop.flow, rng, kde_f)
+            if fused and kde_f is not None:
+                f_new, log_q, kde_new = np.empty(N), np.empty(N), np.empty(N)
+                kf.walk = np.empty(N, dtype=bool)
+                self._sweeps.angle_propose(
+                    rng, pop.flow, kf.pts, kf.step, kde_f, _MIX, f_new, log_q, kde_new, kf.walk
+                )
+                kf.kde_new = kde_new
+            else:
+                f_new, log_q = kf.propose(pop.flow, rng, kde_f)
             ok = np.isfinite(f_new)
             u = None
             cols = self._cols
@@ -641,13 +658,68 @@ class SMCEngine:
             R_new, lo, ln = K.flow_move(
                 flat, L, f_new, ok, pop.centres, pop.amp, pop.Z, d, m0, sigma, *geo
             )
-            a = accept("flow", ok, lo, ln, log_q, kf.walk, u)
+            cur = ll_o + phi * ll_n
+            a = _metropolis(rng, acc, walks, "flow", cur, ok, lo + phi * ln + log_q, kf.walk, u)
             pop.flow[a], pop.R[a] = f_new[a], R_new[a]
             if kde_f is not None:
                 kde_f[a] = kf.kde_new[a]
             ll_o, ll_n = np.where(a, lo, ll_o), np.where(a, ln, ll_n)
         pop.accept = tuple(float(np.mean(acc[k])) if acc[k] else np.nan for k in _MOVES)
         return ll_o, ll_n
+
+    @cached_property
+    def _sweeps(self):
+        from ..models import sweeps  # compiles (or loads the cached kernels) on first use
+
+        return sweeps
+
+    def _sweep_fused(self, pop, flat, L, kc, kde_c, d, m0, sigma, phi, ll_o, ll_n, rng, acc, walks):
+        """One sweep's centre and amplitude moves as one compiled call, in place."""
+        n = pop.n
+        region, rm = self.model.region, self.responses
+        lo_a, hi_a = self.scenario.amplitude_range
+        rates, walk_rates = np.empty(n + 1), np.empty(n + 1)
+        done = self._sweeps.centre_amp_sweep(
+            rng, flat, L, rm.mass_table, pop.flow, pop.centres, pop.amp, pop.Z, pop.R, kde_c,
+            kc.pts, kc.h, float(pop.steps["centre"]), float(pop.steps["amplitude"]), _MIX,
+            kc.log_u, float(lo_a), float(hi_a), region._raster, region.lo, region.hi,
+            float(region.step), float(region.width), d, m0, sigma, float(phi), ll_o, ll_n,
+            *self._geo, rates, walk_rates,
+        )  # fmt: skip
+        if not done:
+            raise UserInputError(f"no admissible source centres (width {region.width} too large)")
+        acc["centre"] += rates[:n].tolist()
+        walks["centre"] += walk_rates[:n].tolist()
+        acc["amplitude"].append(float(rates[n]))
+        walks["amplitude"].append(float(walk_rates[n]))
+        return ll_o, ll_n
+
+    def _sweep_driven(
+        self, pop, flat, L, kc, kde_c, d, m0, sigma, phi, ll_o, ll_n, rng, acc, walks
+    ):
+        """`_sweep_fused` driven from numpy (a region whose test is not the built-in raster)."""
+        N, n = pop.amp.shape
+        K, rm = self._k, self.responses
+        lo_a, hi_a = self.scenario.amplitude_range
+        for k in range(n):
+            c_k, log_q, kde_k = kc.propose(pop.centres[:, k], kde_c[:, k], pop.steps["centre"], rng)
+            ok = self._contains(c_k)
+            r_k, z_k, lo, ln = K.centre_move(
+                flat, L, rm.mass_table, pop.flow, c_k, ok, k, pop.amp, pop.Z, pop.R,
+                d, m0, sigma, *self._geo,
+            )  # fmt: skip
+            prop = lo + phi * ln + log_q
+            a = _metropolis(rng, acc, walks, "centre", ll_o + phi * ll_n, ok, prop, kc.walk)
+            pop.centres[a, k], pop.R[a, k], pop.Z[a, k] = c_k[a], r_k[a], z_k[a]
+            kde_c[a, k] = kde_k[a]
+            ll_o, ll_n = np.where(a, lo, ll_o), np.where(a, ln, ll_n)
+        a_new = pop.amp + pop.steps["amplitude"] * rng.standard_normal((N, n))
+        ok = self._contains(pop.centres.reshape(-1, 2)).reshape(N, n).all(1)
+        ok &= np.all((a_new >= lo_a) & (a_new <= hi_a), axis=1)
+        lo, ln = K.loglik(a_new, pop.Z, pop.R, d, m0, sigma)
+        a = _metropolis(rng, acc, walks, "amplitude", ll_o + phi * ll_n, ok, lo + phi * ln)
+        pop.amp[a] = a_new[a]
+        return np.where(a, lo, ll_o), np.where(a, ln, ll_n)
 
 
 def _metropolis(rng, acc, walks, name, cur, ok, prop, walk=None, u=None) -> np.ndarray:
