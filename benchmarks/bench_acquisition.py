@@ -52,7 +52,7 @@ def bench_bald(scenario, model, repeats: int) -> list[tuple[str, float]]:
     inst = scenario.sample(rng)
     x = dom.points[rng.choice(np.flatnonzero(~dom.boundary), 5, replace=False)]
     obs = Observations(x, inst.sense(x, rng), scenario.sigma)
-    ex = get_posterior("exact").sample(model, obs, 16, 8, rng)
+    ex = get_posterior("gaussian").sample(model, obs, 16, 8, rng)
     field = ex.field * (1 + 0.05 * rng.standard_normal(ex.field.shape))
     ps = PosteriorSamples(ex.source, field, ex.sigma)
     rows = []
@@ -68,7 +68,7 @@ def bench_bald(scenario, model, repeats: int) -> list[tuple[str, float]]:
 
 def bench_gossip(scenario, model, teams, iterations: int) -> list[tuple[int, float, float]]:
     dom = scenario.domain
-    post, acq = get_posterior("exact"), get_acquisition("bald")
+    post, acq = get_posterior("gaussian"), get_acquisition("bald")
     rows = []
     for R in teams:
         rng = np.random.default_rng(R)

@@ -18,6 +18,10 @@ from __future__ import annotations
 from infotaxis_bench.studies import Arm, Study
 
 SURROGATE = "exact"  # or "cnwf"
+# the Gaussian reference, as these results were recorded (reports/paper/); the exact posterior
+# is the `_smc` twin of this file (or leave the posterior out: `smc` is the exact surrogate's
+# default)
+POSTERIOR = "gaussian" if SURROGATE == "exact" else None
 
 study = Study(
     name="bald_vs_variance",
@@ -26,6 +30,7 @@ study = Study(
         acquisition=["bald", "variance", "random"],
         controller="global_waypoint",
         surrogate=SURROGATE,
+        posterior=POSTERIOR,
     ),
     n_robots=5,
     n_iterations=8,

@@ -19,15 +19,26 @@ from __future__ import annotations
 from infotaxis_bench.studies import Arm, Study
 
 SURROGATE = "exact"  # or "cnwf"
+# the Gaussian reference, as these results were recorded (reports/paper/); the exact posterior
+# is the `_smc` twin of this file (or leave the posterior out: `smc` is the exact surrogate's
+# default)
+POSTERIOR = "gaussian" if SURROGATE == "exact" else None
 
 study = Study(
     name="distributed",
     scenario="circle",
     arms=[
-        Arm("centralised", surrogate=SURROGATE, acquisition="bald", controller="gradient_ascent"),
+        Arm(
+            "centralised",
+            surrogate=SURROGATE,
+            posterior=POSTERIOR,
+            acquisition="bald",
+            controller="gradient_ascent",
+        ),
         Arm(
             "gossip",
             surrogate=SURROGATE,
+            posterior=POSTERIOR,
             acquisition="bald",
             controller="gossip",
             controller_config={"policy": "gradient_ascent"},

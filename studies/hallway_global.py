@@ -17,6 +17,10 @@ from __future__ import annotations
 from infotaxis_bench.studies import Arm, Study
 
 SURROGATE = "exact"  # or "cnwf"
+# the Gaussian reference, as these results were recorded (reports/paper/); the exact posterior
+# is the `_smc` twin of this file (or leave the posterior out: `smc` is the exact surrogate's
+# default)
+POSTERIOR = "gaussian" if SURROGATE == "exact" else None
 
 NW_ROOM_CENTRE = (0.65, 3.35)
 
@@ -27,6 +31,7 @@ study = Study(
         acquisition=["bald", "variance"],
         controller="global_waypoint",
         surrogate=SURROGATE,
+        posterior=POSTERIOR,
     ),
     n_robots=5,
     n_iterations=6,

@@ -41,7 +41,7 @@ def _samples(field: np.ndarray, sigma: float = SIGMA) -> PosteriorSamples:
 
 def test_exact_estimator_is_the_closed_form(single):
     m, obs, _, _, cf = single
-    ps = get_posterior("exact").sample(m, obs, 4, 1, np.random.default_rng(0))
+    ps = get_posterior("gaussian").sample(m, obs, 4, 1, np.random.default_rng(0))
     U = get_acquisition("bald", estimator="exact")(ps, np.random.default_rng(0))
     np.testing.assert_allclose(U, cf, atol=1e-6)  # quadrature only
     U_auto = get_acquisition("bald")(ps, np.random.default_rng(0))
@@ -79,7 +79,7 @@ def test_estimators_match_closed_form_on_posterior_draws(single, estimator):
     a variance from S draws has relative sd sqrt(2 / S) = 2.2 %, i.e. up to 0.011 nats in
     0.5 log(var + sigma^2); 0.05 is ~4.5 sd (measured max 0.025)."""
     m, obs, _, _, cf = single
-    ps = get_posterior("exact").sample(m, obs, 4000, 1, np.random.default_rng(2))
+    ps = get_posterior("gaussian").sample(m, obs, 4000, 1, np.random.default_rng(2))
     U = get_acquisition("bald", estimator=estimator)(ps, np.random.default_rng(0))
     np.testing.assert_allclose(U, cf, atol=0.05)
 
@@ -91,7 +91,7 @@ def test_accurate_tracks_the_exact_mixture_over_flows(tiny_circle):
     dom = tiny_circle.domain
     x = dom.points[~dom.boundary][::15]
     obs = Observations(x, np.full(len(x), 0.2), SIGMA)
-    ps = get_posterior("exact").sample(m, obs, 4000, 1, np.random.default_rng(3))
+    ps = get_posterior("gaussian").sample(m, obs, 4000, 1, np.random.default_rng(3))
     assert np.sort(ps.predictive.weights)[-2] > 0.05  # really a mixture
     rng = np.random.default_rng(0)
     U_exact = get_acquisition("bald", estimator="exact")(ps, rng)

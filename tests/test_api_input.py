@@ -12,7 +12,7 @@ from infotaxis_bench.studies import Arm, Study
 
 BASE = dict(
     name="api",
-    arms=[Arm("bald")],
+    arms=[Arm("bald", posterior="gaussian")],
     scenario_kwargs={"h": 0.2},
     n_robots=2,
     n_iterations=1,
@@ -29,7 +29,7 @@ BASE = dict(
         ({"arms": None}, "arms must be a list of Arm"),
         ({"arms": 5}, "arms must be a list of Arm"),
         ({"arms": [5]}, r"arms\[0\] must be an Arm or a dict of Arm fields, got 5"),
-        ({"arms": [Arm("a"), "b"]}, r"arms\[1\] must be an Arm"),
+        ({"arms": [Arm("a", posterior="gaussian"), "b"]}, r"arms\[1\] must be an Arm"),
         ({"arms": [{"label": "a", "bogus": 1}]}, r"arms\[0\]: unknown Arm field\(s\) bogus"),
         ({"arms": [{"acquisition": "bald"}]}, r"arms\[0\] needs a 'label'"),
         ({"scenario_kwargs": [1]}, r"scenario_kwargs must be a dict, got \[1\]"),
@@ -45,7 +45,9 @@ def test_study_fields_of_the_wrong_kind_are_refused_by_name(changes, message):
 
 
 def test_one_arm_or_one_dict_is_still_a_list_of_one():
-    assert Study(**{**BASE, "arms": Arm("bald")}).arms == [Arm("bald")]
+    assert Study(**{**BASE, "arms": Arm("bald", posterior="gaussian")}).arms == [
+        Arm("bald", posterior="gaussian")
+    ]
     assert Study(**{**BASE, "arms": {"label": "bald"}}).arms == [Arm("bald")]
 
 
@@ -81,11 +83,14 @@ def test_run_refuses_an_out_that_is_not_a_path(out, tmp_path, monkeypatch):
 @pytest.mark.parametrize("label", ["{nope}", "{0}", "{acquisition"])
 def test_arm_product_refuses_a_label_over_unknown_fields(label):
     with pytest.raises(UserInputError, match="is not a format string over the arm fields"):
-        Arm.product(label=label, acquisition=["bald", "random"])
+        Arm.product(posterior="gaussian", label=label, acquisition=["bald", "random"])
 
 
 def test_arm_product_labels_from_known_fields():
     arms = Arm.product(
-        label="{acquisition}-{controller}", acquisition=["bald", "random"], controller="gossip"
+        posterior="gaussian",
+        label="{acquisition}-{controller}",
+        acquisition=["bald", "random"],
+        controller="gossip",
     )
     assert [a.label for a in arms] == ["bald-gossip", "random-gossip"]

@@ -28,7 +28,7 @@ from infotaxis_bench.studies import Arm, Study
 
 study = Study(
     name="bad-input",
-    arms=[Arm("bald")],
+    arms=[Arm("bald", posterior="gaussian")],
     scenario_kwargs={H},
     n_robots=2, n_iterations=1, n_trials=1, n_source=4, n_field=2,
 )
@@ -307,13 +307,23 @@ CASES = [
         "run-acquisition-unknown",
         "run s.py --out r.nc",
         "unknown acquisition 'bal'; known: bald",
-        files={"s.py": GOOD.replace('Arm("bald")', 'Arm("a", acquisition="bal")')},
+        files={
+            "s.py": GOOD.replace(
+                'Arm("bald", posterior="gaussian")',
+                'Arm("a", posterior="gaussian", acquisition="bal")',
+            )
+        },
     ),
     case(
         "run-controller-unknown",
         "run s.py --out r.nc",
         "unknown controller 'teleport'",
-        files={"s.py": GOOD.replace('Arm("bald")', 'Arm("a", controller="teleport")')},
+        files={
+            "s.py": GOOD.replace(
+                'Arm("bald", posterior="gaussian")',
+                'Arm("a", posterior="gaussian", controller="teleport")',
+            )
+        },
     ),
     case(
         "run-n-robots",
@@ -367,7 +377,7 @@ CASES = [
         "arm 'bald': c.pt is not a readable infotaxis-bench checkpoint: not a torch zip archive",
         files={
             "s.py": GOOD.replace(
-                'Arm("bald")',
+                'Arm("bald", posterior="gaussian")',
                 'Arm("bald", surrogate="cnwf", surrogate_config={"checkpoint": "c.pt"})',
             ),
             "c.pt": b"\x80\x04 garbage, not a torch file" * 20,

@@ -48,7 +48,7 @@ def samples(tiny_circle):
     dom = tiny_circle.domain
     x = dom.points[~dom.boundary][::11]
     obs = Observations(x, np.full(len(x), 0.3), SIGMA)
-    exact = get_posterior("exact").sample(m, obs, 16, 2, np.random.default_rng(0))
+    exact = get_posterior("gaussian").sample(m, obs, 16, 2, np.random.default_rng(0))
     rng = np.random.default_rng(1)
     raw = PosteriorSamples(
         rng.normal(size=(8, dom.n)),

@@ -104,7 +104,10 @@ def _posterior(name):
 #: `check` up front and from `sample` alike. A pair not listed (a plug-in) must be consistent:
 #: refused by both, or draws.
 COMPATIBLE = {
-    ("exact", "exact"): None,
+    ("gaussian", "exact"): None,
+    ("gaussian", "cnwf"): "posterior 'gaussian' needs the exact-physics reference surrogate",
+    ("gaussian", "transformer"): "posterior 'gaussian' needs the exact-physics reference surrogate",
+    ("exact", "exact"): None,  # the former name of 'gaussian' (it warns)
     ("exact", "cnwf"): "posterior 'exact' needs the exact-physics reference surrogate",
     ("exact", "transformer"): "posterior 'exact' needs the exact-physics reference surrogate",
     ("mc_dropout", "cnwf"): None,

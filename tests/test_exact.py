@@ -194,7 +194,7 @@ def test_source_estimate_is_the_clipped_posterior_mean(model, interior, rng):
 def test_exact_posterior_samples(model, interior, tiny_circle):
     dom = tiny_circle.domain
     obs = Observations(interior[:10], np.linspace(0.0, 0.5, 10), 0.02)
-    sampler = get_posterior("exact")
+    sampler = get_posterior("gaussian")
     ps = sampler.sample(model, obs, 32, 4, np.random.default_rng(7))
     assert isinstance(ps, PosteriorSamples)
     assert ps.source.shape == (32, dom.n) and ps.field.shape == (32, 4, dom.n)
@@ -216,7 +216,7 @@ def test_exact_posterior_samples(model, interior, tiny_circle):
 def test_sample_moments_match_the_closed_form(model, interior):
     """Many draws: the empirical mean and variance of the field match the predictive mixture."""
     obs = Observations(interior[::3], np.full(len(interior[::3]), 0.3), 0.02)
-    ps = get_posterior("exact").sample(model, obs, 4000, 1, np.random.default_rng(1))
+    ps = get_posterior("gaussian").sample(model, obs, 4000, 1, np.random.default_rng(1))
     pr = ps.predictive
     mean = pr.weights @ pr.mean
     var = pr.weights @ (pr.var + pr.mean**2) - mean**2
@@ -235,10 +235,30 @@ def test_bad_inputs_are_refused(tiny_circle, model):
     with pytest.raises(UserInputError, match="outside the domain"):
         model.posterior(Observations([[5.0, 5.0]], [0.1]))
     with pytest.raises(UserInputError, match="needs the exact-physics reference"):
-        get_posterior("exact").sample(object(), Observations.empty(), 4, 1, np.random.default_rng())
+        get_posterior("gaussian").sample(
+            object(), Observations.empty(), 4, 1, np.random.default_rng()
+        )
     with pytest.raises(UserInputError, match="n_source"):
-        get_posterior("exact").sample(model, Observations.empty(), 0, 1, np.random.default_rng())
+        get_posterior("gaussian").sample(model, Observations.empty(), 0, 1, np.random.default_rng())
     with pytest.raises(UserInputError, match="known: .*exact"):
         get_posterior("no_such_posterior")
-    with pytest.raises(UserInputError, match="unknown option.*'foo'.*posterior 'exact'"):
-        get_posterior("exact", foo=1)
+    with pytest.raises(UserInputError, match="unknown option.*'foo'.*posterior 'gaussian'"):
+        get_posterior("gaussian", foo=1)
+
+
+def test_former_name_exact_runs_the_gaussian_reference_with_a_warning(tiny_circle):
+    """Study files and stored studies that name posterior 'exact' (the Gaussian reference's
+    name until 2026-12-18) run what they ran, and are told of the rename; a surrogate 'exact'
+    that names no posterior gets the exact posterior, 'smc'."""
+    from infotaxis_bench.studies import Arm
+
+    model = load_surrogate("exact", tiny_circle, n_angles=4)
+    x = tiny_circle.domain.points[~tiny_circle.domain.boundary][:6]
+    obs = Observations(x, np.full(len(x), 0.1), tiny_circle.sigma)
+    with pytest.warns(FutureWarning, match="renamed 'gaussian'"):
+        old = get_posterior("exact")
+    a = old.sample(model, obs, 8, 1, np.random.default_rng(4))
+    b = get_posterior("gaussian").sample(model, obs, 8, 1, np.random.default_rng(4))
+    np.testing.assert_array_equal(a.source, b.source)
+    np.testing.assert_array_equal(a.field, b.field)
+    assert Arm("a").posterior == Arm("a", surrogate="exact").posterior == "smc"

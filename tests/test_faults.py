@@ -25,7 +25,7 @@ from infotaxis_bench.studies.storage import OutputLock, StorageWarning
 def tiny(**changes) -> Study:
     base = dict(
         name="tiny",
-        arms=[Arm("bald")],
+        arms=[Arm("bald", posterior="gaussian")],
         scenario="circle",
         scenario_kwargs={"h": 0.2},
         n_robots=2,
@@ -212,7 +212,7 @@ LONG_STUDY = """
 from infotaxis_bench.studies import Arm, Study
 
 study = Study(
-    name="long", arms=[Arm("bald")], scenario_kwargs={"h": 0.2},
+    name="long", arms=[Arm("bald", posterior="gaussian")], scenario_kwargs={"h": 0.2},
     n_robots=2, n_iterations=30, n_trials=40, n_source=4, n_field=2,
 )
 """
@@ -321,7 +321,7 @@ STUDY_FILE = """
 from infotaxis_bench.studies import Arm, Study
 
 study = Study(
-    name="cli", arms=[Arm("bald")], scenario_kwargs={"h": 0.2},
+    name="cli", arms=[Arm("bald", posterior="gaussian")], scenario_kwargs={"h": 0.2},
     n_robots=2, n_iterations=1, n_trials=3, n_source=4, n_field=2, seed=3,
 )
 """

@@ -27,7 +27,10 @@ from infotaxis_bench.studies.storage import StorageWarning
 def tiny(**changes) -> Study:
     base = dict(
         name="tiny",
-        arms=[Arm("bald"), Arm("random", acquisition="random")],
+        arms=[
+            Arm("bald", posterior="gaussian"),
+            Arm("random", posterior="gaussian", acquisition="random"),
+        ],
         scenario="circle",
         scenario_kwargs={"h": 0.2},
         n_robots=2,
@@ -128,7 +131,7 @@ def test_cli_run_on_an_edited_file_is_one_line_and_nothing_changes(tmp_path, cap
     study = tmp_path / "s.py"
     study.write_text(
         "from infotaxis_bench.studies import Arm, Study\n"
-        "study = Study(name='tiny', arms=[Arm('bald'), Arm('random', acquisition='random')], "
+        "study = Study(name='tiny', arms=[Arm('bald', posterior='gaussian'), Arm('random', posterior='gaussian', acquisition='random')], "
         "scenario='circle', scenario_kwargs={'h': 0.2}, n_robots=2, n_iterations=1, "
         "n_trials=2, n_source=4, n_field=2, seed=3)\n"
     )
@@ -282,7 +285,7 @@ def test_cli_an_edited_part_is_one_warning_line(tmp_path, capsys):
     study = tmp_path / "s.py"
     study.write_text(
         "from infotaxis_bench.studies import Arm, Study\n"
-        "study = Study(name='tiny', arms=[Arm('bald'), Arm('random', acquisition='random')], "
+        "study = Study(name='tiny', arms=[Arm('bald', posterior='gaussian'), Arm('random', posterior='gaussian', acquisition='random')], "
         "scenario='circle', scenario_kwargs={'h': 0.2}, n_robots=2, n_iterations=1, "
         "n_trials=3, n_source=4, n_field=2, seed=3)\n"
     )

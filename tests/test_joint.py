@@ -71,7 +71,7 @@ def test_joint_batch_rule_runs_in_a_study_and_needs_bald(monkeypatch):
         n_field=2,
         seed=2,
     )
-    arm = Arm("joint", controller_config={"batch": "joint"})
+    arm = Arm("joint", posterior="gaussian", controller_config={"batch": "joint"})
     ds = Study(arms=[arm], **base).run(progress=False)
     pos = ds["position"].isel(arm=0, trial=0, iteration=1).values
     assert len({tuple(p) for p in pos}) == 3 and np.isfinite(ds["w2"].values).all()
@@ -90,6 +90,11 @@ def test_joint_batch_rule_runs_in_a_study_and_needs_bald(monkeypatch):
         free &= np.sum((points - points[j]) ** 2, 1) > radius**2
     sites[2] = int(np.argmax(np.where(free, calls[2][1], -np.inf)))
     assert {tuple(p) for p in pos} == {tuple(points[j]) for j in sites}
-    bad = Arm("joint-var", acquisition="variance", controller_config={"batch": "joint"})
+    bad = Arm(
+        "joint-var",
+        posterior="gaussian",
+        acquisition="variance",
+        controller_config={"batch": "joint"},
+    )
     with pytest.raises(UserInputError, match="needs acquisition 'bald'"):
         Study(arms=[bad], **base).run(progress=False)

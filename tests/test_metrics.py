@@ -136,7 +136,10 @@ def test_a_stored_trials_error_is_the_w2_of_its_stored_estimate():
 
     ds = Study(
         name="tiny",
-        arms=[Arm("bald", acquisition="bald"), Arm("random", acquisition="random")],
+        arms=[
+            Arm("bald", posterior="gaussian", acquisition="bald"),
+            Arm("random", posterior="gaussian", acquisition="random"),
+        ],
         scenario="circle",
         scenario_kwargs={"h": 0.2},
         n_robots=2,

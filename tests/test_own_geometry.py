@@ -329,14 +329,19 @@ def test_a_study_names_the_file_and_hashes_its_content(cache, tmp_path, monkeypa
 
     p = write(tmp_path, SQUARE.format(h=0.3, family="constant"))
     monkeypatch.chdir(tmp_path)
-    study = Study(name="t", scenario="s.toml", arms=[Arm("bald")], n_trials=1)
+    study = Study(name="t", scenario="s.toml", arms=[Arm("bald", posterior="gaussian")], n_trials=1)
     assert study.scenario == str(p.resolve())  # absolute: workers rebuild it by this path
     h0 = study.trial_hash()
     # the same file in another folder is the same study (a moved project resumes)
     (tmp_path / "moved").mkdir()
     q = tmp_path / "moved" / "s.toml"
     q.write_text(p.read_text())
-    assert Study(name="t", scenario=str(q), arms=[Arm("bald")], n_trials=1).trial_hash() == h0
+    assert (
+        Study(
+            name="t", scenario=str(q), arms=[Arm("bald", posterior="gaussian")], n_trials=1
+        ).trial_hash()
+        == h0
+    )
     p.write_text(p.read_text().replace("width = 0.1", "width = 0.12"))
     assert study.trial_hash() != h0  # an edited file is another study
 

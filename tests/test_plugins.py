@@ -73,7 +73,7 @@ def test_a_study_files_acquisition_and_posterior_give_the_serial_result_on_every
     path = write_example(tmp_path)
     study = load_study(path)
     assert [a.acquisition for a in study.arms] == ["bald", "spread_plus_mean"]
-    assert [a.posterior for a in study.arms] == ["exact", "tempered_exact"]
+    assert [a.posterior for a in study.arms] == ["gaussian", "tempered_gaussian"]
     serial = study.run(progress=False)
     path.unlink()  # as on a dask worker of another machine
     procs = study.run(executor="processes", workers=2, progress=False)
@@ -99,7 +99,7 @@ def test_workers_are_shipped_the_text_and_run_it_once(tmp_path, monkeypatch):
     shipped.install()
     shipped.install()
     assert runs == list(shipped.sources)
-    assert Plugins.needed(Study("builtin", arms=[Arm("bald")])) == Plugins()
+    assert Plugins.needed(Study("builtin", arms=[Arm("bald", posterior="gaussian")])) == Plugins()
 
 
 def test_the_same_file_imported_again_is_a_no_op_and_a_clash_fails_clearly(tmp_path):
@@ -112,7 +112,7 @@ def test_the_same_file_imported_again_is_a_no_op_and_a_clash_fails_clearly(tmp_p
     load_study(write_example(copy))  # the same text elsewhere (a worker's label)
     run_source(PluginSource("/nowhere/my_study.py", EXAMPLE))
     assert ACQUISITIONS.get("spread_plus_mean") is first
-    assert POSTERIORS.origin("tempered_exact").text == EXAMPLE
+    assert POSTERIORS.origin("tempered_gaussian").text == EXAMPLE
 
     other = tmp_path / "other.py"
     other.write_text(OTHER_ACQUISITION)
@@ -139,7 +139,7 @@ def test_a_plugin_of_an_interactive_session_is_refused_before_workers_start(tmp_
     _interactive_acquisition(types.ModuleType("__main__"), monkeypatch)  # no __file__
     study = Study(
         "interactive",
-        arms=[Arm("mine", acquisition="mine_interactive")],
+        arms=[Arm("mine", posterior="gaussian", acquisition="mine_interactive")],
         scenario_kwargs={"h": 0.2},
         n_robots=2,
         n_iterations=1,
@@ -159,7 +159,9 @@ def test_a_plugin_of_the_main_script_is_shipped_as_its_text(tmp_path, monkeypatc
     main = types.ModuleType("__main__")
     main.__file__ = str(script)
     _interactive_acquisition(main, monkeypatch)
-    study = Study("script", arms=[Arm("mine", acquisition="mine_interactive")])
+    study = Study(
+        "script", arms=[Arm("mine", posterior="gaussian", acquisition="mine_interactive")]
+    )
     assert Plugins.needed(study) == Plugins((), (PluginSource.read(script),))
 
 
@@ -201,7 +203,7 @@ def test_an_installed_packages_entry_point_registers_in_the_cli_and_in_workers(
     study_file = tmp_path / "study.py"
     study_file.write_text(
         "from infotaxis_bench.studies import Arm, Study\n"
-        "study = Study('ep', arms=[Arm('mean', acquisition='mean_field')],\n"
+        "study = Study('ep', arms=[Arm('mean', posterior='gaussian', acquisition='mean_field')],\n"
         "              scenario_kwargs={'h': 0.2}, n_robots=2, n_iterations=1, n_trials=1,\n"
         "              n_source=4, n_field=2)\n"
     )

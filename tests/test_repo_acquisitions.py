@@ -286,7 +286,7 @@ study = Study(
     name="repo_acquisitions",
     scenario="circle",
     scenario_kwargs={{"h": 0.2}},
-    arms=[Arm("thompson", acquisition="thompson"), Arm("w2", acquisition="w2_reduction")],
+    arms=[Arm("thompson", posterior="gaussian", acquisition="thompson"), Arm("w2", posterior="gaussian", acquisition="w2_reduction")],
     n_robots=3,
     n_iterations=1,
     n_trials=2,

@@ -639,14 +639,13 @@ def test_evaluate_scores_the_smc_posterior_mean_single_draws_and_barycenter():
 
     kw = dict(n_test=2, m_values=(6,), h=0.2, progress=False)
     cfg = {"smc": {"n_particles": 32, "n_moves": 1}}
-    ds = evaluate(
-        "circle", models=("exact", "smc=exact@smc"), draws=(100, 1), posterior_configs=cfg, **kw
-    )
+    models = ("gaussian=exact@gaussian", "smc=exact@smc")
+    ds = evaluate("circle", models=models, draws=(100, 1), posterior_configs=cfg, **kw)
     smc = ds.sel(model="smc")
     assert np.all(np.isfinite(smc.w2_sq)) and np.all(np.isfinite(smc.bary_w2_sq))
     np.testing.assert_allclose(smc.post_mean_w2_sq, smc.w2_sq, rtol=0.1)
     assert np.all(smc.post_mean_w2_sq <= smc.post_w2_sq * (1 + 1e-9))
-    assert np.all(np.isnan(ds.sel(model="exact").bary_w2_sq))  # only for exact@POSTERIOR
+    assert np.all(np.isfinite(ds.sel(model="gaussian").bary_w2_sq))  # every exact@POSTERIOR
     # the point estimate is the posterior's mean, the same without draws
     alone = evaluate("circle", models=("smc=exact@smc",), posterior_configs=cfg, **kw)
     np.testing.assert_allclose(alone.w2_sq.values[0], smc.w2_sq.values)
@@ -683,7 +682,7 @@ def test_evaluate_from_a_first_instance_extends_an_earlier_run_exactly():
 
     kw = dict(m_values=(4,), h=0.2, progress=False, draws=(4, 1), n_heldout=5)
     kw["posterior_configs"] = {"smc": {"n_particles": 16, "n_moves": 1}}
-    models = ("exact", "smc=exact@smc")
+    models = ("gaussian=exact@gaussian", "smc=exact@smc")
     full = evaluate("circle", models, n_test=27, **kw)
     head = evaluate("circle", models, n_test=25, **kw)
     tail = evaluate("circle", models, n_test=27, first=25, **kw)

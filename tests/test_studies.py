@@ -22,7 +22,9 @@ H = 0.2
 def tiny(**changes) -> Study:
     base = dict(
         name="tiny",
-        arms=Arm.product(acquisition=["bald", "random"], controller="global_waypoint"),
+        arms=Arm.product(
+            posterior="gaussian", acquisition=["bald", "random"], controller="global_waypoint"
+        ),
         scenario="circle",
         scenario_kwargs={"h": H},
         n_robots=2,
@@ -67,7 +69,7 @@ def test_config_round_trips_through_json():
 def test_arm_product_labels_and_default_posterior():
     arms = Arm.product(acquisition=["bald", "variance"], controller="global_waypoint")
     assert [a.label for a in arms] == ["bald", "variance"]
-    assert all(a.posterior == "exact" for a in arms)  # the exact surrogate's default
+    assert all(a.posterior == "smc" for a in arms)  # the exact surrogate's default
     two = Arm.product(acquisition=["bald", "random"], controller=["global_waypoint", "gossip"])
     assert [a.label for a in two] == [
         "bald/global_waypoint",
@@ -77,7 +79,7 @@ def test_arm_product_labels_and_default_posterior():
     ]
     assert Arm("x", surrogate="cnwf").posterior == "mc_dropout"
     with pytest.raises(UserInputError, match="unknown arm field"):
-        Arm.product(acquisitions=["bald"])
+        Arm.product(posterior="gaussian", acquisitions=["bald"])
 
 
 @pytest.mark.parametrize(
@@ -89,7 +91,15 @@ def test_arm_product_labels_and_default_posterior():
         ({"n_source": 0}, "n_source"),
         ({"n_sources": 6}, "n_sources"),
         ({"arms": []}, "at least one arm"),
-        ({"arms": [Arm("a"), Arm("a", acquisition="random")]}, "unique"),
+        (
+            {
+                "arms": [
+                    Arm("a", posterior="gaussian"),
+                    Arm("a", posterior="gaussian", acquisition="random"),
+                ]
+            },
+            "unique",
+        ),
         ({"init": "spiral"}, "unknown init 'spiral'; known: uniform, cluster, line, explicit"),
         ({"init": "cluster", "init_config": {"radius": -1.0}}, "radius"),
         ({"init": "cluster", "init_config": {"centre": [3.0, 0.0]}}, "outside"),
@@ -98,9 +108,18 @@ def test_arm_product_labels_and_default_posterior():
         ({"initial_positions": [[0.0, 0.0], [1.5, 0.0]]}, "outside the domain"),
         ({"scenario": "disk"}, "unknown scenario 'disk'; known: circle"),
         ({"scenario_kwargs": {"h": H, "colour": 1}}, "bad scenario_kwargs"),
-        ({"arms": [Arm("a", acquisition="bal")]}, "unknown acquisition 'bal'; known: bald"),
-        ({"arms": [Arm("a", controller="teleport")]}, "unknown controller 'teleport'"),
-        ({"arms": [Arm("a", surrogate="oracle", posterior="exact")]}, "unknown surrogate 'oracle'"),
+        (
+            {"arms": [Arm("a", posterior="gaussian", acquisition="bal")]},
+            "unknown acquisition 'bal'; known: bald",
+        ),
+        (
+            {"arms": [Arm("a", posterior="gaussian", controller="teleport")]},
+            "unknown controller 'teleport'",
+        ),
+        (
+            {"arms": [Arm("a", surrogate="oracle", posterior="gaussian")]},
+            "unknown surrogate 'oracle'",
+        ),
         ({"arms": [Arm("a", posterior="laplace")]}, "unknown posterior 'laplace'"),
     ],
 )
@@ -123,7 +142,9 @@ def test_bald_refuses_a_surrogate_without_forward_model(tmp_path):
 
     if "_test_field_only" not in SURROGATES:
         SURROGATES.register("_test_field_only")(lambda scenario, **kw: FieldOnly())
-    st = tiny(arms=[Arm("a", surrogate="_test_field_only", posterior="exact", acquisition="bald")])
+    st = tiny(
+        arms=[Arm("a", surrogate="_test_field_only", posterior="gaussian", acquisition="bald")]
+    )
     with pytest.raises(UserInputError, match="needs a forward model"):
         st.run(out=tmp_path / "res.nc", progress=False)
     assert list(tmp_path.iterdir()) == []
@@ -210,7 +231,9 @@ def test_result_schema(reference):
 
 
 def test_arm_results_do_not_depend_on_the_other_arms(reference):
-    alone = tiny(arms=[Arm("random", acquisition="random")]).run(progress=False)
+    alone = tiny(arms=[Arm("random", posterior="gaussian", acquisition="random")]).run(
+        progress=False
+    )
     xr.testing.assert_equal(  # attrs differ (the config names other arms)
         without_wall_time(alone).drop_vars(["arm"]).isel(arm=0),
         without_wall_time(reference).drop_vars(["arm"]).isel(arm=1),
@@ -221,7 +244,7 @@ def test_fixed_number_of_sources():
     """`n_sources` fixes the count of every trial's true sources (the prior draws 1..5, so
     one trial at the right count proves little: three trials each, at two counts)."""
     for k in (1, 3):
-        st = tiny(n_sources=k, n_trials=3, n_iterations=0, arms=[Arm("bald")])
+        st = tiny(n_sources=k, n_trials=3, n_iterations=0, arms=[Arm("bald", posterior="gaussian")])
         ds = st.run(progress=False)
         assert np.isfinite(ds["source_xy"][..., 0]).sum("source").values.tolist() == [k] * 3
     assert ds["utility"].isnull().all()  # K = 0: no utility was computed
@@ -250,7 +273,10 @@ def test_distributed_arm_records_per_robot_errors_and_knowledge():
         n_robots=3,
         n_iterations=2,
         n_trials=1,
-        arms=[Arm("central", controller="gradient_ascent"), Arm("gossip", controller="gossip")],
+        arms=[
+            Arm("central", posterior="gaussian", controller="gradient_ascent"),
+            Arm("gossip", posterior="gaussian", controller="gossip"),
+        ],
     )
     ds = st.run(progress=False)
     g = ds.isel(arm=1, trial=0)
@@ -295,8 +321,12 @@ def test_fantasised_batch_rule_runs_in_a_study():
         n_iterations=1,
         n_trials=2,
         arms=[
-            Arm("bald", controller_config={"exclusion_radius": 0.0}),
-            Arm("bald-fantasy", controller_config={"batch": "fantasize", "exclusion_radius": 0.0}),
+            Arm("bald", posterior="gaussian", controller_config={"exclusion_radius": 0.0}),
+            Arm(
+                "bald-fantasy",
+                posterior="gaussian",
+                controller_config={"batch": "fantasize", "exclusion_radius": 0.0},
+            ),
         ],
     )
     a = st.run(progress=False)
@@ -325,7 +355,14 @@ def test_a_failed_robot_records_no_measurement_and_does_not_move():
         n_robots=3,
         n_iterations=2,
         n_trials=1,
-        arms=[Arm("gossip", controller="gossip", controller_config={"failed": (1,)})],
+        arms=[
+            Arm(
+                "gossip",
+                posterior="gaussian",
+                controller="gossip",
+                controller_config={"failed": (1,)},
+            )
+        ],
     )
     g = st.run(progress=False).isel(arm=0, trial=0)
     assert g["measurement"].sel(robot=1).isnull().all()
@@ -478,7 +515,7 @@ from infotaxis_bench.studies import Arm, Study
 
 study = Study(
     name="cli",
-    arms=[Arm("bald")],
+    arms=[Arm("bald", posterior="gaussian")],
     scenario_kwargs={"h": 0.2},
     n_robots=2, n_iterations=1, n_trials=3, n_source=4, n_field=2,
 )

@@ -393,7 +393,7 @@ def test_evaluate_reports_both_field_errors(trained, tmp_path):
     tr, _, out = trained
     ds = evaluate(
         "circle",
-        ("cnwf", "exact"),
+        ("cnwf", "exact=exact@gaussian"),
         n_test=3,
         m_values=(5, 10),
         checkpoints={"cnwf": out / "best.pt"},
@@ -405,8 +405,8 @@ def test_evaluate_reports_both_field_errors(trained, tmp_path):
     assert np.all(np.isfinite(ds.forward_error.values)) and np.all(
         np.isfinite(ds.field_error.values)
     )
-    # the exact entry by hand on the same test instances and sensor sets: W2^2 of the clipped
-    # posterior mean, and the M-norm errors of solving its estimate (field) and the true
+    # the Gaussian reference's entry by hand on the same test instances and sensor sets: W2^2
+    # of the clipped posterior mean, and the M-norm errors of solving its estimate (field) and the true
     # source (forward) under the MAP flow
     from infotaxis_bench.data import generate
     from infotaxis_bench.evaluation import TEST_SEED

@@ -55,7 +55,7 @@ from .metrics import (
     w2_barycenter_to,
     w2_squared,
 )
-from .posteriors.base import PosteriorSamples
+from .posteriors.base import PosteriorSamples, default_posterior
 from .scenarios import get_scenario
 from .training.sampler import ObservationSampler
 from .validation import heldout_set, sensor_set
@@ -116,7 +116,8 @@ def _via_posterior(post, model, scenario, obs_list, f_true, seed, draws, keep, k
         i = start + k
         rng = np.random.default_rng([test_seed, i, m, 2])
         ps = post.sample(model, obs, S, T, rng)
-        f = posterior_mean(ps)
+        # a density: the Gaussian reference's mean may dip below 0 (its `source_estimate`)
+        f = np.clip(posterior_mean(ps), 0.0, None)
         state = ps.info["posterior"]  # exact and smc both carry their state
         fs.append(f)
         if hasattr(state, "forward"):  # a learned forward map (cnwf@smc): its own fields
@@ -262,11 +263,13 @@ def evaluate(
     for k, (label, name) in enumerate(zip(labels, kinds, strict=True)):
         name, _, pname = name.partition("@")
         kinds[k] = name
+        if name == "exact" and not pname:  # the exact surrogate's default posterior (smc)
+            pname = default_posterior(name)
         # exact@POSTERIOR and NAME@smc score the posterior's mean as the point estimate
         scored_by_mean = pname and (name == "exact" or pname == "smc")
         if pname and draws is None and not scored_by_mean:
             raise UserInputError(f"{label}: a posterior (@{pname}) is only used with draws=(S, T)")
-        posteriors[label] = pname or ("exact" if name == "exact" else "mc_dropout")
+        posteriors[label] = pname or default_posterior(name)
         if scored_by_mean:
             via_posterior.add(label)
     posterior_configs = posterior_configs or {}

@@ -188,7 +188,7 @@ class BALD(Acquisition):
             ex = samples.predictive
             if ex is None:
                 raise UserInputError(
-                    "BALD estimator 'exact' needs a closed-form predictive (posterior 'exact'); "
+                    "BALD estimator 'exact' needs a closed-form predictive (posterior 'gaussian'); "
                     "these samples carry none — use estimator 'accurate' or 'fast'"
                 )
             H = mixture_entropy(ex.weights, ex.mean, ex.var + sigma**2, cfg.grid_step, cfg.tail)

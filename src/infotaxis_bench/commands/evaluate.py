@@ -13,8 +13,9 @@ def add_parser(sub):
     p.add_argument(
         "--models",
         default="cnwf,transformer",
-        help="comma list of cnwf, transformer, exact; LABEL=NAME entries (with --checkpoint "
-        "LABEL=PATH) compare several checkpoints of one model in one run",
+        help="comma list of cnwf, transformer, exact (the exact posterior, exact@smc; "
+        "exact@gaussian the Gaussian reference), NAME@POSTERIOR; LABEL=NAME entries (with "
+        "--checkpoint LABEL=PATH) compare several checkpoints of one model in one run",
     )
     p.add_argument("--n-test", type=int, default=100)
     p.add_argument("--m", default="5,10,20,50,100", help="comma list of sensor counts")

@@ -1,6 +1,8 @@
 """Posteriors: ways of drawing `PosteriorSamples` from a surrogate conditioned on observations.
 
-`exact` (conjugate update of the exact-physics reference) is always available; the learned
+`smc` (the exact posterior of the scenario's prior and physics, the exact surrogate's default)
+and `gaussian` (the conjugate Gaussian reference; formerly `exact`, a name that still runs it
+with a warning) are always available; the learned
 posteriors `mc_dropout`, `refined` and `variational` register when their modules (and torch/pyro) import.
 """
 
@@ -13,7 +15,7 @@ from . import (
     variational,  # noqa: F401  (registers 'variational')
 )
 from .base import POSTERIORS, Posterior, PosteriorSamples
-from .exact import ExactPhysicsPosterior
+from .exact import ExactPhysicsPosterior, GaussianPosterior
 
 
 def get_posterior(name: str, **cfg) -> Posterior:
@@ -28,6 +30,7 @@ def available_posteriors() -> list[str]:
 __all__ = [
     "POSTERIORS",
     "ExactPhysicsPosterior",
+    "GaussianPosterior",
     "Posterior",
     "PosteriorSamples",
     "available_posteriors",

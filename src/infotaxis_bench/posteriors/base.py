@@ -99,6 +99,16 @@ class Posterior(Configurable, ABC):
 
 POSTERIORS: Registry[type[Posterior]] = Registry("posterior")
 
+# The posterior a surrogate gets when a study arm or an `evaluate` entry names none: the exact
+# surrogate's is the exact posterior by sequential Monte Carlo (since 2026-12-18; before, the
+# conjugate Gaussian reference, now named `gaussian`), the learned surrogates draw with dropout
+# held active.
+DEFAULT_POSTERIOR = {"exact": "smc", "cnwf": "mc_dropout", "transformer": "mc_dropout"}
+
+
+def default_posterior(surrogate: str) -> str:
+    return DEFAULT_POSTERIOR.get(surrogate, "mc_dropout")
+
 
 def check_draw_counts(n_source, n_field) -> None:
     """Refuse draw counts that are not positive integers (every posterior's `sample`)."""

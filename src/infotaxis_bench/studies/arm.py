@@ -11,14 +11,7 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 from ..errors import UserInputError
-
-# The posterior an arm gets when it names none: the exact reference is conjugate, the learned
-# surrogates draw with dropout held active.
-DEFAULT_POSTERIOR = {"exact": "exact", "cnwf": "mc_dropout", "transformer": "mc_dropout"}
-
-
-def default_posterior(surrogate: str) -> str:
-    return DEFAULT_POSTERIOR.get(surrogate, "mc_dropout")
+from ..posteriors.base import DEFAULT_POSTERIOR, default_posterior  # noqa: F401  (re-exported)
 
 
 @dataclass(frozen=True)
