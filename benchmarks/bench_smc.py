@@ -581,10 +581,10 @@ def compile_cost(sc, ex, args):
 def table_parts(sc, ex, args):
     import scipy.sparse as sp
 
-    from infotaxis_bench.models import kernels, responses
+    from infotaxis_bench.models import responses, table_kernels
     from infotaxis_bench.models.responses import ResponseMap
 
-    compiled_spread = kernels.csr_dense
+    compiled_spread = table_kernels.csr_dense
 
     def scipy_spread(indptr, indices, data, Y):  # the compiled solves with scipy's spreading
         return sp.csr_matrix((data, indices, indptr), shape=(len(indptr) - 1, len(Y))) @ Y
@@ -623,11 +623,11 @@ def table_parts(sc, ex, args):
         for k in order:
             rm, flush, spread = maps[k]
             responses._FLUSH = flush
-            kernels.csr_dense = spread or compiled_spread
+            table_kernels.csr_dense = spread or compiled_spread
             t = time.perf_counter()
             rm.table(x)
             times[k].append(time.perf_counter() - t)
-    responses._FLUSH, kernels.csr_dense = flush0, compiled_spread
+    responses._FLUSH, table_kernels.csr_dense = flush0, compiled_spread
     base = np.array(times[list(maps)[0]])
     rows = [
         f"| response table, 100 readings, {ref.n_flows} flows ({args.n} instances) | median s "

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from infotaxis_bench.errors import UserInputError
-from infotaxis_bench.models import kernels, load_surrogate
+from infotaxis_bench.models import kernels, load_surrogate, table_kernels
 from infotaxis_bench.models.responses import ResponseMap
 from infotaxis_bench.posteriors import get_posterior
 from infotaxis_bench.posteriors.smc import SMCConfig, SMCEngine
@@ -132,7 +132,7 @@ def test_compiled_mean_source_matches_the_nodal_bumps(case):
     beta[::5, 1] = 0.0
     rm, dom = eng["numpy"].responses, sc.domain
     want = rm.sources(pop.centres, beta).mean(0)
-    got = kernels.mean_bumps(pop.centres, beta, dom.points, dom.weights, rm.width)
+    got = table_kernels.mean_bumps(pop.centres, beta, dom.points, dom.weights, rm.width)
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12 * np.abs(want).max())
 
 
@@ -229,7 +229,7 @@ def test_compiled_spreading_matches_scipys_sparse_product_bit_for_bit():
     rm = ResponseMap(sc, n_angles=8)
     S = rm._separable[0]
     Y = np.random.default_rng(2).standard_normal((sc.domain.n, 37)).astype(np.float32)
-    got = kernels.csr_dense(S.indptr, S.indices, S.data, Y)
+    got = table_kernels.csr_dense(S.indptr, S.indices, S.data, Y)
     assert got.dtype == np.float32 and np.array_equal(got, S @ Y)
     x = sc.domain.points[np.random.default_rng(8).choice(sc.domain.n, 9, replace=False)]
     ref = ResponseMap(sc, n_angles=8, solves="superlu").table(x)
@@ -248,7 +248,7 @@ def test_compiled_triangular_solve_matches_scipy(lower):
     T = sp.csr_matrix(T)
     B = rng.standard_normal((n, 5))
     X = B.copy()
-    kernels.tri_solve(T.indptr, T.indices, T.data, X, lower)
+    table_kernels.tri_solve(T.indptr, T.indices, T.data, X, lower)
     assert np.allclose(X, spsolve_triangular(T, B, lower=lower), rtol=1e-12, atol=1e-12)
 
 

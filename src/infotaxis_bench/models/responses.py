@@ -51,7 +51,7 @@ _KEYS_A = -0.5
 #: the lattice products of `ResponseMap.table`
 PRODUCTS = ("separable", "dense")
 #: the table's adjoint solves: the compiled triangular solves on SuperLU's factors (all
-#: right-hand sides at once, `models/kernels.py`; the separable product's spreading is then
+#: right-hand sides at once, `models/table_kernels.py`; the separable product's spreading is then
 #: compiled too) or SuperLU's own solve and scipy's sparse product (the reference)
 SOLVES = ("compiled", "superlu")
 #: the separable product's grid: at most this fraction of the bump width per step (and an
@@ -220,9 +220,9 @@ class ResponseMap:
         S, Kx, Ky = self._separable
         (nx, gx), (ny, gy), c = Kx.shape, Ky.shape, Y.shape[1]
         if self.solves == "compiled":  # the spreading by the compiled kernel
-            from . import kernels
+            from . import table_kernels
 
-            V = kernels.csr_dense(S.indptr, S.indices, S.data, np.ascontiguousarray(Y))
+            V = table_kernels.csr_dense(S.indptr, S.indices, S.data, np.ascontiguousarray(Y))
         else:
             V = S @ Y
         V = V.reshape(gx, gy, c)
@@ -340,7 +340,7 @@ class ResponseMap:
         (kept per tabulated flow `j`, when given)."""
         if self.solves == "superlu":
             return lu.solve(rhs, trans="T")
-        from . import kernels
+        from . import table_kernels
 
         tri = self._triangles.get(j) if j is not None else None
         if tri is None:
@@ -350,8 +350,8 @@ class ResponseMap:
         perm_c, perm_r, U, L = tri
         W = np.empty(rhs.shape)
         W[perm_c] = rhs
-        kernels.tri_solve(U.indptr, U.indices, U.data, W, True)
-        kernels.tri_solve(L.indptr, L.indices, L.data, W, False)
+        table_kernels.tri_solve(U.indptr, U.indices, U.data, W, True)
+        table_kernels.tri_solve(L.indptr, L.indices, L.data, W, False)
         return W[perm_r]
 
     def fill(self, Y: np.ndarray) -> np.ndarray:

@@ -99,7 +99,9 @@ class SMCState:
                 continue
             if eng.fast:
                 dom = eng.domain
-                out += w * eng._k.mean_bumps(
+                from ..models.table_kernels import mean_bumps
+
+                out += w * mean_bumps(
                     _c3(p.centres), p.beta(), dom.points, dom.weights, float(rm.width)
                 )
             else:
