@@ -251,25 +251,39 @@ def centre_move(
     r_new = np.empty((N, m))
     z_new = np.empty(N)
     lo, ln = np.zeros(N), np.zeros(N)
-    idx, w, wx, wy, beta, pred, inv, const = _workspace(n, m, sigma)
+    ws = _workspace(n, m, sigma)
     for p in _order(flows, new, origin, step, ny, n_flows, continuous):
-        if not ok[p]:
-            continue
-        _stencil(new[p, 0], new[p, 1], origin[0], origin[1], step, nx, ny, idx, w, wx, wy)
-        j0, j1, fw0, fw1 = _flow_stencil(flows[p], n_flows, continuous)
-        _gather(table, L, 0, m, j0, j1, fw0, fw1, idx, w, r_new[p])
-        s = 0.0
-        for q in range(16):
-            s += w[q] * mass_table[idx[q]]
-        z_new[p] = s
-        tot = 0.0
-        for j in range(n):
-            beta[j] = amp[p, j] * (s if j == k else Z[p, j])
-            tot += beta[j]
-        for j in range(n):
-            beta[j] /= tot
-        lo[p], ln[p] = _split_ll(beta, R[p], k, r_new[p], d, m0, inv, const, pred)
+        if ok[p]:
+            z_new[p], lo[p], ln[p] = moved_source(
+                table, L, mass_table, flows, new, p, k, amp, Z, R, d, m0,
+                origin, step, nx, ny, n_flows, continuous, ws, r_new[p],
+            )  # fmt: skip
     return r_new, z_new, lo, ln
+
+
+@_jit
+def moved_source(
+    table, L, mass_table, flows, new, p, k, amp, Z, R, d, m0,
+    origin, step, nx, ny, n_flows, continuous, ws, r_row,
+):  # fmt: skip
+    """Particle `p` with source `k` moved to `new[p]`: its responses into `r_row (m,)`, and
+    its bump mass and log-likelihoods `(z, lo, ln)`; `ws` a `_workspace`."""
+    idx, w, wx, wy, beta, pred, inv, const = ws
+    n = amp.shape[1]
+    _stencil(new[p, 0], new[p, 1], origin[0], origin[1], step, nx, ny, idx, w, wx, wy)
+    j0, j1, fw0, fw1 = _flow_stencil(flows[p], n_flows, continuous)
+    _gather(table, L, 0, d.shape[0], j0, j1, fw0, fw1, idx, w, r_row)
+    s = 0.0
+    for q in range(16):
+        s += w[q] * mass_table[idx[q]]
+    tot = 0.0
+    for j in range(n):
+        beta[j] = amp[p, j] * (s if j == k else Z[p, j])
+        tot += beta[j]
+    for j in range(n):
+        beta[j] /= tot
+    lo, ln = _split_ll(beta, R[p], k, r_row, d, m0, inv, const, pred)
+    return s, lo, ln
 
 
 @_jit

@@ -24,13 +24,11 @@ import numpy as np
 from .kernels import (
     _TWO_PI,
     _beta,
-    _flow_stencil,
-    _gather,
     _jit,
     _order,
     _split_ll,
-    _stencil,
     _workspace,
+    moved_source,
     raster_contains,
     raster_point,
 )
@@ -106,7 +104,8 @@ def centre_amp_sweep(
     z_new = np.empty(N)
     lo, ln = np.zeros(N), np.zeros(N)
     prior = np.empty((N, 2))
-    idx, w, wx, wy, beta, pred, inv, const = _workspace(n, m, sigma)
+    ws = _workspace(n, m, sigma)
+    beta, pred, inv, const = ws[4:]
     for k in range(n):
         # the proposals, drawn as `_CentreProposal.propose` draws them
         for p in range(N):
@@ -144,22 +143,11 @@ def centre_amp_sweep(
             ok[p] = raster_point(new[p, 0], new[p, 1], raster, rlo, rhi, rstep, width)
         # the moved source's responses, mass and likelihoods (table order, for the cache)
         for p in _order(flows, new, origin, gstep, ny, n_flows, continuous):
-            if not ok[p]:
-                continue
-            _stencil(new[p, 0], new[p, 1], origin[0], origin[1], gstep, nx, ny, idx, w, wx, wy)
-            j0, j1, fw0, fw1 = _flow_stencil(flows[p], n_flows, continuous)
-            _gather(table, L, 0, m, j0, j1, fw0, fw1, idx, w, r_new[p])
-            s = 0.0
-            for q in range(16):
-                s += w[q] * mass_table[idx[q]]
-            z_new[p] = s
-            tot = 0.0
-            for j in range(n):
-                beta[j] = amp[p, j] * (s if j == k else Z[p, j])
-                tot += beta[j]
-            for j in range(n):
-                beta[j] /= tot
-            lo[p], ln[p] = _split_ll(beta, R[p], k, r_new[p], d, m0, inv, const, pred)
+            if ok[p]:
+                z_new[p], lo[p], ln[p] = moved_source(
+                    table, L, mass_table, flows, new, p, k, amp, Z, R, d, m0,
+                    origin, gstep, nx, ny, n_flows, continuous, ws, r_new[p],
+                )  # fmt: skip
         # Metropolis-Hastings, the uniforms drawn for every particle
         n_acc, n_walk, n_walk_acc = 0, 0, 0
         for p in range(N):
