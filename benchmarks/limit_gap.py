@@ -3,16 +3,20 @@
 (`exact@smc`), on the same trials.
 
 Reads the result of `studies/bald_vs_variance_smc.py` (arms bald, variance, random, ...) and
-the result of `studies/cnwf_bald.py` (arm cnwf-bald). Both studies share scenario, seed, team,
-start rule and iteration count, so trial i has the same instance and starting positions in
-both; the script checks that the stored true sources agree before pairing. Prints a markdown
-table (mean W2 per iteration with 95 % t intervals, the paired ratio CNWF-BALD / SMC-BALD of
-trial means) and writes the figure.
+the result of `studies/cnwf_bald.py` (arm cnwf-bald), and with `--learned` the result of
+`studies/cnwf_smc_bald.py` (BALD, variance, random on `cnwf@smc`: the learned physics with exact
+inference, which splits the gap into the learned physics' and the amortised inference's
+parts). The studies share scenario, seed, team, start rule and iteration count, so trial i
+has the same instance and starting positions in all; the script checks that the stored true
+sources agree before pairing. Prints a markdown table (mean W2 per iteration with 95 % t
+intervals, and the paired ratios of trial means with bootstrap intervals) and writes the
+figure.
 
-    python benchmarks/limit_gap.py SMC.nc CNWF.nc --out reports/paper/limit_gap.png
+    python benchmarks/limit_gap.py SMC.nc CNWF.nc [--learned CNWF_SMC.nc] --out FIGURE.png
 
-Backs `reports/paper/limit_gap.png` and its table in `reports/paper/README.md`, section 5
-("How far is the paper's method from the limit", which names this command).
+Backs `reports/paper/limit_gap.png`, `limit_gap-v3.png` and `limit_gap-learned.png` and their
+tables in `reports/paper/README.md`, section 5 ("How far is the paper's method from the
+limit", which names the commands).
 """
 
 from __future__ import annotations
@@ -33,40 +37,70 @@ def _arm(ds, label):
     return ds["w2"].isel(arm=labels.index(label)).values  # (trial, iteration)
 
 
+def _load(path):
+    with xr.open_dataset(path) as ds:
+        return ds.load()
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("smc", help="result of studies/bald_vs_variance_smc.py")
     ap.add_argument("cnwf", help="result of studies/cnwf_bald.py")
+    ap.add_argument(
+        "--learned",
+        default=None,
+        help="result of studies/cnwf_smc_bald.py (BALD, variance, random on cnwf@smc): adds "
+        "its arms and the two gaps (cnwf@smc-BALD / SMC-BALD, CNWF-BALD / cnwf@smc-BALD)",
+    )
     ap.add_argument("--out", default="reports/paper/limit_gap.png")
     args = ap.parse_args()
-    with xr.open_dataset(args.smc) as a, xr.open_dataset(args.cnwf) as b:
-        smc, cnwf = a.load(), b.load()
-    n = min(smc.sizes["trial"], cnwf.sizes["trial"])
-    ts, tc = smc["true_source"].values[:n], cnwf["true_source"].values[:n]
-    if ts.shape != tc.shape or not np.allclose(ts, tc):
-        raise SystemExit("the two files do not hold the same instances trial by trial")
+    files = {"smc": _load(args.smc), "cnwf": _load(args.cnwf)}
+    if args.learned:
+        files["learned"] = _load(args.learned)
+    n = min(ds.sizes["trial"] for ds in files.values())
+    ts = files["smc"]["true_source"].values[:n]
+    for key, ds in files.items():
+        tc = ds["true_source"].values[:n]
+        if ts.shape != tc.shape or not np.allclose(ts, tc):
+            raise SystemExit(
+                f"{key}: the files do not hold the same instances trial by trial "
+                "(same scenario, seed and trial order are needed)"
+            )
+    paper, limit = "CNWF-BALD (paper's method)", "BALD on exact@smc"
     curves = {
-        "CNWF-BALD (paper's method)": _arm(cnwf, "cnwf-bald")[:n],
-        "BALD on exact@smc": _arm(smc, "bald")[:n],
-        "variance on exact@smc": _arm(smc, "variance")[:n],
-        "random on exact@smc": _arm(smc, "random")[:n],
+        paper: _arm(files["cnwf"], "cnwf-bald")[:n],
+        limit: _arm(files["smc"], "bald")[:n],
+        "variance on exact@smc": _arm(files["smc"], "variance")[:n],
+        "random on exact@smc": _arm(files["smc"], "random")[:n],
     }
-    its = np.arange(smc.sizes["iteration"])
+    gaps = [(paper, limit, "CNWF-BALD / SMC-BALD")]
+    if "learned" in files:
+        for acq in ("bald", "variance", "random"):
+            curves[f"{acq if acq != 'bald' else 'BALD'} on cnwf@smc"] = _arm(files["learned"], acq)[
+                :n
+            ]
+        gaps += [
+            ("BALD on cnwf@smc", limit, "cnwf@smc-BALD / SMC-BALD (learned physics)"),
+            (paper, "BALD on cnwf@smc", "CNWF-BALD / cnwf@smc-BALD (amortised inference)"),
+        ]
+    its = np.arange(files["smc"].sizes["iteration"])
     print(f"{n} paired trials.\n")
-    print("| iteration | " + " | ".join(curves) + " | CNWF-BALD / SMC-BALD (ratio of means) |")
-    print("|---|" + "---|" * (len(curves) + 1))
+    head = " | ".join(curves) + " | " + " | ".join(g[2] for g in gaps)
+    print(f"| iteration | {head} |")
+    print("|---|" + "---|" * (len(curves) + len(gaps)))
     for k in its:
         cells = []
         for v in curves.values():
             m, lo, hi, _ = mean_interval(v[:, k])
             cells.append(f"{float(m):.3f} [{float(lo):.3f}, {float(hi):.3f}]")
-        r, rlo, rhi = ratio_interval(
-            curves["CNWF-BALD (paper's method)"][:, k], curves["BALD on exact@smc"][:, k]
-        )
-        print(f"| {k} | " + " | ".join(cells) + f" | {r:.1f} [{rlo:.1f}, {rhi:.1f}] |")
+        for a, b, _ in gaps:
+            r, rlo, rhi = ratio_interval(curves[a][:, k], curves[b][:, k])
+            cells.append(f"{r:.1f} [{rlo:.1f}, {rhi:.1f}]")
+        print(f"| {k} | " + " | ".join(cells) + " |")
     fig, axes = _figure(1, 1, size=(6.2, 4.2))
     ax = axes[0, 0]
-    for (lab, v), style in zip(curves.items(), ["-o", "-s", "--^", ":v"], strict=True):
+    styles = ["-o", "-s", "--^", ":v", "-D", "--x", ":+"]
+    for (lab, v), style in zip(curves.items(), styles, strict=False):
         m, lo, hi, _ = mean_interval(v, axis=0)
         (line,) = ax.plot(its, m, style, label=lab, ms=4)
         ax.fill_between(its, lo, hi, color=line.get_color(), alpha=0.18, lw=0)

@@ -1,4 +1,5 @@
-"""The compiled SMC kernels (`models/kernels.py`) against the numpy reference path.
+"""The compiled SMC kernels (`models/kernels.py`, `proposal_kernels.py`, `sweeps.py`,
+`table_kernels.py`) against the numpy reference path.
 
 Each kernel is compared with the reference function it replaces on the same inputs; one MCMC
 stage is compared draw for draw (both paths consume the same random numbers); a whole
@@ -15,7 +16,7 @@ import numpy as np
 import pytest
 
 from infotaxis_bench.errors import UserInputError
-from infotaxis_bench.models import kernels, load_surrogate, table_kernels
+from infotaxis_bench.models import kernels, load_surrogate, proposal_kernels, table_kernels
 from infotaxis_bench.models.responses import ResponseMap
 from infotaxis_bench.posteriors import get_posterior
 from infotaxis_bench.posteriors.smc import SMCConfig, SMCEngine
@@ -107,12 +108,12 @@ def test_each_kernel_matches_the_reference_function(case):
     # the proposals' kernel densities, the raster test and the prior draws on A
     region = ref.model.region
     kc_ref = _CentreProposal(pop.centres, 0.1, region, np.random.default_rng(5))
-    kc_new = _CentreProposal(pop.centres, 0.1, region, np.random.default_rng(5), kernels)
+    kc_new = _CentreProposal(pop.centres, 0.1, region, np.random.default_rng(5), proposal_kernels)
     pts = np.concatenate([new, c + 10.0])  # far points: every kernel underflows (-inf)
     np.testing.assert_allclose(kc_new.log_kde(pts), kc_ref.log_kde(pts), rtol=1e-10, atol=1e-9)
     assert np.isneginf(kc_new.log_kde(c[:3] + 10.0)).all()
     kf_ref = _FlowProposal(pop.flow, 0.2, rm, np.random.default_rng(6))
-    kf_new = _FlowProposal(pop.flow, 0.2, rm, np.random.default_rng(6), kernels)
+    kf_new = _FlowProposal(pop.flow, 0.2, rm, np.random.default_rng(6), proposal_kernels)
     if rm.continuous:
         to = rng.uniform(-7, 7, 50)
         np.testing.assert_allclose(kf_new.log_kde(to), kf_ref.log_kde(to), rtol=1e-10)

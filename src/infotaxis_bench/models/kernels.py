@@ -1,8 +1,7 @@
 """Compiled kernels (numba) of the SMC engine's hot paths, one loop per particle.
 
 Each kernel fuses what the reference path (`ResponseMap.responses`, `ResponseMap.mass`,
-`SMCEngine._loglik`, the proposals' kernel densities, `AdmissibleRegion.contains` in numpy)
-does in several array passes with temporaries: the 4 x 4 cubic stencil of a centre and the
+`SMCEngine._loglik` in numpy) does in several array passes with temporaries: the 4 x 4 cubic stencil of a centre and the
 two-point flow stencil, the gather of the table rows, the bump mass, the simplex weights and
 the Gaussian log-likelihood split into the assimilated and the new readings. The random numbers
 are drawn by the caller in numpy, in the reference's order, so both paths consume the same
@@ -19,7 +18,9 @@ tables, C-contiguous float64 arrays), so each compiles once. The one-time cost i
 `reports/benchmarks.md`.
 
 Shapes: `N` particles, `n` sources, `m` readings (`m0` of them assimilated), `F x L` table
-rows (flows x lattice centres), `P` queries.
+rows (flows x lattice centres), `P` queries. The proposals' kernels (kernel densities, the
+admissible region's raster) are in `models/proposal_kernels.py`, the compiled sweeps that
+combine both in `models/sweeps.py`.
 """
 
 from __future__ import annotations
@@ -29,8 +30,6 @@ import tempfile
 
 import numba
 import numpy as np
-
-from ..errors import UserInputError
 
 
 def _place_cache(here: str | None = None) -> str:
@@ -353,90 +352,3 @@ def flow_bound(
         lo[p] = lo_p - (m0 - k0) * const
         ln[p] = ln_p - (m - (a if a > m0 else m0)) * const
     return lo, ln
-
-
-@_jit
-def _kde_exponents(c, pts, g):
-    P, Q = c.shape[0], pts.shape[0]
-    out = np.empty((P, Q))
-    for p in range(P):
-        for q in range(Q):
-            dx = c[p, 0] - pts[q, 0]
-            dy = c[p, 1] - pts[q, 1]
-            out[p, q] = (dx * dx + dy * dy) * g
-    return out
-
-
-@_jit
-def _wrapped_exponents(to, pts, h):
-    P, Q = to.shape[0], pts.shape[0]
-    out = np.empty((P, Q))
-    for p in range(P):
-        for q in range(Q):
-            x = ((to[p] - pts[q] + np.pi) % _TWO_PI - np.pi) / h
-            out[p, q] = -0.5 * x * x
-    return out
-
-
-def _log_sum_exp0(E, norm):
-    # numpy's SIMD exp is several times faster than a compiled scalar loop's
-    with np.errstate(divide="ignore"):
-        return np.log(np.exp(E).sum(1)) - norm
-
-
-def log_kde(c, pts, h):
-    """Log Gaussian kernel density `(P,)` (bandwidth `h`) of `pts (Q, 2)` at `c (P, 2)`;
-    -inf where every kernel underflows."""
-    E = _kde_exponents(c, pts, -0.5 / (h * h))
-    return _log_sum_exp0(E, np.log(len(pts) * _TWO_PI * h * h))
-
-
-def log_kde_wrapped(to, pts, h):
-    """Log wrapped Gaussian kernel density `(P,)` of angles `pts (Q,)` at angles `to (P,)`
-    (each kernel wrapped once: the nearest image)."""
-    E = _wrapped_exponents(to, pts, float(h))
-    return _log_sum_exp0(E, np.log(len(pts) * np.sqrt(_TWO_PI) * h))
-
-
-def region_sample(region, shape, rng):
-    """`AdmissibleRegion.sample` (the same candidates from `rng`, the same acceptance) with
-    the compiled raster test."""
-    total = int(np.prod(shape))
-    out = np.empty((0, 2))
-    R, lo, hi, step, width = region._raster, region.lo, region.hi, float(region.step), region.width
-    for _ in range(1000):
-        cand = lo + (hi - lo) * rng.random((2 * total + 16, 2))
-        out = np.vstack([out, cand[raster_contains(cand, R, lo, hi, step, width)]])
-        if len(out) >= total:
-            return out[:total].reshape(*shape, 2)
-    raise UserInputError(f"no admissible source centres (width {region.width} too large)")
-
-
-@_jit
-def raster_point(x, y, R, lo, hi, step, width):
-    """`AdmissibleRegion.contains` of one point (bilinear signed distance on a raster >= width)."""
-    if not (x >= lo[0] and x <= hi[0] and y >= lo[1] and y <= hi[1]):
-        return False
-    sx, sy = R.shape[0] - 2, R.shape[1] - 2
-    ux = (x - lo[0]) / step
-    uy = (y - lo[1]) / step
-    i = min(int(np.floor(ux)), sx)
-    j = min(int(np.floor(uy)), sy)
-    tx, ty = ux - i, uy - j
-    v = (
-        R[i, j] * (1 - tx) * (1 - ty)
-        + R[i + 1, j] * tx * (1 - ty)
-        + R[i, j + 1] * (1 - tx) * ty
-        + R[i + 1, j + 1] * tx * ty
-    ) - width
-    return v >= 0
-
-
-@_jit
-def raster_contains(c, R, lo, hi, step, width):
-    """`AdmissibleRegion.contains` (bilinear signed distance on a raster >= width)."""
-    P = c.shape[0]
-    out = np.zeros(P, np.bool_)
-    for p in range(P):
-        out[p] = raster_point(c[p, 0], c[p, 1], R, lo, hi, step, width)
-    return out

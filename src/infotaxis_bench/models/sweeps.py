@@ -29,9 +29,8 @@ from .kernels import (
     _split_ll,
     _workspace,
     moved_source,
-    raster_contains,
-    raster_point,
 )
+from .proposal_kernels import raster_contains, raster_point
 
 
 @_jit

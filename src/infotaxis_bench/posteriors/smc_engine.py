@@ -158,9 +158,10 @@ class SMCEngine:
         self.K = scenario.max_sources
         self.fast = cfg.kernels == "numba"
         if self.fast:
-            from ..models import kernels  # compiles (or loads the cached kernels) on first use
+            # compile (or load the cached kernels) on first use
+            from ..models import kernels, proposal_kernels
 
-            self._k = kernels
+            self._k, self._pk = kernels, proposal_kernels
         lo = self.model.min_sources
         self.counts = cfg.counts or tuple(range(lo, self.K + 1))
         if max(self.counts) > self.K or min(self.counts) < lo:
@@ -258,7 +259,7 @@ class SMCEngine:
         region = self.model.region
         if not self.fast or not _builtin_region(region):
             return region.contains(c)
-        return self._k.raster_contains(
+        return self._pk.raster_contains(
             _c2(c), region._raster, region.lo, region.hi, float(region.step), region.width
         )
 
@@ -432,7 +433,7 @@ class SMCEngine:
             return
         pts = np.concatenate([p.centres.reshape(-1, 2) for p in live])
         h = float(np.median([p.steps["centre"] for p in live]))
-        kc = _CentreProposal(pts, h, model.region, rng, self._k if self.fast else None, 256)
+        kc = _CentreProposal(pts, h, model.region, rng, self._pk if self.fast else None, 256)
         log_p = -np.log(model.region.area)
 
         def log_q(c):
@@ -613,8 +614,8 @@ class SMCEngine:
         ll_o, ll_n = np.array(ll_o, dtype=float), np.array(ll_n, dtype=float)
         acc = {k: [] for k in _MOVES}
         walks = {k: [] for k in _MOVES}
-        kc = _CentreProposal(pop.centres, pop.steps["centre"], model.region, rng, K)
-        kf = _FlowProposal(pop.flow, pop.steps["flow"], rm, rng, K)
+        kc = _CentreProposal(pop.centres, pop.steps["centre"], model.region, rng, self._pk)
+        kf = _FlowProposal(pop.flow, pop.steps["flow"], rm, rng, self._pk)
         kde_c = kc.log_kde(pop.centres.reshape(-1, 2)).reshape(N, n)
         # the flows' kernel density at the current flows, kept up to date like kde_c
         kde_f = kf.log_kde(pop.flow) if rm.continuous and self.cfg.flow is None else None
