@@ -38,6 +38,9 @@ Parts (`--part`, comma list; default all):
 * `sweeps`: the compiled sweeps (`models/sweeps.py`) against the same kernels driven from
   numpy, side by side in one process: the posterior from scratch on 100 readings, a closed
   loop's +5 updates from 20 to 100, the posterior-mean source, and whether p(n) agrees.
+* `columns`: the closed loop's compact table (a grown buffer carries only the flows its
+  base's update read, the others' first columns in a prefix) against one that carries every
+  flow, side by side in one process: update time, table bytes held at 100 readings, p(n).
 * `versus`: `exact@smc` and `cnwf@smc` against the shipped CNWF's 64-draw MC-dropout
   posterior on the same readings in one process (the speed targets' own ratio): a closed
   loop's +5 updates from 20 to 100 readings, and the posterior from scratch on 100.
@@ -371,6 +374,7 @@ def _copy_kept(src, dst) -> None:
     for key, k in src._kept.items():
         cols = copy.copy(k.columns)
         cols.buf, cols.x, cols.done = cols.buf.copy(), cols.x.copy(), cols.done.copy()
+        cols.in_buf = cols.in_buf.copy()  # the prefix is never written: shared
         dst._kept[key] = _Kept(k.obs, cols, k.state)
 
 
@@ -536,6 +540,69 @@ def sweeps(sc, ex, args):
         f" ms | {1e3 * np.median(mean_t['numpy']):.0f} ms | "
         f"{ratio(mean_t['numpy'], mean_t['compiled'])} |",
         f"| from scratch: p(n) equal to 1e-9 | {sum(same)} of {args.n} instances | | |",
+    ]
+
+
+def columns(sc, ex, args):
+    """The compact table of a closed loop (`smc._Columns.compact`: a grown buffer carries only
+    the flows its base's update read, the others' first columns in the prefix) against a
+    buffer that carries every flow (`compact = False`, the sampler before 2026-12-18), side
+    by side in one process: from one posterior of the first 20 readings, 16 updates of +5 to
+    100, the order alternating per instance. The mean update time, the table bytes the final
+    history holds, and whether p(n) agrees (the bound decides the same proposals, so the
+    posteriors agree draw for draw)."""
+    import copy
+
+    from infotaxis_bench.posteriors import get_posterior
+    from infotaxis_bench.posteriors.smc import _Columns
+    from infotaxis_bench.sensing import Observations
+
+    names = {True: "compact (prefix)", False: "every flow carried"}
+    post = get_posterior("smc")
+    eng = post.engine(sc)
+    loop, held, same = {k: [] for k in names}, {k: [] for k in names}, []
+    for seed in range(args.n):
+        rng = np.random.default_rng([seed, 105])
+        inst = sc.sample(rng)
+        obs = _sensors(sc, inst, 100, rng)
+        eng.responses.table(obs.x)  # the LU factors and bumps, outside the timing
+        post._kept.clear()
+        post.sample(ex, Observations(obs.x[:20], obs.d[:20], obs.sigma), 1, 1,
+                    np.random.default_rng(seed))  # fmt: skip
+        start = type("H", (), {"_kept": copy.copy(post._kept)})()
+        pn = {}
+        for compact in (True, False) if seed % 2 else (False, True):
+            _Columns.compact = compact
+            _copy_kept(start, post)
+            t_all = 0.0
+            for m in range(25, 101, 5):
+                o = Observations(obs.x[:m], obs.d[:m], obs.sigma)
+                t = time.perf_counter()
+                s = post.sample(ex, o, 1, 1, np.random.default_rng([seed, m]))
+                t_all += time.perf_counter() - t
+            loop[compact].append(t_all / 16)
+            held[compact].append(post._kept[next(reversed(post._kept))].columns.nbytes())
+            pn[compact] = s.info["p_n"]
+        same.append(bool(np.allclose(pn[True], pn[False], atol=1e-9)))
+        print(f"<!-- seed {seed}: update {loop[True][-1]:.3f} / {loop[False][-1]:.3f} s, "
+              f"table {held[True][-1] / 2**20:.0f} / {held[False][-1] / 2**20:.0f} MiB -->",
+              flush=True)  # fmt: skip
+    _Columns.compact = True
+
+    def ratio(a, b):
+        r = np.array(a) / np.array(b)
+        return f"{np.median(r):.2f}x [{r.min():.2f}, {r.max():.2f}]"
+
+    mib = {k: np.array(v) / 2**20 for k, v in held.items()}
+    return [
+        f"| {args.n} instances, median | compact (prefix) | every flow carried | every flow / "
+        "compact, median [min, max] |",
+        "|---|---|---|---|",
+        f"| closed-loop update, +5 (20 to 100), mean of 16 | {np.median(loop[True]):.3f} s | "
+        f"{np.median(loop[False]):.3f} s | {ratio(loop[False], loop[True])} |",
+        f"| table held at 100 readings | {np.median(mib[True]):.0f} MiB | "
+        f"{np.median(mib[False]):.0f} MiB | {ratio(mib[False], mib[True])} |",
+        f"| p(n) equal to 1e-9 at 100 readings | {sum(same)} of {args.n} instances | | |",
     ]
 
 
@@ -817,6 +884,7 @@ PARTS = {
     "updates": updates,
     "versus": versus,
     "sweeps": sweeps,
+    "columns": columns,
 }
 
 

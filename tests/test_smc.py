@@ -435,8 +435,10 @@ def test_kept_histories_share_their_table_and_a_branch_never_overwrites_one(smoo
         full, done = rm.table(kept.obs.x), np.minimum(kept.columns.done, len(kept.obs))
         assert done.max() == len(kept.obs)
         for j, a in enumerate(done):
-            # the same values; float32 products of other shapes round differently (1e-7)
-            np.testing.assert_allclose(kept.table[j, :, :a], full[j, :, :a], rtol=1e-5, atol=1e-7)
+            # the same values (from the buffer or the prefix); float32 products of other
+            # shapes round differently (1e-7)
+            got = kept.columns.columns(j, a)
+            np.testing.assert_allclose(got, full[j, :, :a], rtol=1e-5, atol=1e-7)
 
 
 def test_columns_on_demand_give_the_complete_tables_draws_draw_for_draw(smooth, exact):
@@ -453,8 +455,8 @@ def test_columns_on_demand_give_the_complete_tables_draws_draw_for_draw(smooth, 
             o = Observations(obs.x[:m], obs.d[:m], obs.sigma)
             s = post.sample(exact, o, 8, 1, np.random.default_rng(m))
         cols = post._kept[list(post._kept)[-1]].columns
-        got[lazy] = (s, cols.computed, cols.done.copy())
-    (a, n_lazy, done), (b, n_full, _) = got[True], got[False]
+        got[lazy] = (s, cols.computed, cols.done.copy(), cols)
+    (a, n_lazy, done, lazy_cols), (b, n_full, _, full_cols) = got[True], got[False]
     np.testing.assert_array_equal(a.source, b.source)
     # the tables' float32 columns round differently when computed for other flow sets
     np.testing.assert_allclose(a.info["log_evidence"], b.info["log_evidence"], rtol=1e-6)
@@ -463,6 +465,50 @@ def test_columns_on_demand_give_the_complete_tables_draws_draw_for_draw(smooth, 
         np.testing.assert_array_equal(pa.flow, pb.flow)
     assert n_lazy < 0.8 * n_full, (n_lazy, n_full)  # measured 29 % here
     assert done.min() < 30  # some flow was never read after the first call
+    # the grown buffer (at 24 readings) carried only the flows its base's update read; the
+    # others kept their first 12 columns in the prefix, which the likelihood bound read
+    assert 0 < lazy_cols.in_buf.sum() < len(lazy_cols.in_buf) and lazy_cols.p == 12
+    assert full_cols.in_buf.all() and lazy_cols.nbytes() < 0.8 * full_cols.nbytes()  # 0.68
+
+
+def test_flow_bound_reads_the_prefix_for_flows_left_out_of_a_grown_buffer(smooth, exact):
+    """The likelihood bound of a flow proposal (`kernels.flow_bound`) on a compact buffer: a
+    flow left out when the buffer grew is scored on its first `p` readings from the prefix
+    and every later reading at its largest value; a flow in the buffer on its `done`
+    readings. Checked against that rule computed from the complete table, at every angle,
+    and the bound is never below the full likelihood."""
+    rng = np.random.default_rng(12)
+    _, obs = readings(smooth, 30, rng, smooth.sample(np.random.default_rng(5), n_sources=2))
+    post = get_posterior("smc", n_particles=64, n_moves=2, n_angles=36, counts=(1, 2))
+    for m in (12, 18, 24, 30):
+        s = post.sample(exact, Observations(obs.x[:m], obs.d[:m], obs.sigma), 1, 1,
+                        np.random.default_rng(m))  # fmt: skip
+    eng = post.engine(smooth)
+    cols = post._kept[list(post._kept)[-1]].columns
+    assert not cols.in_buf.all() and cols.p == 12
+    pop = s.info["posterior"].pops[1]
+    N, m, m0 = len(pop.flow), len(obs), 24
+    new = np.random.default_rng(0).uniform(0, 2 * np.pi, N)
+    flat, L = eng._flat(cols.view(m))
+    prefix = cols.prefix.reshape(cols.prefix.shape[0] * L, cols.prefix.shape[2])
+    lo, ln = eng._k.flow_bound(
+        flat, L, new, np.ones(N, bool), pop.centres, pop.amp, pop.Z, obs.d, m0, obs.sigma,
+        cols.done, cols.in_buf, prefix, *eng._geo,
+    )  # fmt: skip
+    full = eng.responses.table(obs.x)
+    R = eng._resp(full, new, pop.centres)  # (N, n, m)
+    pred = np.einsum("pk,pki->pi", pop.beta(), R)
+    const = np.log(np.sqrt(2 * np.pi) * obs.sigma)
+    each = -0.5 * ((obs.d - pred) / obs.sigma) ** 2 - const
+    j, w = eng.responses.flow_stencil(new)
+    used = w > 0
+    a = np.where(used, cols.done[j], m).min(1)
+    a = np.where((used & ~cols.in_buf[j]).any(1), np.minimum(a, cols.p), a)
+    assert (a == cols.p).any() and (a == m).any()  # both kinds of flow proposed
+    bound = np.where(np.arange(m) < a[:, None], each, -const)
+    np.testing.assert_allclose(lo, bound[:, :m0].sum(1), rtol=1e-4, atol=1e-3)
+    np.testing.assert_allclose(ln, bound[:, m0:].sum(1), rtol=1e-4, atol=1e-3)
+    assert np.all(lo + ln >= each.sum(1) - 1e-3)
 
 
 def _centroids(c, b):

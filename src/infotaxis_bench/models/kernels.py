@@ -320,15 +320,17 @@ def flow_move(
 
 @_jit
 def flow_bound(
-    table, L, new, ok, centres, amp, Z, d, m0, sigma, done, origin, step, nx, ny, n_flows,
-    continuous,
+    table, L, new, ok, centres, amp, Z, d, m0, sigma, done, in_buf, prefix, origin, step, nx,
+    ny, n_flows, continuous,
 ):  # fmt: skip
     """Upper bounds `(lo, ln)` on `flow_move`'s log-likelihoods where a flow's table columns
     are computed for its first `done[f]` sensors only: the readings a particle's flow stencil
     has columns for are scored as `flow_move` scores them, each of the others at its largest
     possible value (`-log(sqrt(2 pi) sigma)`, a reading fitted exactly). A proposal refused
     by its bound is refused by its likelihood, so the Metropolis decision needs the missing
-    columns only where the bound does not refuse."""
+    columns only where the bound does not refuse. A flow with `in_buf[f]` False has its
+    `done[f]` columns in `prefix` (rows `(F * L, k'')`, the same layout) instead of `table`
+    (`smc._Columns`); a stencil with such a flow reads both of its flows from the prefix."""
     N, n = amp.shape
     m = d.shape[0]
     lo, ln = np.zeros(N), np.zeros(N)
@@ -339,13 +341,24 @@ def flow_bound(
             continue
         j0, j1, fw0, fw1 = _flow_stencil(new[p], n_flows, continuous)
         a = m
-        if fw0 != 0.0 and done[j0] < a:
-            a = done[j0]
-        if fw1 != 0.0 and done[j1] < a:
-            a = done[j1]
-        _gather_sources(
-            table, L, a, j0, j1, fw0, fw1, centres[p], origin, step, nx, ny, idx, w, wx, wy, R
-        )
+        out = False  # a flow of the stencil has its columns in the prefix
+        if fw0 != 0.0:
+            a = min(a, done[j0])
+            out = out or not in_buf[j0]
+        if fw1 != 0.0:
+            a = min(a, done[j1])
+            out = out or not in_buf[j1]
+        if out:
+            a = min(a, prefix.shape[1])
+            _gather_sources(
+                prefix, L, a, j0, j1, fw0, fw1, centres[p], origin, step, nx, ny, idx, w, wx,
+                wy, R,
+            )  # fmt: skip
+        else:
+            _gather_sources(
+                table, L, a, j0, j1, fw0, fw1, centres[p], origin, step, nx, ny, idx, w, wx,
+                wy, R,
+            )  # fmt: skip
         _beta(amp, Z, p, beta)
         k0 = m0 if m0 < a else a
         lo_p, ln_p = _split_ll(beta, R[:, :a], -1, pred, d[:a], k0, inv, const, pred)

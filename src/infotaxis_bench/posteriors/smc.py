@@ -102,12 +102,29 @@ class _Columns:
     Columns on demand: flow `j`'s columns are computed for its first `done[j]` sensors only;
     `ensure` computes the rest for the flows a sweep is about to read (`SMCConfig.on_demand`).
     A column's values depend only on its sensor and flow, so filling a lagging flow's columns
-    below `filled` never changes what another history of the buffer reads."""
+    below `filled` never changes what another history of the buffer reads.
+
+    Memory: a buffer's pages are only resident where written (it is allocated zeroed, lazily
+    by the system), and a flow's columns are one contiguous block. When an on-demand buffer
+    grows, only the flows complete for the base (the ones its last update read) are copied;
+    the others keep their first `p` columns in `prefix (F, L, p)`, a compact copy made at the
+    chain's first growth of the columns every flow had then (the call from the prior computes
+    them all), and are marked `in_buf[j] = False` with `done[j] = p`. The likelihood bound of
+    a flow proposal reads those from the prefix; `ensure` copies them back into the buffer
+    before it computes the rest. A closed loop's table then holds the prefix and the few
+    flows the posterior still visits, not every flow at every sensor."""
+
+    #: False: a grown buffer carries every flow, as before 2026-12-18 (the side-by-side
+    #: benchmark, `bench_smc.py --part columns`)
+    compact = True
 
     def __init__(self, F: int, L: int, capacity: int) -> None:
         self.buf = np.zeros((F, L, capacity), dtype=np.float32)
         self.x = np.zeros((capacity, 2))
         self.done = np.zeros(F, dtype=np.int64)
+        self.in_buf = np.ones(F, dtype=bool)  # False: the flow's `done` columns are in prefix
+        self.prefix = np.zeros((F, L, 0), dtype=np.float32)  # C-contiguous, `p` columns read
+        self.p = 0
         self.filled = 0
         self.computed = 0  # (flow, sensor) columns computed into this buffer
 
@@ -115,7 +132,8 @@ class _Columns:
     def build(cls, responses, x, base: tuple[_Columns, int] | None = None, lazy: bool = False):
         """The columns of `base`'s first `m` sensors followed by those of sensors `x`, and
         the new count (in `base`'s buffer when it can grow there). With `lazy`, the new
-        sensors are only registered (their columns come with `ensure`)."""
+        sensors are only registered (their columns come with `ensure`), and a grown buffer
+        carries only the flows complete for the base (the others through the prefix)."""
         x = np.asarray(x, dtype=float).reshape(-1, 2)
         F, L, k = responses.n_flows, len(responses.lattice), len(x)
         cols, m0 = base if base is not None else (None, 0)
@@ -125,9 +143,8 @@ class _Columns:
         if cols is None or cols.filled != m0 or cols.buf.shape[2] < m:
             grown = cls(F, L, m + max(8, m // 4))
             if cols is not None:
-                grown.buf[:, :, :m0] = cols.buf[:, :, :m0]
                 grown.x[:m0] = cols.x[:m0]
-                grown.done[:] = np.minimum(cols.done, m0)
+                cols._carry(grown, m0, lazy)
             cols = grown
         # registered only past every history that reads this buffer (filled == m0)
         cols.x[m0:m] = x
@@ -136,10 +153,41 @@ class _Columns:
             cols.ensure(responses, np.arange(F), m)
         return cols, m
 
+    def _carry(self, grown: _Columns, m0: int, lazy: bool) -> None:
+        """Copy into `grown` what a history of this buffer's first `m0` sensors reads: every
+        flow's columns, or with `lazy` those of the flows complete to `m0` and the prefix
+        (made here from the columns every flow has, if there is none yet)."""
+        done = np.minimum(self.done, m0)
+        if not (lazy and self.compact):
+            keep = np.flatnonzero(self.in_buf)
+            grown.buf[keep, :, :m0] = self.buf[keep, :, :m0]
+            grown.done[keep] = done[keep]
+            out = ~self.in_buf  # an eager update after lazy ones: the prefix stays
+            grown.prefix, grown.p = self.prefix, min(self.p, m0)
+            grown.done[out], grown.in_buf[out] = np.minimum(done[out], grown.p), False
+            return
+        if self.prefix.shape[2] or not self.in_buf.all():
+            grown.prefix, grown.p = self.prefix, min(self.p, m0)
+        else:
+            p = int(done.min())
+            grown.prefix, grown.p = np.ascontiguousarray(self.buf[:, :, :p]), p
+        live = np.flatnonzero(self.in_buf & (done == m0))
+        grown.buf[live, :, :m0] = self.buf[live, :, :m0]
+        grown.done[:] = grown.p
+        grown.done[live] = m0
+        grown.in_buf[:] = False
+        grown.in_buf[live] = True
+
     def ensure(self, responses, flows, m: int) -> None:
         """Compute the missing columns `done[j]:m` of the tabulated flows `flows` (indices),
-        the flows that lag by the same sensors in one call."""
+        the flows that lag by the same sensors in one call (a flow kept in the prefix first
+        gets its prefix columns back in the buffer)."""
         flows = np.unique(np.asarray(flows, dtype=np.int64))
+        flows = flows[(self.done[flows] < m) | ~self.in_buf[flows]]
+        back = flows[~self.in_buf[flows]]
+        if len(back):
+            self.buf[back, :, : self.p] = self.prefix[back, :, : self.p]  # done[back] == p
+            self.in_buf[back] = True
         flows = flows[self.done[flows] < m]
         for start in np.unique(self.done[flows]):
             js = flows[self.done[flows] == start]
@@ -154,6 +202,16 @@ class _Columns:
 
     def view(self, m: int) -> np.ndarray:
         return self.buf[:, :, :m]
+
+    def columns(self, j: int, a: int) -> np.ndarray:
+        """Flow `j`'s first `a <= done[j]` columns `(L, a)`, from the buffer or the prefix."""
+        return self.buf[j, :, :a] if self.in_buf[j] else self.prefix[j, :, :a]
+
+    def nbytes(self) -> int:
+        """Bytes of the columns held: the buffer's flows (each written block is resident)
+        and the prefix."""
+        L, cap = self.buf.shape[1:]
+        return int(self.in_buf.sum()) * L * cap * 4 + self.prefix.nbytes
 
 
 @dataclass

@@ -645,7 +645,7 @@ class SMCEngine:
             ok = np.isfinite(f_new)
             u = None
             cols = self._cols
-            if cols is not None and np.any(cols.done < len(d)):
+            if cols is not None and (np.any(cols.done < len(d)) or not cols.in_buf.all()):
                 # columns on demand: the acceptance's uniforms first (the same stream
                 # position as in `accept`), then the proposals whose likelihood bound is not
                 # refused get their flows' columns; the others are refused as the full
@@ -653,6 +653,7 @@ class SMCEngine:
                 u = rng.random(N)
                 lo_b, ln_b = K.flow_bound(
                     flat, L, f_new, ok, pop.centres, pop.amp, pop.Z, d, m0, sigma, cols.done,
+                    cols.in_buf, cols.prefix.reshape(cols.prefix.shape[0] * L, cols.prefix.shape[2]),
                     *geo,
                 )  # fmt: skip
                 bound = lo_b + phi * ln_b + log_q - (ll_o + phi * ll_n)
