@@ -13,6 +13,9 @@ Parts (`--part`, comma list; default all):
 * `calibration`: coverage of the 90 % credible sets of n (highest-probability set) and of the
   flow (the circle's angle: the shortest arc holding 90 %; the hallway's outlet set: the
   highest-probability sets) over prior instances with m readings.
+* `calibration_learned`: `cnwf@smc` against `exact@smc` on the same prior instances: the
+  coverage of the count's 90 % set and of the source's centre of mass (central 90 % intervals
+  of x and y), with the fitted discrepancy `tau`.
 * `sbc`: simulation-based calibration ranks (Talts et al. 2018) of n, the flow and a centre
   coordinate, chi-square p-values.
 * `kernels`: the compiled sweeps and the separable lattice product (`kernels="numba"`, the
@@ -252,6 +255,61 @@ def calibration(sc, ex, args):
             f"(sets' mean mass {np.mean(mass_n):.2f}) | flow: {np.mean(cov_f):.2f} ± "
             f"{se(cov_f):.2f} (sets' mean mass {np.mean(mass_f):.2f}) |"
         )
+    return rows
+
+
+def calibration_learned(sc, ex, args):
+    """`cnwf@smc` against `exact@smc` on the same prior instances and sensor sets (sensors
+    uniform on the domain; `--checkpoint`, default the shipped CNWF): the coverage of the 90 %
+    credible set of the count (highest-probability set; a discrete set holds more than 90 %,
+    so its mean mass is printed beside it) and of the central 90 % intervals of the source's
+    centre of mass (x and y), from 400 draws each. `exact@smc` is the calibrated reference; a
+    learned map whose discrepancy `tau` is right covers as often."""
+    from infotaxis_bench.models import load_surrogate
+    from infotaxis_bench.posteriors import get_posterior
+
+    cnwf = load_surrogate(
+        "cnwf", sc, **({"checkpoint": args.checkpoint} if args.checkpoint else {})
+    )
+    d = sc.domain
+
+    def centroid(f):
+        w = np.atleast_2d(f) * d.weights
+        return (w @ d.points) / w.sum(1, keepdims=True)
+
+    rows = [
+        "| m | model | n: 90 % set covers (sets' mean mass) | centre of mass x: 90 % interval "
+        "covers | y | tau |",
+        "|---|---|---|---|---|---|",
+    ]
+    for m in args.m:
+        got = {k: {"n": [], "mass": [], "x": [], "y": [], "tau": []} for k in ("exact", "cnwf")}
+        for seed in range(args.n):
+            rng = np.random.default_rng([seed, m, 11])
+            inst = sc.sample(rng)
+            obs = _sensors(sc, inst, m, rng)
+            true_c = centroid(inst.f)[0]
+            for key, model in (("exact", ex), ("cnwf", cnwf)):
+                post = get_posterior("smc", cache=1)
+                s = post.sample(model, obs, 400, 1, np.random.default_rng([seed, m]))
+                hit, mass = _hpd_count(s.info["p_n"], len(inst.amplitudes))
+                c = centroid(s.source)
+                g = got[key]
+                g["n"].append(hit)
+                g["mass"].append(mass)
+                for j, ax in enumerate("xy"):
+                    lo, hi = np.quantile(c[:, j], [0.05, 0.95])
+                    g[ax].append(lo <= true_c[j] <= hi)
+                g["tau"].append(s.info.get("tau", 0.0))
+            print(f"<!-- m {m} seed {seed} -->", flush=True)
+        se = lambda v: np.sqrt(np.mean(v) * (1 - np.mean(v)) / len(v))  # noqa: E731
+        for key, label in (("exact", "exact@smc"), ("cnwf", "cnwf@smc")):
+            g = got[key]
+            rows.append(
+                f"| {m} | {label} | {np.mean(g['n']):.2f} ± {se(g['n']):.2f} "
+                f"({np.mean(g['mass']):.2f}) | {np.mean(g['x']):.2f} ± {se(g['x']):.2f} | "
+                f"{np.mean(g['y']):.2f} ± {se(g['y']):.2f} | {np.mean(g['tau']):.4f} |"
+            )
     return rows
 
 
@@ -877,6 +935,7 @@ PARTS = {
     "interp": interp,
     "particles": particles,
     "calibration": calibration,
+    "calibration_learned": calibration_learned,
     "sbc": sbc,
     "kernels": kernels,
     "table": table_parts,
@@ -897,6 +956,7 @@ def main() -> None:
     ap.add_argument("--first", type=int, default=0, help="first instance (part moves)")
     ap.add_argument("--moves", default="all", help="part moves: fixed, jumps, all or report")
     ap.add_argument("--save", default="", help="part moves: JSON-lines files (comma list)")
+    ap.add_argument("--checkpoint", default="", help="part calibration_learned: a CNWF checkpoint")
     args = ap.parse_args()
     args.m = [int(v) for v in args.m.split(",")]
     import torch
