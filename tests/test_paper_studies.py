@@ -83,3 +83,23 @@ def test_bald_vs_variance_on_smc():
     ds = small.run(progress=False)
     assert list(ds["label"].values) == ["bald", "variance", "random", "bald-joint"]
     assert np.all(np.isfinite(ds["w2"]))
+
+
+def test_the_limit_gap_studies_pair_trial_by_trial():
+    """`benchmarks/limit_gap.py` pairs trial i of `bald_vs_variance_smc`, `cnwf_bald` and
+    `cnwf_smc_bald`: the three must share the scenario, seed, team, start rule, iteration count
+    and trial count (so trial i draws the same instance and starts), and carry the arms the
+    script reads, on the posteriors their names say."""
+    smc, paper, learned = (
+        load_study(STUDIES / f"{n}.py")
+        for n in ("bald_vs_variance_smc", "cnwf_bald", "cnwf_smc_bald")
+    )
+    keys = ("scenario", "seed", "n_robots", "n_iterations", "n_trials", "init", "n_source")
+    for other in (paper, learned):
+        assert {k: getattr(other, k) for k in keys} == {k: getattr(smc, k) for k in keys}
+    assert [a.label for a in paper.arms] == ["cnwf-bald"]
+    assert paper.arms[0].surrogate == "cnwf" and paper.arms[0].acquisition == "bald"
+    assert [a.label for a in learned.arms] == ["bald", "variance", "random"]
+    assert {(a.surrogate, a.posterior) for a in learned.arms} == {("cnwf", "smc")}
+    assert [a.acquisition for a in learned.arms] == ["bald", "variance", "random"]
+    assert {a.controller for a in smc.arms + paper.arms + learned.arms} == {"global_waypoint"}
