@@ -15,7 +15,8 @@ Parts (`--part`, comma list; default all):
   highest-probability sets) over prior instances with m readings.
 * `calibration_learned`: `cnwf@smc` against `exact@smc` on the same prior instances: the
   coverage of the count's 90 % set and of the source's centre of mass (central 90 % intervals
-  of x and y), with the fitted discrepancy `tau`.
+  of x and y), with the fitted discrepancy `tau`, independent per reading (`white`) or
+  correlated between sensors (`correlated`); `--models` picks them.
 * `sbc`: simulation-based calibration ranks (Talts et al. 2018) of n, the flow and a centre
   coordinate, chi-square p-values.
 * `kernels`: the compiled sweeps and the separable lattice product (`kernels="numba"`, the
@@ -271,6 +272,15 @@ def calibration_learned(sc, ex, args):
     cnwf = load_surrogate(
         "cnwf", sc, **({"checkpoint": args.checkpoint} if args.checkpoint else {})
     )
+    runs = {
+        "exact": ("exact@smc", ex, {}),
+        "white": ("cnwf@smc", cnwf, {}),
+        "correlated": ("cnwf@smc, correlated", cnwf, {"discrepancy": "correlated"}),
+    }
+    unknown = set(args.models.split(",")) - set(runs)
+    if unknown:
+        raise SystemExit(f"--models: unknown {sorted(unknown)}; choose from {sorted(runs)}")
+    runs = {k: runs[k] for k in args.models.split(",")}
     d = sc.domain
 
     def centroid(f):
@@ -283,14 +293,14 @@ def calibration_learned(sc, ex, args):
         "|---|---|---|---|---|---|",
     ]
     for m in args.m:
-        got = {k: {"n": [], "mass": [], "x": [], "y": [], "tau": []} for k in ("exact", "cnwf")}
+        got = {k: {"n": [], "mass": [], "x": [], "y": [], "tau": []} for k in runs}
         for seed in range(args.n):
             rng = np.random.default_rng([seed, m, 11])
             inst = sc.sample(rng)
             obs = _sensors(sc, inst, m, rng)
             true_c = centroid(inst.f)[0]
-            for key, model in (("exact", ex), ("cnwf", cnwf)):
-                post = get_posterior("smc", cache=1)
+            for key, (_, model, opts) in runs.items():
+                post = get_posterior("smc", cache=1, **opts)
                 s = post.sample(model, obs, 400, 1, np.random.default_rng([seed, m]))
                 hit, mass = _hpd_count(s.info["p_n"], len(inst.amplitudes))
                 c = centroid(s.source)
@@ -303,7 +313,7 @@ def calibration_learned(sc, ex, args):
                 g["tau"].append(s.info.get("tau", 0.0))
             print(f"<!-- m {m} seed {seed} -->", flush=True)
         se = lambda v: np.sqrt(np.mean(v) * (1 - np.mean(v)) / len(v))  # noqa: E731
-        for key, label in (("exact", "exact@smc"), ("cnwf", "cnwf@smc")):
+        for key, (label, _, _) in runs.items():
             g = got[key]
             rows.append(
                 f"| {m} | {label} | {np.mean(g['n']):.2f} ± {se(g['n']):.2f} "
@@ -957,6 +967,12 @@ def main() -> None:
     ap.add_argument("--moves", default="all", help="part moves: fixed, jumps, all or report")
     ap.add_argument("--save", default="", help="part moves: JSON-lines files (comma list)")
     ap.add_argument("--checkpoint", default="", help="part calibration_learned: a CNWF checkpoint")
+    ap.add_argument(
+        "--models",
+        default="exact,white,correlated",
+        help="part calibration_learned: exact (exact@smc), white and correlated (cnwf@smc with "
+        "that discrepancy model)",
+    )
     args = ap.parse_args()
     args.m = [int(v) for v in args.m.split(",")]
     import torch

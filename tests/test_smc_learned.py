@@ -131,3 +131,62 @@ def test_evaluate_scores_cnwf_at_smc_by_its_posterior_mean(linear_cnwf, tiny_cir
     assert np.all(np.isfinite(w.values))
     assert not np.allclose(w.sel(model="own").values, w.sel(model="mc").values)
     assert np.all(np.isfinite(ds["forward_error"].sel(model="mc").values))
+
+
+def test_whitened_likelihood_is_the_full_gaussian_with_correlated_discrepancy(
+    linear_cnwf, readings
+):
+    """`discrepancy="correlated"`: the engine scores whitened readings and table columns with
+    unit noise; with `whiten`'s constant that is the multivariate normal log-density of the
+    readings under `sigma^2 I + tau^2 correlation(x)`, for any source of bumps. Fails with the
+    constant left out or the table not whitened."""
+    from scipy.stats import multivariate_normal
+
+    from infotaxis_bench.posteriors.smc_config import SMCConfig
+    from infotaxis_bench.posteriors.smc_learned import correlation, whiten
+
+    _, obs = readings
+    eng = LearnedSMCEngine(linear_cnwf.scenario, SMCConfig(n_particles=16))
+    Y, _, _ = adjoints(linear_cnwf, obs)
+    table = eng.responses.fill(Y)
+    tau, shape = 0.03, (0.3, 0.9)
+    tw, dw, shift = whiten(table, obs.d, obs.x, obs.sigma, tau, shape)
+    pop = eng.prior_population(2, np.random.default_rng(1))
+    R_raw = eng._resp(table, pop.flow, pop.centres)
+    R_w = eng._resp(tw, pop.flow, pop.centres)
+    beta = pop.beta()
+    got = eng._loglik(beta, R_w, dw, 1.0) + shift
+    cov = obs.sigma**2 * np.eye(len(obs)) + tau**2 * correlation(obs.x, *shape)
+    pred = np.einsum("pk,pki->pi", beta, R_raw)
+    want = np.array([multivariate_normal(p, cov).logpdf(obs.d) for p in pred])
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-4)
+
+
+def test_correlated_fit_recovers_a_known_discrepancy():
+    """`fit_correlated` on error vectors drawn from a known Gaussian discrepancy (sd 0.05,
+    length 0.2 of an extent 1, share 0.95) at random sensors recovers its length on the grid
+    and its sd within 15 %; on independent errors it picks no correlation."""
+    from infotaxis_bench.posteriors.smc_learned import correlation, fit_correlated
+
+    rng = np.random.default_rng(0)
+    xs, es, ws = [], [], []
+    for _ in range(40):
+        x = rng.uniform(0, 1, (30, 2))
+        C = np.linalg.cholesky(0.05**2 * correlation(x, 0.2, 0.95) + 1e-12 * np.eye(30))
+        xs.append(x)
+        es.append(C @ rng.standard_normal(30))
+        ws.append(0.05 * rng.standard_normal(30))
+    tau, length, share = fit_correlated(xs, es, 1.0)
+    assert length == pytest.approx(0.2) and share >= 0.9
+    assert tau == pytest.approx(0.05, rel=0.15)
+    tau_w, _, share_w = fit_correlated(xs, ws, 1.0)
+    assert share_w <= 0.5 and tau_w == pytest.approx(0.05, rel=0.1)
+
+
+def test_correlated_discrepancy_option_is_checked():
+    """A bad `discrepancy`, or a fixed `tau` with the correlated model (which fits its own),
+    is refused with what is expected."""
+    with pytest.raises(UserInputError, match="discrepancy must be one of white, correlated"):
+        get_posterior("smc", discrepancy="gp")
+    with pytest.raises(UserInputError, match='give tau="fit"'):
+        get_posterior("smc", discrepancy="correlated", tau=0.1)

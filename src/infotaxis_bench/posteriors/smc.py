@@ -384,8 +384,9 @@ class SMCPosterior(Posterior):
         sigma = obs.sigma
         if is_learned_forward(surrogate):
             sc = surrogate.scenario
-            tau = learned_noise(self, surrogate, sc, len(obs))
-            state = learned_update(self.engine(sc, learned=True), surrogate, obs, tau, rng)
+            tau, shape = learned_noise(self, surrogate, sc, len(obs))
+            eng = self.engine(sc, learned=True)
+            state = learned_update(eng, surrogate, obs, tau, rng, shape)
             sigma = float(np.sqrt(obs.sigma**2 + tau**2))
         else:
             state = self.update(surrogate.scenario, obs, rng)
@@ -411,4 +412,6 @@ class SMCPosterior(Posterior):
         }
         if isinstance(state, LearnedState):
             info["tau"] = float(np.sqrt(max(sigma**2 - obs.sigma**2, 0.0)))
+            if shape is not None:
+                info["tau_length"], info["tau_share"] = shape
         return PosteriorSamples(source, fields[:, None, :], sigma, info=info)

@@ -13,6 +13,8 @@ TARGET_ACCEPT = 0.3
 #: implementations of the sweeps: compiled (the default) and the numpy reference
 KERNELS = ("numba", "numpy")
 _MOVES = ("centre", "amplitude", "flow")
+#: models of a learned map's discrepancy (`cnwf@smc`)
+DISCREPANCIES = ("white", "correlated")
 
 
 def check_tau(tau) -> None:
@@ -52,7 +54,12 @@ class SMCConfig:
     `on_demand` (compiled kernels): an update computes its new sensors' table columns only
     for the flows its sweeps read, and a flow proposal is first judged by an upper bound of
     its likelihood that needs no missing column; the draws are those of the complete table,
-    draw for draw (`smc._Columns`)."""
+    draw for draw (`smc._Columns`). `discrepancy` (with a learned map): `"white"`, the
+    discrepancy independent per reading with the fitted or given `tau`; `"correlated"`, a
+    Gaussian discrepancy correlated between sensors (a squared-exponential kernel plus an
+    independent part, its sd, length and share fitted per sensor count by maximum likelihood
+    on the validation residuals), the likelihood then the full Gaussian one
+    (`smc_learned.whiten`)."""
 
     n_particles: int = 512
     ess: float = 0.5
@@ -68,9 +75,20 @@ class SMCConfig:
     tau: object = "fit"
     freeze: float = 1e-8
     on_demand: bool = True
+    discrepancy: str = "white"
 
     def __post_init__(self) -> None:
         check_tau(self.tau)
+        if self.discrepancy not in DISCREPANCIES:
+            raise UserInputError(
+                f"smc: discrepancy must be one of {', '.join(DISCREPANCIES)}, got "
+                f"{self.discrepancy!r}"
+            )
+        if self.discrepancy == "correlated" and self.tau != "fit":
+            raise UserInputError(
+                'smc: discrepancy="correlated" fits its own tau, length and share; give '
+                f'tau="fit" (the default), got tau={self.tau!r}'
+            )
         if not isinstance(self.on_demand, bool | np.bool_):
             raise UserInputError(f"smc: on_demand must be true or false, got {self.on_demand!r}")
         if not isinstance(self.jumps, bool | np.bool_):

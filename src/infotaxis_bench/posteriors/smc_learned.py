@@ -45,6 +45,12 @@ from .smc_engine import SMCEngine, SMCState
 #: validation instances (seed 1) of the discrepancy fit, per sensor count
 TAU_INSTANCES = 32
 _TAU: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # model -> {m: tau}
+_CORR: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # model -> {m: (tau, l, s)}
+_RESIDUALS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # model -> {m: [(x, e)]}
+#: the correlated discrepancy's length scales tried (fractions of the domain's extent) and
+#: the shares of its correlated part
+CORR_LENGTHS = (0.025, 0.05, 0.1, 0.2, 0.4, 0.8)
+CORR_SHARES = (0.0, 0.5, 0.8, 0.9, 0.95, 0.98, 0.99, 0.999)
 
 
 def is_learned_forward(surrogate) -> bool:
@@ -110,47 +116,129 @@ def adjoints(model, obs: Observations):
     return Y, W, L
 
 
-def fit_tau(model, scenario, m: int) -> float:
-    """The model discrepancy at `m` readings (see the module docstring), cached per model."""
+def _residuals(model, scenario, m: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Sensors `(m, 2)` and the learned readings' errors `(m,)` of the true source (learned
+    minus exact, noise-free) on `TAU_INSTANCES` validation instances (seed 1), cached."""
     from ..training.sampler import ObservationSampler
     from ..validation import sensor_set
 
-    per = _TAU.setdefault(model, {})
-    if m in per:
-        return per[m]
-    if m == 0:
-        per[m] = 0.0
-        return 0.0
-    sampler = ObservationSampler(scenario.domain, sigma=scenario.sigma)
-    rng = np.random.default_rng([1, m, 7])
-    err = []
-    for i in range(TAU_INSTANCES):
-        inst = scenario.sample(rng)
-        obs = sensor_set(sampler, inst.u, m, (1, i, m, 7))
-        Y, _, _ = adjoints(model, obs)
-        clean = scenario.domain.interpolate(inst.u, obs.x)
-        err.append(inst.f @ Y - clean)
-    per[m] = float(np.sqrt(np.mean(np.concatenate(err) ** 2)))
+    per = _RESIDUALS.setdefault(model, {})
+    if m not in per:
+        sampler = ObservationSampler(scenario.domain, sigma=scenario.sigma)
+        rng = np.random.default_rng([1, m, 7])
+        out = []
+        for i in range(TAU_INSTANCES):
+            inst = scenario.sample(rng)
+            obs = sensor_set(sampler, inst.u, m, (1, i, m, 7))
+            Y, _, _ = adjoints(model, obs)
+            clean = scenario.domain.interpolate(inst.u, obs.x)
+            out.append((obs.x.copy(), inst.f @ Y - clean))
+        per[m] = out
     return per[m]
 
 
-def noise(posterior, model, scenario, m: int) -> float:
-    tau = posterior.config.tau
-    return fit_tau(model, scenario, m) if tau == "fit" else float(tau)
+def fit_tau(model, scenario, m: int) -> float:
+    """The model discrepancy at `m` readings (see the module docstring), cached per model."""
+    per = _TAU.setdefault(model, {})
+    if m not in per:
+        err = [e for _, e in _residuals(model, scenario, m)] if m else [np.zeros(1)]
+        per[m] = float(np.sqrt(np.mean(np.concatenate(err) ** 2)))
+    return per[m]
 
 
-def update(engine: LearnedSMCEngine, model, obs: Observations, tau: float, rng) -> LearnedState:
-    """The posterior over the sources given `obs` through the learned map, from the prior."""
+def correlation(x: np.ndarray, length: float, share: float) -> np.ndarray:
+    """The correlated discrepancy's correlation matrix at sensors `x (k, 2)`: `share` of a
+    squared-exponential kernel of `length`, the rest independent per reading."""
+    d2 = ((x[:, None, :] - x[None, :, :]) ** 2).sum(-1)
+    return share * np.exp(-0.5 * d2 / length**2) + (1.0 - share) * np.eye(len(x))
+
+
+def fit_correlated(sensors, errors, extent: float) -> tuple[float, float, float]:
+    """Maximum-likelihood `(tau, length, share)` of a Gaussian discrepancy with covariance
+    `tau^2 correlation(x, length, share)` for error vectors `errors` at `sensors` (one pair
+    per instance): `length` over `CORR_LENGTHS` (fractions of `extent`), `share` over
+    `CORR_SHARES`, `tau^2` in closed form given the two."""
+    best = None
+    total = sum(len(e) for e in errors)
+    for frac in CORR_LENGTHS:
+        length = frac * extent
+        for share in CORR_SHARES:
+            quad, logdet = 0.0, 0.0
+            for x, e in zip(sensors, errors, strict=True):
+                C = np.linalg.cholesky(correlation(x, length, share) + 1e-9 * np.eye(len(x)))
+                z = np.linalg.solve(C, e)
+                quad += float(z @ z)
+                logdet += 2.0 * float(np.log(np.diag(C)).sum())
+            tau2 = max(quad / total, 1e-300)
+            ll = -0.5 * (total * np.log(tau2) + logdet + quad / tau2)
+            if best is None or ll > best[0]:
+                best = (ll, float(np.sqrt(tau2)), length, share)
+    return best[1], best[2], best[3]
+
+
+def fit_discrepancy(model, scenario, m: int) -> tuple[float, float, float]:
+    """`fit_correlated` on the validation residuals at `m` readings, cached per model."""
+    per = _CORR.setdefault(model, {})
+    if m not in per:
+        if m < 2:
+            per[m] = (fit_tau(model, scenario, m), 1.0, 0.0)
+        else:
+            res = _residuals(model, scenario, m)
+            pts = scenario.domain.points
+            extent = float(np.max(pts.max(0) - pts.min(0)))
+            per[m] = fit_correlated([x for x, _ in res], [e for _, e in res], extent)
+    return per[m]
+
+
+def noise(posterior, model, scenario, m: int) -> tuple[float, tuple[float, float] | None]:
+    """`(tau, shape)`: the discrepancy's marginal sd, and for `discrepancy="correlated"` its
+    `(length, share)` (None: independent per reading)."""
+    cfg = posterior.config
+    if cfg.discrepancy == "correlated":
+        tau, length, share = fit_discrepancy(model, scenario, m)
+        return tau, (length, share)
+    return (fit_tau(model, scenario, m) if cfg.tau == "fit" else float(cfg.tau)), None
+
+
+def whiten(table: np.ndarray, d: np.ndarray, x: np.ndarray, sigma: float, tau: float, shape):
+    """The readings and the table's sensor columns whitened by the Cholesky factor `C` of the
+    noise covariance `sigma^2 I + tau^2 correlation(x, *shape)`: `(C^-1 table, C^-1 d,
+    -log det C)`, to be scored with unit noise; the last term is what that log-likelihood
+    misses of the full Gaussian one (the same for every particle and count)."""
+    from scipy.linalg import solve_triangular
+
+    k = len(d)
+    cov = sigma**2 * np.eye(k) + tau**2 * correlation(x, *shape)
+    C = np.linalg.cholesky(cov)
+    dw = solve_triangular(C, d, lower=True)
+    T = table.reshape(-1, k).astype(np.float64)  # (F L, k)
+    Tw = solve_triangular(C, T.T, lower=True).T
+    out = np.ascontiguousarray(Tw.reshape(table.shape), dtype=np.float32)
+    return out, dw, -float(np.log(np.diag(C)).sum())
+
+
+def update(
+    engine: LearnedSMCEngine, model, obs: Observations, tau: float, rng, shape=None
+) -> LearnedState:
+    """The posterior over the sources given `obs` through the learned map, from the prior;
+    `shape` the correlated discrepancy's `(length, share)` (`noise`), or None."""
     Y, W, L = adjoints(model, obs)
     table = engine.responses.fill(Y)
+    d = obs.d
     s = float(np.sqrt(obs.sigma**2 + tau**2))
+    shift = 0.0
+    if shape is not None and len(obs):
+        table, d, shift = whiten(table, obs.d, obs.x, obs.sigma, tau, shape)
+        s = 1.0
     pops = []
     if engine.cfg.jumps:
         pops = [engine.prior_population(n, rng) for n in engine.counts]
-        engine.assimilate_joint(pops, table, obs.d, 0, s, rng)
+        engine.assimilate_joint(pops, table, d, 0, s, rng)
     else:
         for n in engine.counts:
             pop = engine.prior_population(n, rng)
-            engine.assimilate(pop, table, obs.d, 0, s, rng)
+            engine.assimilate(pop, table, d, 0, s, rng)
             pops.append(pop)
+    for pop in pops:
+        pop.log_z += shift
     return LearnedState(engine, pops, len(obs), W, L, _mass_apply(model))
