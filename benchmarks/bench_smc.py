@@ -15,7 +15,7 @@ Parts (`--part`, comma list; default all):
   highest-probability sets) over prior instances with m readings.
 * `calibration_learned`: `cnwf@smc` against `exact@smc` on the same prior instances: the
   coverage of the count's 90 % set and of the source's centre of mass (central 90 % intervals
-  of x and y), with the fitted discrepancy `tau`, independent per reading (`white`) or
+  of x and y), the posterior-mean W2², with the fitted discrepancy `tau`, independent per reading (`white`) or
   correlated between sensors (`correlated`); `--models` picks them.
 * `sbc`: simulation-based calibration ranks (Talts et al. 2018) of n, the flow and a centre
   coordinate, chi-square p-values.
@@ -266,6 +266,7 @@ def calibration_learned(sc, ex, args):
     so its mean mass is printed beside it) and of the central 90 % intervals of the source's
     centre of mass (x and y), from 400 draws each. `exact@smc` is the calibrated reference; a
     learned map whose discrepancy `tau` is right covers as often."""
+    from infotaxis_bench.metrics import cost_matrix, w2_squared
     from infotaxis_bench.models import load_surrogate
     from infotaxis_bench.posteriors import get_posterior
 
@@ -282,6 +283,7 @@ def calibration_learned(sc, ex, args):
         raise SystemExit(f"--models: unknown {sorted(unknown)}; choose from {sorted(runs)}")
     runs = {k: runs[k] for k in args.models.split(",")}
     d = sc.domain
+    C = cost_matrix(d.points)
 
     def centroid(f):
         w = np.atleast_2d(f) * d.weights
@@ -289,11 +291,11 @@ def calibration_learned(sc, ex, args):
 
     rows = [
         "| m | model | n: 90 % set covers (sets' mean mass) | centre of mass x: 90 % interval "
-        "covers | y | tau |",
-        "|---|---|---|---|---|---|",
+        "covers | y | tau | posterior-mean W2², mean |",
+        "|---|---|---|---|---|---|---|",
     ]
     for m in args.m:
-        got = {k: {"n": [], "mass": [], "x": [], "y": [], "tau": []} for k in runs}
+        got = {k: {"n": [], "mass": [], "x": [], "y": [], "tau": [], "w2": []} for k in runs}
         for seed in range(args.n):
             rng = np.random.default_rng([seed, m, 11])
             inst = sc.sample(rng)
@@ -311,6 +313,8 @@ def calibration_learned(sc, ex, args):
                     lo, hi = np.quantile(c[:, j], [0.05, 0.95])
                     g[ax].append(lo <= true_c[j] <= hi)
                 g["tau"].append(s.info.get("tau", 0.0))
+                mean = s.info["posterior"].mean_source()
+                g["w2"].append(w2_squared(mean, inst.f, d.points, d.weights, C, 1e-6))
             print(f"<!-- m {m} seed {seed} -->", flush=True)
         se = lambda v: np.sqrt(np.mean(v) * (1 - np.mean(v)) / len(v))  # noqa: E731
         for key, (label, _, _) in runs.items():
@@ -318,7 +322,7 @@ def calibration_learned(sc, ex, args):
             rows.append(
                 f"| {m} | {label} | {np.mean(g['n']):.2f} ± {se(g['n']):.2f} "
                 f"({np.mean(g['mass']):.2f}) | {np.mean(g['x']):.2f} ± {se(g['x']):.2f} | "
-                f"{np.mean(g['y']):.2f} ± {se(g['y']):.2f} | {np.mean(g['tau']):.4f} |"
+                f"{np.mean(g['y']):.2f} ± {se(g['y']):.2f} | {np.mean(g['tau']):.4f} | {np.mean(g['w2']):.4f} |"
             )
     return rows
 

@@ -6,8 +6,8 @@ acquisitions as on `exact@smc` (exact physics, exact inference) and as CNWF-BALD
 (`cnwf_bald.py`: learned physics, amortised inference with MC dropout). Same scenario, seed,
 team, starts and iteration count as those two studies, so trial i has the same true sources
 and starting positions in all three; `benchmarks/limit_gap.py --learned` pairs them. S = 16
-source draws, each exact under the learned map, so T = 1 (its field noise is the calibrated
-`sqrt(sigma^2 + tau^2)`).
+source draws, each exact under the learned map, so T = 1 (its field noise is the fitted
+`sqrt(sigma^2 + tau^2)`, the discrepancy independent per reading: `discrepancy="white"`).
 
     infotaxis-bench run studies/cnwf_smc_bald.py --executor processes --out cnwf-smc-bald.nc
 """
@@ -16,7 +16,14 @@ from __future__ import annotations
 
 from infotaxis_bench.studies import Arm, Study
 
-learned = dict(surrogate="cnwf", posterior="smc", controller="global_waypoint")
+# the discrepancy independent per reading, as the committed figure was made (2026-12-18);
+# the correlated discrepancy, the default since, calibrates better (`docs/smc.md`)
+learned = dict(
+    surrogate="cnwf",
+    posterior="smc",
+    posterior_config={"discrepancy": "white"},
+    controller="global_waypoint",
+)
 
 study = Study(
     name="cnwf_smc_bald",

@@ -183,10 +183,17 @@ def test_correlated_fit_recovers_a_known_discrepancy():
     assert share_w <= 0.5 and tau_w == pytest.approx(0.05, rel=0.1)
 
 
-def test_correlated_discrepancy_option_is_checked():
+def test_correlated_discrepancy_option_is_checked_and_is_the_fitted_default():
     """A bad `discrepancy`, or a fixed `tau` with the correlated model (which fits its own),
-    is refused with what is expected."""
+    is refused with what is expected; by default a fitted tau is correlated, a given one
+    independent per reading."""
     with pytest.raises(UserInputError, match="discrepancy must be one of white, correlated"):
         get_posterior("smc", discrepancy="gp")
     with pytest.raises(UserInputError, match='give tau="fit"'):
         get_posterior("smc", discrepancy="correlated", tau=0.1)
+    # the default: correlated when tau is fitted, independent when it is given
+    from infotaxis_bench.posteriors.smc_config import SMCConfig
+
+    assert SMCConfig().discrepancy_model == "correlated"
+    assert SMCConfig(tau=0.1).discrepancy_model == "white"
+    assert SMCConfig(discrepancy="white").discrepancy_model == "white"

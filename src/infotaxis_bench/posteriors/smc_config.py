@@ -59,7 +59,15 @@ class SMCConfig:
     Gaussian discrepancy correlated between sensors (a squared-exponential kernel plus an
     independent part, its sd, length and share fitted per sensor count by maximum likelihood
     on the validation residuals), the likelihood then the full Gaussian one
-    (`smc_learned.whiten`)."""
+    (`smc_learned.whiten`); None (the default since 2026-12-18): `"correlated"` when `tau`
+    is fitted, `"white"` when it is given."""
+
+    @property
+    def discrepancy_model(self) -> str:
+        """The discrepancy model in use (`discrepancy`, or its default for `tau`)."""
+        if self.discrepancy is not None:
+            return self.discrepancy
+        return "correlated" if self.tau == "fit" else "white"
 
     n_particles: int = 512
     ess: float = 0.5
@@ -75,11 +83,11 @@ class SMCConfig:
     tau: object = "fit"
     freeze: float = 1e-8
     on_demand: bool = True
-    discrepancy: str = "white"
+    discrepancy: str | None = None
 
     def __post_init__(self) -> None:
         check_tau(self.tau)
-        if self.discrepancy not in DISCREPANCIES:
+        if self.discrepancy is not None and self.discrepancy not in DISCREPANCIES:
             raise UserInputError(
                 f"smc: discrepancy must be one of {', '.join(DISCREPANCIES)}, got "
                 f"{self.discrepancy!r}"

@@ -22,8 +22,12 @@ Gaussian noise of variance `sigma^2 + tau^2`, `tau` the model discrepancy of the
 `tau="fit"` (the default) fits it per sensor count m as the RMS error of the learned readings of
 the true source against the exact readings, over `TAU_INSTANCES` validation instances (seed 1,
 never the test seed) with uniform sensor sets, the latent encoded from their noisy readings;
-a number gives it. The draws' fields are the learned linear map's (the model the likelihood
-uses) and their noise is `sqrt(sigma^2 + tau^2)`.
+a number gives it. By default a fitted discrepancy is correlated between sensors
+(`discrepancy="correlated"`: covariance `tau^2 correlation(x, length, share)`, fitted by
+maximum likelihood on the same residuals, `fit_correlated`), and the likelihood is the full
+Gaussian one through whitened readings and table columns (`whiten`); `"white"` keeps it
+independent per reading. The draws' fields are the learned linear map's (the model the
+likelihood uses) and their noise is `sqrt(sigma^2 + tau^2)`, tau the marginal sd.
 
 Every call starts from the prior with all readings: the latent, and so the table, changes with
 each new reading, so `exact@smc`'s bridge from the last posterior does not apply (it would need
@@ -194,7 +198,7 @@ def noise(posterior, model, scenario, m: int) -> tuple[float, tuple[float, float
     """`(tau, shape)`: the discrepancy's marginal sd, and for `discrepancy="correlated"` its
     `(length, share)` (None: independent per reading)."""
     cfg = posterior.config
-    if cfg.discrepancy == "correlated":
+    if cfg.discrepancy_model == "correlated":
         tau, length, share = fit_discrepancy(model, scenario, m)
         return tau, (length, share)
     return (fit_tau(model, scenario, m) if cfg.tau == "fit" else float(cfg.tau)), None
