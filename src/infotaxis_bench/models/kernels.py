@@ -350,15 +350,10 @@ def flow_bound(
             out = out or not in_buf[j1]
         if out:
             a = min(a, prefix.shape[1])
-            _gather_sources(
-                prefix, L, a, j0, j1, fw0, fw1, centres[p], origin, step, nx, ny, idx, w, wx,
-                wy, R,
-            )  # fmt: skip
-        else:
-            _gather_sources(
-                table, L, a, j0, j1, fw0, fw1, centres[p], origin, step, nx, ny, idx, w, wx,
-                wy, R,
-            )  # fmt: skip
+        src = prefix if out else table
+        _gather_sources(
+            src, L, a, j0, j1, fw0, fw1, centres[p], origin, step, nx, ny, idx, w, wx, wy, R
+        )
         _beta(amp, Z, p, beta)
         k0 = m0 if m0 < a else a
         lo_p, ln_p = _split_ll(beta, R[:, :a], -1, pred, d[:a], k0, inv, const, pred)

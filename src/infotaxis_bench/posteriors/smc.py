@@ -385,8 +385,7 @@ class SMCPosterior(Posterior):
         if is_learned_forward(surrogate):
             sc = surrogate.scenario
             tau, shape = learned_noise(self, surrogate, sc, len(obs))
-            eng = self.engine(sc, learned=True)
-            state = learned_update(eng, surrogate, obs, tau, rng, shape)
+            state = learned_update(self.engine(sc, learned=True), surrogate, obs, tau, rng, shape)
             sigma = float(np.sqrt(obs.sigma**2 + tau**2))
         else:
             state = self.update(surrogate.scenario, obs, rng)

@@ -93,14 +93,13 @@ class SMCState:
     @cached_property
     def _mean(self) -> np.ndarray:
         eng = self.engine
-        rm, out = eng.responses, np.zeros(eng.domain.n)
+        rm, dom, out = eng.responses, eng.domain, np.zeros(eng.domain.n)
+        if eng.fast:
+            from ..models.table_kernels import mean_bumps
         for p, w in zip(self.pops, self._weights, strict=True):
             if w <= 1e-10:
                 continue
             if eng.fast:
-                dom = eng.domain
-                from ..models.table_kernels import mean_bumps
-
                 out += w * mean_bumps(
                     _c3(p.centres), p.beta(), dom.points, dom.weights, float(rm.width)
                 )
