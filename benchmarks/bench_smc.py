@@ -450,6 +450,34 @@ def _copy_kept(src, dst) -> None:
         dst._kept[key] = _Kept(k.obs, cols, k.state)
 
 
+def _loop_start(post, ex, obs, seed):
+    """A snapshot of `post`'s kept histories after one posterior of the first 20 readings
+    (the start that `_loop` replays from)."""
+    import copy
+
+    from infotaxis_bench.sensing import Observations
+
+    post._kept.clear()
+    post.sample(ex, Observations(obs.x[:20], obs.d[:20], obs.sigma), 1, 1,
+                np.random.default_rng(seed))  # fmt: skip
+    return type("H", (), {"_kept": copy.copy(post._kept)})()
+
+
+def _loop(post, ex, obs, seed, start):
+    """A closed loop's 16 updates of +5 readings from 20 to 100, from `start`'s histories:
+    the mean update time and the last call's samples."""
+    from infotaxis_bench.sensing import Observations
+
+    _copy_kept(start, post)
+    t_all = 0.0
+    for m in range(25, 101, 5):
+        o = Observations(obs.x[:m], obs.d[:m], obs.sigma)
+        t = time.perf_counter()
+        s = post.sample(ex, o, 1, 1, np.random.default_rng([seed, m]))
+        t_all += time.perf_counter() - t
+    return t_all / 16, s
+
+
 def updates(sc, ex, args):
     """A closed loop's updates, side by side in one process: every count swept and every
     flow's columns computed (`freeze=0, on_demand=False`, the sampler before these options),
@@ -542,11 +570,9 @@ def sweeps(sc, ex, args):
     posterior-mean source of the final state (compiled against numpy's nodal bumps). Both
     paths draw the same random numbers, so their posteriors agree draw for draw up to
     rounding: the table gives the share of instances with equal p(n) to 1e-9."""
-    import copy
 
     from infotaxis_bench.posteriors import get_posterior
     from infotaxis_bench.posteriors.smc_engine import SMCEngine
-    from infotaxis_bench.sensing import Observations
 
     names = {True: "compiled sweeps", False: "numpy-driven sweeps"}
     post = get_posterior("smc")
@@ -567,20 +593,11 @@ def sweeps(sc, ex, args):
             scratch[fuse].append(time.perf_counter() - t)
             pn[fuse] = s.info["p_n"]
         same.append(bool(np.allclose(pn[True], pn[False], atol=1e-9)))
-        post._kept.clear()
-        post.sample(ex, Observations(obs.x[:20], obs.d[:20], obs.sigma), 1, 1,
-                    np.random.default_rng(seed))  # fmt: skip
-        start = type("H", (), {"_kept": copy.copy(post._kept)})()
+        start = _loop_start(post, ex, obs, seed)
         for fuse in (True, False) if seed % 2 else (False, True):
             SMCEngine._fuse = fuse
-            _copy_kept(start, post)
-            t_all = 0.0
-            for m in range(25, 101, 5):
-                o = Observations(obs.x[:m], obs.d[:m], obs.sigma)
-                t = time.perf_counter()
-                s = post.sample(ex, o, 1, 1, np.random.default_rng([seed, m]))
-                t_all += time.perf_counter() - t
-            loop[fuse].append(t_all / 16)
+            dt, s = _loop(post, ex, obs, seed, start)
+            loop[fuse].append(dt)
         state = s.info["posterior"]
         for kind in ("compiled", "numpy"):
             eng.fast = kind == "compiled"
@@ -623,11 +640,9 @@ def columns(sc, ex, args):
     100, the order alternating per instance. The mean update time, the table bytes the final
     history holds, and whether p(n) agrees (the bound decides the same proposals, so the
     posteriors agree draw for draw)."""
-    import copy
 
     from infotaxis_bench.posteriors import get_posterior
     from infotaxis_bench.posteriors.smc import _Columns
-    from infotaxis_bench.sensing import Observations
 
     names = {True: "compact (prefix)", False: "every flow carried"}
     post = get_posterior("smc")
@@ -638,21 +653,12 @@ def columns(sc, ex, args):
         inst = sc.sample(rng)
         obs = _sensors(sc, inst, 100, rng)
         eng.responses.table(obs.x)  # the LU factors and bumps, outside the timing
-        post._kept.clear()
-        post.sample(ex, Observations(obs.x[:20], obs.d[:20], obs.sigma), 1, 1,
-                    np.random.default_rng(seed))  # fmt: skip
-        start = type("H", (), {"_kept": copy.copy(post._kept)})()
+        start = _loop_start(post, ex, obs, seed)
         pn = {}
         for compact in (True, False) if seed % 2 else (False, True):
             _Columns.compact = compact
-            _copy_kept(start, post)
-            t_all = 0.0
-            for m in range(25, 101, 5):
-                o = Observations(obs.x[:m], obs.d[:m], obs.sigma)
-                t = time.perf_counter()
-                s = post.sample(ex, o, 1, 1, np.random.default_rng([seed, m]))
-                t_all += time.perf_counter() - t
-            loop[compact].append(t_all / 16)
+            dt, s = _loop(post, ex, obs, seed, start)
+            loop[compact].append(dt)
             held[compact].append(post._kept[next(reversed(post._kept))].columns.nbytes())
             pn[compact] = s.info["p_n"]
         same.append(bool(np.allclose(pn[True], pn[False], atol=1e-9)))
