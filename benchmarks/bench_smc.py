@@ -50,6 +50,7 @@ Parts (`--part`, comma list; default all):
   loop's +5 updates from 20 to 100 readings, and the posterior from scratch on 100.
 
 Usage: python benchmarks/bench_smc.py --scenario circle [--part speed,particles] [--n 20]
+       [--smc ess=0.3] (SMCConfig fields for every part's sampler)
 Results are printed as markdown rows for `reports/benchmarks.md`.
 """
 
@@ -787,8 +788,17 @@ def table_parts(sc, ex, args):
     return rows
 
 
-#: the settings `--part moves` compares (`--moves` picks some, e.g. one per process)
-MOVES = {"fixed": {}, "jumps": {"jumps": True}}
+#: the settings `--part moves` compares (`--moves` picks some, e.g. one per process): the
+#: default sampler (`fixed`), birth/death jumps, and cheaper or re-spent schedules (a lower
+#: tempering ESS target: fewer stages; fewer sweeps per stage; fewer sweeps with the time
+#: spent on twice the particles)
+MOVES = {
+    "fixed": {},
+    "jumps": {"jumps": True},
+    "ess0.3": {"ess": 0.3},
+    "moves2": {"n_moves": 2},
+    "moves2-N1024": {"n_moves": 2, "n_particles": 1024},
+}
 
 
 def moves(sc, ex, args):
@@ -796,7 +806,10 @@ def moves(sc, ex, args):
     populations, on the same instances and sensor sets (`--part particles`' seeds): the mean
     p(true n) and the posterior-mean W2² with its paired ratio. Each instance's result is
     appended to `--save` (JSON lines) as it finishes, so the settings can run in separate
-    processes (`--moves fixed` and `--moves jumps`) and be merged with `--moves report`."""
+    processes (`--moves fixed` and `--moves jumps`) and be merged with `--moves report`
+    (`report:fixed,ess0.3` for some settings: the paired rows are the instances all of them
+    scored). The seconds are a posterior's wall time from scratch, its response table
+    included."""
     import json
 
     from infotaxis_bench.metrics import cost_matrix, w2_squared
@@ -805,9 +818,11 @@ def moves(sc, ex, args):
 
     d = sc.domain
     C = cost_matrix(d.points)
-    names = list(MOVES) if args.moves in ("all", "report") else args.moves.split(",")
+    report = args.moves.startswith("report")
+    spec = args.moves.removeprefix("report").lstrip(":")
+    names = list(MOVES) if spec in ("all", "") else spec.split(",")
     m = args.m[-1]
-    if args.moves != "report":
+    if not report:
         for seed in range(args.first, args.first + args.n):
             rng = np.random.default_rng([seed, m])
             inst = sc.sample(rng)
@@ -837,7 +852,7 @@ def moves(sc, ex, args):
                 rows_in += [json.loads(line) for line in f if line.strip()]
     by = {}
     for r in rows_in:
-        if r["m"] == m:
+        if r["m"] == m and r["setting"] in names:
             by.setdefault(r["setting"], {})[r["seed"]] = r
     if "fixed" not in by:
         return ["| (no fixed-count results to compare with) |"]
@@ -861,7 +876,7 @@ def moves(sc, ex, args):
         out.append(
             f"| {k} | {len(seeds)} (m = {m}) | {p.mean():.3f} (paired difference "
             f"{dp.mean():+.3f} ± {half:.3f}) | {w.mean():.4f} | {r:.2f} [{lo:.2f}, {hi:.2f}] "
-            f"| {sec:.0f} |"
+            f"| {sec:.2f} |"
         )
     return out
 
@@ -967,6 +982,25 @@ PARTS = {
 }
 
 
+def _override_smc(spec: str) -> None:
+    """Give every `smc` posterior the parts build the SMCConfig fields of `spec`
+    (`key=value,...`, values parsed as Python literals) unless the part sets them itself."""
+    import ast
+
+    import infotaxis_bench.posteriors as posteriors
+
+    fields = {}
+    for item in spec.split(","):
+        key, _, value = item.partition("=")
+        fields[key.strip()] = ast.literal_eval(value.strip())
+    plain = posteriors.get_posterior
+
+    def get_posterior(name, **kw):
+        return plain(name, **({**fields, **kw} if name == "smc" else kw))
+
+    posteriors.get_posterior = get_posterior
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenario", default="circle")
@@ -974,7 +1008,18 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=10, help="instances (replications) per part and m")
     ap.add_argument("--m", default="20,100", help="sensor counts (sbc: the first)")
     ap.add_argument("--first", type=int, default=0, help="first instance (part moves)")
-    ap.add_argument("--moves", default="all", help="part moves: fixed, jumps, all or report")
+    ap.add_argument(
+        "--moves",
+        default="all",
+        help=f"part moves: settings of {', '.join(MOVES)}, or all; report[:SETTINGS] merges "
+        "--save's rows",
+    )
+    ap.add_argument(
+        "--smc",
+        default="",
+        help="SMCConfig fields for every `smc` posterior the parts build, e.g. ess=0.3,n_moves=2 "
+        "(a part's own settings win)",
+    )
     ap.add_argument("--save", default="", help="part moves: JSON-lines files (comma list)")
     ap.add_argument("--checkpoint", default="", help="part calibration_learned: a CNWF checkpoint")
     ap.add_argument(
@@ -985,6 +1030,8 @@ def main() -> None:
     )
     args = ap.parse_args()
     args.m = [int(v) for v in args.m.split(",")]
+    if args.smc:
+        _override_smc(args.smc)
     import torch
 
     torch.set_num_threads(1)
@@ -992,7 +1039,9 @@ def main() -> None:
     print(
         f"# bench_smc {args.scenario}: {platform.node()} ({platform.machine()}), "
         f"{time.strftime('%Y-%m-%d')}, `python benchmarks/bench_smc.py --scenario {args.scenario} "
-        f"--part {args.part} --n {args.n} --m {','.join(map(str, args.m))}`"
+        f"--part {args.part} --n {args.n} --m {','.join(map(str, args.m))}"
+        + (f" --smc {args.smc}" if args.smc else "")
+        + "`"
     )
     for part in args.part.split(","):
         t = time.perf_counter()
