@@ -38,7 +38,8 @@ Parts (`--part`, comma list; default all):
   process: every count swept and every flow's columns computed (the sampler before
   `freeze` and `on_demand`), the negligible counts frozen, and the defaults (frozen counts,
   columns on demand): update times, frozen counts, restarts, the paired posterior-mean W2²
-  and p(true n) at 100 readings.
+  and p(true n) at 100 readings. `--updates ess0.5,ess0.3` compares tempering ESS targets
+  instead.
 * `sweeps`: the compiled sweeps (`models/sweeps.py`) against the same kernels driven from
   numpy, side by side in one process: the posterior from scratch on 100 readings, a closed
   loop's +5 updates from 20 to 100, the posterior-mean source, and whether p(n) agrees.
@@ -479,6 +480,16 @@ def _loop(post, ex, obs, seed, start):
     return t_all / 16, s
 
 
+#: the settings `--part updates` compares (`--updates` picks some; the first is the base)
+UPDATES = {
+    "all": ("all swept, all columns", {"freeze": 0.0, "on_demand": False}),
+    "frozen": ("frozen counts", {"on_demand": False}),
+    "default": ("frozen counts, columns on demand (default)", {}),
+    "ess0.5": ("ESS target 0.5", {"ess": 0.5}),
+    "ess0.3": ("ESS target 0.3", {"ess": 0.3}),
+}
+
+
 def updates(sc, ex, args):
     """A closed loop's updates, side by side in one process: every count swept and every
     flow's columns computed (`freeze=0, on_demand=False`, the sampler before these options),
@@ -496,11 +507,11 @@ def updates(sc, ex, args):
 
     d = sc.domain
     C = cost_matrix(d.points)
-    configs = {
-        "all swept, all columns": {"freeze": 0.0, "on_demand": False},
-        "frozen counts": {"on_demand": False},
-        "frozen counts, columns on demand (default)": {},
-    }
+    picked = args.updates.split(",") if args.updates else list(UPDATES)[:3]
+    unknown = [k for k in picked if k not in UPDATES]
+    if unknown:
+        raise SystemExit(f"--updates {','.join(unknown)}: expected some of {', '.join(UPDATES)}")
+    configs = {UPDATES[k][0]: UPDATES[k][1] for k in picked}
     names = list(configs)
     posts = {k: get_posterior("smc", **c) for k, c in configs.items()}
     engs = {k: p.engine(sc) for k, p in posts.items()}
@@ -1019,6 +1030,12 @@ def main() -> None:
         default="",
         help="SMCConfig fields for every `smc` posterior the parts build, e.g. ess=0.3,n_moves=2 "
         "(a part's own settings win)",
+    )
+    ap.add_argument(
+        "--updates",
+        default="",
+        help="part updates: a comma list of its settings (default all,frozen,default): "
+        + "; ".join(f"{k} ({v[0]})" for k, v in UPDATES.items()),
     )
     ap.add_argument("--save", default="", help="part moves: JSON-lines files (comma list)")
     ap.add_argument("--checkpoint", default="", help="part calibration_learned: a CNWF checkpoint")
