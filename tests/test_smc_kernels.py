@@ -188,6 +188,19 @@ def test_whole_posteriors_agree_within_monte_carlo_error():
     assert np.abs(f1 - f2).sum() < 0.2
 
 
+def test_the_table_order_visits_every_particle_once_in_key_order():
+    """The kernels visit particles in table order (`kernels._order`, by the radix sort
+    `_argsort_keys`); a wrong permutation would leave particles uncomputed. Against numpy's
+    stable argsort: empty, single, tied, negative and wide-spanning keys."""
+    rng = np.random.default_rng(3)
+    cases = [np.zeros(0, np.int64), np.array([7]), rng.integers(0, 3, 50),
+             rng.integers(-40, 5, 513), rng.integers(0, 400_000, 512),
+             rng.integers(-(10**12), 10**12, 2048)]  # fmt: skip
+    for key in cases:
+        key = key.astype(np.int64)
+        np.testing.assert_array_equal(kernels._argsort_keys(key), np.argsort(key, kind="stable"))
+
+
 def test_bad_kernel_choice_is_refused():
     with pytest.raises(UserInputError, match="kernels must be one of numba, numpy"):
         SMCConfig(kernels="cuda")

@@ -209,7 +209,36 @@ def _order(flows, centres, origin, step, ny, n_flows, continuous):
         i = int(np.floor((centres[p, 0] - origin[0]) / step))
         j = int(np.floor((centres[p, 1] - origin[1]) / step))
         key[p] = (j0 * (ny + 8) + i) * (ny + 8) + j
-    return np.argsort(key)
+    return _argsort_keys(key)
+
+
+@_jit
+def _argsort_keys(key):
+    """A stable argsort of integer keys, by least-significant-digit radix sort (11-bit
+    digits over `key - key.min()`). numba's `np.argsort` compiles a quicksort, several seconds
+    of every cold compilation; this compiles in a fraction of that and is as fast on a
+    population's keys."""
+    P = key.shape[0]
+    order, spare = np.arange(P), np.empty(P, np.int64)
+    if P == 0:
+        return order
+    lo = key.min()
+    span = key.max() - lo
+    count = np.empty(2049, np.int64)
+    shift = 0
+    while shift == 0 or (span >> shift) > 0:
+        count[:] = 0
+        for p in range(P):
+            count[((key[order[p]] - lo) >> shift & 2047) + 1] += 1
+        for b in range(2048):
+            count[b + 1] += count[b]
+        for p in range(P):
+            b = (key[order[p]] - lo) >> shift & 2047
+            spare[count[b]] = order[p]
+            count[b] += 1
+        order, spare = spare, order
+        shift += 11
+    return order
 
 
 @_jit
