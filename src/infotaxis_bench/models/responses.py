@@ -34,6 +34,10 @@ uses. The interpolation in angle is the one approximation of the physics; its ef
 posterior is measured by halving the step (`reports/benchmarks.md`).
 
 Shapes: `n` mesh nodes, `L` lattice centres, `F` tabulated flows, `k` sensors, `P` queries.
+
+Size: one class, `ResponseMap`: the tabulated forward map, whose adjoint solves and lattice
+products share the LU factors and lattice it caches; the compiled kernels are
+`table_kernels.py`.
 """
 
 from __future__ import annotations

@@ -42,6 +42,10 @@ Modules: the options and memory estimate in `smc_config.py`, the proposals in
 `smc_proposals.py`, the populations and the sampler in `smc_engine.py`; this module is the
 posterior (kept histories, draws, `info`). The forward map and the generative model are in
 `models/`.
+
+Size: the posterior's public face (`SMCPosterior`) with the closed loop's kept histories and
+compact table (`_Columns`), which it alone manages; the engine, moves and configuration are
+`smc_engine.py`, `smc_proposals.py` and `smc_config.py`.
 """
 
 from __future__ import annotations
