@@ -277,7 +277,8 @@ def calibration_learned(sc, ex, args):
     )
     runs = {
         "exact": ("exact@smc", ex, {}),
-        "white": ("cnwf@smc", cnwf, {}),
+        # named, not left to the default (correlated since 2026-12-18, so `{}` was correlated)
+        "white": ("cnwf@smc, white", cnwf, {"discrepancy": "white"}),
         "correlated": ("cnwf@smc, correlated", cnwf, {"discrepancy": "correlated"}),
     }
     unknown = set(args.models.split(",")) - set(runs)
