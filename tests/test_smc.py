@@ -458,8 +458,9 @@ def test_columns_on_demand_give_the_complete_tables_draws_draw_for_draw(smooth, 
         got[lazy] = (s, cols.computed, cols.done.copy(), cols)
     (a, n_lazy, done, lazy_cols), (b, n_full, _, full_cols) = got[True], got[False]
     np.testing.assert_array_equal(a.source, b.source)
-    # the tables' float32 columns round differently when computed for other flow sets
-    np.testing.assert_allclose(a.info["log_evidence"], b.info["log_evidence"], rtol=1e-6)
+    # the tables' float32 columns round differently when computed for other flow sets, more
+    # so with multi-threaded BLAS (measured 3.4e-5 nats with two threads, below 1e-6 with one)
+    np.testing.assert_allclose(a.info["log_evidence"], b.info["log_evidence"], atol=1e-3)
     for pa, pb in zip(a.info["posterior"].pops, b.info["posterior"].pops, strict=True):
         np.testing.assert_array_equal(pa.centres, pb.centres)
         np.testing.assert_array_equal(pa.flow, pb.flow)
