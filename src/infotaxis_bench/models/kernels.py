@@ -222,18 +222,18 @@ def _argsort_keys(key):
     order, spare = np.arange(P), np.empty(P, np.int64)
     if P == 0:
         return order
-    lo = key.min()
-    span = key.max() - lo
+    rel = key - key.min()
+    span = rel.max()
     count = np.empty(2049, np.int64)
     shift = 0
     while shift == 0 or (span >> shift) > 0:
         count[:] = 0
         for p in range(P):
-            count[((key[order[p]] - lo) >> shift & 2047) + 1] += 1
+            count[(rel[order[p]] >> shift & 2047) + 1] += 1
         for b in range(2048):
             count[b + 1] += count[b]
         for p in range(P):
-            b = (key[order[p]] - lo) >> shift & 2047
+            b = rel[order[p]] >> shift & 2047
             spare[count[b]] = order[p]
             count[b] += 1
         order, spare = spare, order
