@@ -255,6 +255,44 @@ def test_a_run_resumed_from_a_committed_checkpoint_takes_the_same_next_steps(tmp
         )
 
 
+def test_a_checkpoint_that_read_generated_data_from_a_file_resumes_where_it_is_regenerated(
+    tmp_path,
+):
+    """A first sitting trained on another run's generated file (`dataset` = its path); the
+    committed checkpoint continues on a machine without that file, where the recipe regenerates
+    the same instances from the seed. Data of another seed is refused."""
+    import shutil
+
+    from infotaxis_bench.training import Trainer
+
+    a = Trainer(_cfg(tmp_path / "a", max_steps=4), progress=False)
+    data = next((tmp_path / "a").glob("train-*.nc"))
+    b = Trainer(_cfg(tmp_path / "b", max_steps=8, dataset=str(data)), progress=False)
+    b.run(until=4)
+    shutil.copy(tmp_path / "b" / "last.pt", tmp_path / "resume.pt")
+    shutil.rmtree(tmp_path / "a")  # the fresh machine: no file at the stored path
+    c = Trainer(
+        _cfg(tmp_path / "c", max_steps=8, init_from=str(tmp_path / "resume.pt")), progress=False
+    )
+    assert c.step == 4
+    # the file exists again (the first machine): same instances, same run
+    other = Trainer(_cfg(tmp_path / "a", max_steps=4), progress=False)
+    assert other.step == 0 and next((tmp_path / "a").glob("train-*.nc")) == data
+    assert (
+        Trainer(
+            _cfg(tmp_path / "d", max_steps=8, init_from=str(tmp_path / "resume.pt")), progress=False
+        ).step
+        == 4
+    )
+    # instances of another seed are other data
+    with pytest.raises(UserInputError, match="other settings.*dataset"):
+        Trainer(
+            _cfg(tmp_path / "e", max_steps=8, data_seed=3, init_from=str(tmp_path / "resume.pt")),
+            progress=False,
+        )
+    del a
+
+
 def test_device_flag(tmp_path):
     from infotaxis_bench.training import Trainer
 

@@ -29,6 +29,7 @@ import csv
 import json
 import math
 import os
+import re
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -159,6 +160,31 @@ def _check_dataset_mesh(ds, scenario, name) -> None:
             f"{scenario.name!r} uses ({dom.n} nodes, h={dom.mesh.params.get('h')}); pass the "
             "matching --h or regenerate the dataset"
         )
+
+
+# the name `_load_data` gives the training data it generates
+_GENERATED_NAME = re.compile(r"train-.+-[0-9a-f]{16}-n(?P<n>\d+)-seed(?P<seed>\d+)\.nc$")
+
+
+def _data_identity(settings: dict) -> tuple:
+    """Which training data a run's settings name, for the resume check: generated data is
+    (n, seed) whether generated in the run folder or passed as a file that `generate` wrote (a
+    run continued on a fresh machine from a committed checkpoint regenerates what the first
+    sitting read from a file); any other file is its path. The mesh is checked on its own."""
+    path = settings.get("dataset")
+    if path is None:
+        return ("generated", int(settings.get("n_train", 0)), int(settings.get("data_seed", 0)))
+    if Path(path).is_file():
+        import xarray as xr
+
+        with xr.open_dataset(path) as ds:
+            if "seed" in ds.attrs and "sample" in ds.sizes:
+                return ("generated", int(ds.sizes["sample"]), int(ds.attrs["seed"]))
+    else:
+        named = _GENERATED_NAME.search(Path(path).name)
+        if named:
+            return ("generated", int(named["n"]), int(named["seed"]))
+    return ("file", str(path))
 
 
 def _load_data(cfg: TrainConfig, scenario, out: Path, progress: bool):
@@ -294,7 +320,16 @@ class Trainer:
         mine = json.loads(json.dumps(asdict(self.cfg)))
         # a key added after the run started counts as its default then
         stored = {"source_coupling": 1.0, "ot_eps": OT_EPS_CIRCLE, **stored}
-        changed = [k for k in RESUME_KEYS if k in stored and stored[k] != mine.get(k)]
+        changed = [
+            k
+            for k in RESUME_KEYS
+            if k in stored
+            and (
+                _data_identity(stored) != _data_identity(mine)
+                if k == "dataset"
+                else stored[k] != mine.get(k)
+            )
+        ]
         if changed:
             diffs = ", ".join(f"{k}: {stored[k]!r} -> {mine.get(k)!r}" for k in changed)
             raise UserInputError(
