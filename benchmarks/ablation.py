@@ -24,9 +24,10 @@ a row already scored is not scored again), the table to `--md`. `--score-only` s
 finished rows without training.
 
 The `arch 2` row is the recipe unchanged, so at 3,000 steps it is the run of
-`models/cnwf-circle-n8192-3k/` (the same data, seed and settings, step for step): copying that
-run's `last.pt`, `curves.csv` and `snapshots/step-003000.pt` into `OUT/arch-2/` reuses it
-instead of training it again (the trainer finds the run finished).
+`models/cnwf-circle-n8192-3k/` (the same data, seed and settings, step for step), whose
+stripped step-3,000 weights are committed there (`BASELINE`): with `--steps 3000` and no
+`OUT/arch-2/` run, the row is scored from that file instead of being trained again (its
+validation figures are in that folder's card), so one new row costs one training.
 
 Usage: python benchmarks/ablation.py --steps 2000 --out runs/ablation [--only basis,flux]
        [--score 100 --md reports/accuracy/ablation-circle.md] [--score-only]
@@ -51,10 +52,30 @@ ROWS = {
 KEYS = {
     "basis": "basis mlp",
     "flux": "flux legacy",
+    "moves": "static centres",
     "fourier": "fourier 1x32",
     "dropout": "dropout 0.1",
     "m": "m 5-40",
 }
+
+
+# the committed step-3,000 weights of the `arch 2` row (see the docstring)
+BASELINE = Path("models/cnwf-circle-n8192-3k/cnwf-circle-n8192-3k.pt")
+BASELINE_STEPS = 3000
+
+
+def _committed_baseline(label, args) -> Path | None:
+    """The committed `arch 2` weights when they stand in for a run of this invocation."""
+    run = Path(args.out) / label.replace(" ", "-")
+    if (
+        label == "arch 2"
+        and args.steps == BASELINE_STEPS
+        and args.recipe == "models/cnwf-circle/recipe.toml"
+        and not (run / "last.pt").exists()
+        and BASELINE.is_file()
+    ):
+        return BASELINE
+    return None
 
 
 def main() -> None:
@@ -85,6 +106,9 @@ def main() -> None:
         return
     results = {}
     for label in labels:
+        if _committed_baseline(label, args):
+            print(f"{label}: the committed {BASELINE} (not trained again)", flush=True)
+            continue
         mc_over, tc_over = ROWS[label]
         mc = dict(recipe.get("model_config", {}))
         extra = {**mc.get("extra", {}), **mc_over.get("extra", {})}
@@ -144,7 +168,9 @@ def score(labels, args, ms=(20, 100)) -> None:
     rows = list(csv.DictReader(path.open())) if path.exists() else []
     have = {(r["label"], int(r["step"])) for r in rows}
     for label in labels:
-        w = Path(args.out) / label.replace(" ", "-") / "snapshots" / f"step-{args.steps:06d}.pt"
+        w = _committed_baseline(label, args) or (
+            Path(args.out) / label.replace(" ", "-") / "snapshots" / f"step-{args.steps:06d}.pt"
+        )
         if (label, args.steps) in have:
             continue
         if not w.is_file():
