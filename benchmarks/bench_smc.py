@@ -810,6 +810,7 @@ MOVES = {
     "ess0.3": {"ess": 0.3},
     "moves2": {"n_moves": 2},
     "moves2-N1024": {"n_moves": 2, "n_particles": 1024},
+    "N2048": {"n_particles": 2048},
 }
 
 
@@ -869,9 +870,9 @@ def moves(sc, ex, args):
     if "fixed" not in by:
         return ["| (no fixed-count results to compare with) |"]
     out = [
-        "| setting | instances | mean p(true n) | posterior-mean W2² | ratio to fixed (paired) "
-        "| median s per posterior |",
-        "|---|---|---|---|---|---|",
+        "| setting | instances | mean p(true n) | its own prediction, mean Σ p(n)² "
+        "| posterior-mean W2² | ratio to fixed (paired) | median s per posterior |",
+        "|---|---|---|---|---|---|---|",
     ]
     seeds = sorted(set.intersection(*(set(v) for v in by.values())))  # every setting's
     if not seeds:
@@ -885,9 +886,15 @@ def moves(sc, ex, args):
         dp = p - p0
         half = 1.96 * dp.std(ddof=1) / np.sqrt(len(dp)) if len(dp) > 1 else np.nan
         sec = np.median([got[i]["seconds"] for i in seeds])
+        # a calibrated count posterior averages p(true n) = E[sum_n p(n | D)^2] over prior
+        # instances: the mean p(true n) a correct sampler can reach on this prior and m
+        own = np.array([np.sum(np.square(got[i]["p_n"])) for i in seeds])
+        gap = p - own
+        gap_half = 1.96 * gap.std(ddof=1) / np.sqrt(len(gap)) if len(gap) > 1 else np.nan
         out.append(
             f"| {k} | {len(seeds)} (m = {m}) | {p.mean():.3f} (paired difference "
-            f"{dp.mean():+.3f} ± {half:.3f}) | {w.mean():.4f} | {r:.2f} [{lo:.2f}, {hi:.2f}] "
+            f"{dp.mean():+.3f} ± {half:.3f}) | {own.mean():.3f} (p(true n) − it: "
+            f"{gap.mean():+.3f} ± {gap_half:.3f}) | {w.mean():.4f} | {r:.2f} [{lo:.2f}, {hi:.2f}] "
             f"| {sec:.2f} |"
         )
     return out
