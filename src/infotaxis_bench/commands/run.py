@@ -44,6 +44,12 @@ def add_parser(sub):
         help="posterior draws per update: S source x T field draws (default: the file's)",
     )
     p.add_argument(
+        "--arms",
+        default=None,
+        metavar="LABEL,LABEL",
+        help="run only these arms of the file (same trials: seeds are per trial and per label)",
+    )
+    p.add_argument(
         "--executor",
         choices=("serial", "processes", "dask"),
         default="serial",
@@ -95,6 +101,7 @@ def run(args) -> int:
         draws=draws,
         posterior=args.posterior,
         posterior_config=pcfg,
+        arms=None if args.arms is None else [a.strip() for a in args.arms.split(",") if a.strip()],
     )
     ds = study.run(
         executor=args.executor,

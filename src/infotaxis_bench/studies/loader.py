@@ -17,6 +17,7 @@ def load_study(
     draws: tuple[int, int] | None = None,
     posterior: str | None = None,
     posterior_config: dict | None = None,
+    arms: list[str] | None = None,
 ) -> Study:
     """The study defined by a Python file: a module-level `study = Study(...)` or a function
     `make_study(trials=None)`. `trials` / `seed` override the file's values; `surrogate` puts
@@ -25,7 +26,10 @@ def load_study(
     `draws = (S, T)` sets the posterior draws per update (`n_source`, `n_field`); `posterior`
     puts every arm on that posterior (with `posterior_config`, default none) and its name into
     the study's, e.g. the paper studies on `smc`. An unknown posterior fails listing the known
-    ones before anything runs. Components the file registers (plug-ins) reach the workers of
+    ones before anything runs. `arms` keeps only the arms of those labels (in the file's
+    order; its name becomes `NAME-LABEL+LABEL`): trial i of the subset has the same instance,
+    starts and per-arm draws as in the whole study, since seeds are per trial and per label.
+    Components the file registers (plug-ins) reach the workers of
     every executor: the runner ships the file's text (`plugins`, docs/plugins.md)."""
     from pathlib import Path
 
@@ -91,6 +95,18 @@ def load_study(
     if not isinstance(study, Study):
         raise UserInputError(f"{path}: `study` is a {type(study).__name__}, expected a Study")
     changes = {}
+    if arms is not None:
+        labels = [a.label for a in study.arms]
+        unknown = [a for a in arms if a not in labels]
+        if unknown or not arms:
+            raise UserInputError(
+                f"{path}: no arm labelled {', '.join(map(repr, unknown))}; its arms are "
+                f"{', '.join(labels)}"
+                if unknown
+                else f"{path}: --arms names no arm; its arms are {', '.join(labels)}"
+            )
+        changes["arms"] = [a for a in study.arms if a.label in arms]
+        changes["name"] = f"{study.name}-{'+'.join(a.label for a in changes['arms'])}"
     if trials is not None:
         changes["n_trials"] = trials
     if seed is not None:
@@ -98,9 +114,9 @@ def load_study(
     if surrogate is not None:
         changes["arms"] = [
             replace(a, surrogate=surrogate, posterior=default_posterior(surrogate))
-            for a in study.arms
+            for a in changes.get("arms", study.arms)
         ]
-        changes["name"] = f"{study.name}-{surrogate}"
+        changes["name"] = f"{changes.get('name', study.name)}-{surrogate}"
     if posterior is not None:
         from ..posteriors import POSTERIORS
 
