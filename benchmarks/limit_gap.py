@@ -2,7 +2,8 @@
 (the shipped CNWF with MC dropout) next to BALD, variance and random on the exact posterior
 (`exact@smc`), on the same trials.
 
-Reads the result of `studies/bald_vs_variance_smc.py` (arms bald, variance, random, ...) and
+Reads the result of `studies/bald_vs_variance_smc.py` (arms bald, variance, random, ...; or
+its BALD arm alone, `infotaxis-bench run studies/bald_vs_variance_smc.py --arms bald`) and
 the result of `studies/cnwf_bald.py` (arm cnwf-bald), and with `--learned` the result of
 `studies/cnwf_smc_bald.py` (BALD, variance, random on `cnwf@smc`: the learned physics with exact
 inference, which splits the gap into the learned physics' and the amortised inference's
@@ -70,9 +71,12 @@ def main() -> int:
     curves = {
         paper: _arm(files["cnwf"], "cnwf-bald")[:n],
         limit: _arm(files["smc"], "bald")[:n],
-        "variance on exact@smc": _arm(files["smc"], "variance")[:n],
-        "random on exact@smc": _arm(files["smc"], "random")[:n],
     }
+    # the SMC file may hold the BALD arm alone (`run ... --arms bald`)
+    smc_labels = {str(v) for v in files["smc"]["label"].values}
+    for acq in ("variance", "random"):
+        if acq in smc_labels:
+            curves[f"{acq} on exact@smc"] = _arm(files["smc"], acq)[:n]
     gaps = [(paper, limit, "CNWF-BALD / SMC-BALD")]
     if "learned" in files:
         for acq in ("bald", "variance", "random"):
