@@ -23,11 +23,12 @@ bootstrap interval (`stats.ratio_interval`). Per-instance scores go to `OUT/scor
 a row already scored is not scored again), the table to `--md`. `--score-only` scores the
 finished rows without training.
 
-The `arch 2` row is the recipe unchanged, so at 3,000 steps it is the run of
-`models/cnwf-circle-n8192-3k/` (the same data, seed and settings, step for step), whose
-stripped step-3,000 weights are committed there (`BASELINE`): with `--steps 3000` and no
-`OUT/arch-2/` run, the row is scored from that file instead of being trained again (its
-validation figures are in that folder's card), so one new row costs one training.
+The `arch 2` row is the recipe unchanged (at 3,000 steps the settings of
+`models/cnwf-circle-n8192-3k/`). Its stripped step-3,000 weights from this script's run of
+2026-12-18 are committed there (`BASELINE`): with `--steps 3000` and no `OUT/arch-2/` run, the
+row is scored from that file instead of being trained again (its validation figures are in
+`reports/accuracy/ablation-circle.md`), so one new row costs one training. Two runs of the
+same recipe on different days differed by about 10 % in test W2² (that report says how).
 
 Usage: python benchmarks/ablation.py --steps 2000 --out runs/ablation [--only basis,flux]
        [--score 100 --md reports/accuracy/ablation-circle.md] [--score-only]
