@@ -53,11 +53,20 @@ def main() -> int:
         help="result of studies/cnwf_smc_bald.py (BALD, variance, random on cnwf@smc): adds "
         "its arms and the two gaps (cnwf@smc-BALD / SMC-BALD, CNWF-BALD / cnwf@smc-BALD)",
     )
+    ap.add_argument(
+        "--cnwf-random",
+        default=None,
+        help="random placement on the CNWF (`infotaxis-bench run studies/bald_vs_variance_smc.py "
+        "--arms random --surrogate cnwf --draws 16,8`): adds its curve and CNWF-BALD / "
+        "CNWF-random (does the paper's acquisition beat random placement on its own posterior?)",
+    )
     ap.add_argument("--out", default="reports/paper/limit_gap.png")
     args = ap.parse_args()
     files = {"smc": _load(args.smc), "cnwf": _load(args.cnwf)}
     if args.learned:
         files["learned"] = _load(args.learned)
+    if args.cnwf_random:
+        files["cnwf_random"] = _load(args.cnwf_random)
     n = min(ds.sizes["trial"] for ds in files.values())
     ts = files["smc"]["true_source"].values[:n]
     for key, ds in files.items():
@@ -78,6 +87,9 @@ def main() -> int:
         if acq in smc_labels:
             curves[f"{acq} on exact@smc"] = _arm(files["smc"], acq)[:n]
     gaps = [(paper, limit, "CNWF-BALD / SMC-BALD")]
+    if "cnwf_random" in files:
+        curves["random on the CNWF"] = _arm(files["cnwf_random"], "random")[:n]
+        gaps.append((paper, "random on the CNWF", "CNWF-BALD / CNWF-random"))
     if "learned" in files:
         for acq in ("bald", "variance", "random"):
             curves[f"{acq if acq != 'bald' else 'BALD'} on cnwf@smc"] = _arm(files["learned"], acq)[
