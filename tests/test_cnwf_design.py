@@ -265,7 +265,7 @@ def test_a_checkpoint_that_read_generated_data_from_a_file_resumes_where_it_is_r
 
     from infotaxis_bench.training import Trainer
 
-    a = Trainer(_cfg(tmp_path / "a", max_steps=4), progress=False)
+    Trainer(_cfg(tmp_path / "a", max_steps=4), progress=False)  # generates its data file
     data = next((tmp_path / "a").glob("train-*.nc"))
     b = Trainer(_cfg(tmp_path / "b", max_steps=8, dataset=str(data)), progress=False)
     b.run(until=4)
@@ -290,7 +290,6 @@ def test_a_checkpoint_that_read_generated_data_from_a_file_resumes_where_it_is_r
             _cfg(tmp_path / "e", max_steps=8, data_seed=3, init_from=str(tmp_path / "resume.pt")),
             progress=False,
         )
-    del a
 
 
 def test_device_flag(tmp_path):

@@ -591,28 +591,18 @@ def test_run_posterior_option_puts_every_arm_on_it_and_into_the_hash(tmp_path):
     assert len({base.trial_hash(), smc.trial_hash(), other.trial_hash()}) == 3
 
 
-TWO_ARM_FILE = """
-from infotaxis_bench.studies import Arm, Study
-
-study = Study(
-    name="two",
-    arms=Arm.product(posterior="gaussian", acquisition=["bald", "random"],
-                     controller="global_waypoint"),
-    scenario="circle", scenario_kwargs={"h": %r},
-    n_robots=2, n_iterations=2, n_trials=2, n_source=4, n_field=2, seed=3,
-)
-"""
-
-
 def test_run_arms_option_runs_a_subset_with_the_whole_study_s_trials(tmp_path, reference, capsys):
     """`run --arms random` on the file of `tiny()` gives exactly the random arm of the whole
     study (seeds are per trial and per label); an unknown label is refused before running."""
     from infotaxis_bench.cli import main
 
-    p = tmp_path / "s.py"
-    p.write_text(TWO_ARM_FILE % H)
+    p = tmp_path / "s.py"  # the study of `reference` itself, as a file
+    p.write_text(
+        "import json\nfrom infotaxis_bench.studies import Study\n"
+        f"study = Study.from_config(json.loads({tiny().to_json()!r}))\n"
+    )
     st = load_study(p, arms=["random"])
-    assert [a.label for a in st.arms] == ["random"] and st.name == "two-random"
+    assert [a.label for a in st.arms] == ["random"] and st.name == "tiny-random"
     out = tmp_path / "r.nc"
     assert main(["run", str(p), "--arms", "random", "--quiet", "--out", str(out)]) == 0
     with xr.open_dataset(out) as ds:

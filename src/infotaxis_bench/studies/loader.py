@@ -98,12 +98,12 @@ def load_study(
     if arms is not None:
         labels = [a.label for a in study.arms]
         unknown = [a for a in arms if a not in labels]
-        if unknown or not arms:
+        if not arms:
+            raise UserInputError(f"{path}: --arms names no arm; its arms are {', '.join(labels)}")
+        if unknown:
             raise UserInputError(
                 f"{path}: no arm labelled {', '.join(map(repr, unknown))}; its arms are "
                 f"{', '.join(labels)}"
-                if unknown
-                else f"{path}: --arms names no arm; its arms are {', '.join(labels)}"
             )
         changes["arms"] = [a for a in study.arms if a.label in arms]
         changes["name"] = f"{study.name}-{'+'.join(a.label for a in changes['arms'])}"
