@@ -10,7 +10,12 @@ schedule compressed to those steps):
 * `flux legacy`   — the arch-1 bound on the nonlinear flux;
 * `fourier 1x32`  — the arch-1 positional features (32 features at scale 1);
 * `dropout 0.1`   — the arch-1 dropout (0.1 in every module);
-* `m 5-40`        — the arch-1 training sensor counts (uniform 5..40).
+* `m 5-40`        — the arch-1 training sensor counts (uniform 5..40);
+* `dropout src 0.02`, `dropout src 0.1` — the dropout sweep: the source level's rate (node
+  decoder and source head, 0.05 in the recipe) at 0.02 and 0.1, every other module as the
+  recipe has it (`--only dropout-src`);
+* `arch 2 seed 1` — the recipe with another seed (initial weights, batches, dropout masks;
+  the same data): the run-to-run spread a row's effect is read against (`--only seed`).
 
 Each run writes `OUT/LABEL/` (resumable: re-running the command continues unfinished runs) and
 the table reports the last validation at m = 20 and 100 (field error, forward error, entropic
@@ -41,6 +46,8 @@ from pathlib import Path
 
 import tomllib
 
+from infotaxis_bench.models.learned import DROPOUT_RATES
+
 ROWS = {
     "arch 2": ({}, {}),
     "basis mlp": ({"extra": {"basis": "mlp"}}, {}),
@@ -49,6 +56,14 @@ ROWS = {
     "fourier 1x32": ({"fourier_scales": None, "n_fourier": 32}, {}),
     "dropout 0.1": ({"dropout": 0.1, "dropout_rates": {}}, {}),
     "m 5-40": ({}, {"m_range": (5, 40), "m_dist": "uniform"}),
+    "arch 2 seed 1": ({}, {"seed": 1}),
+    **{
+        f"dropout src {r:g}": (
+            {"dropout_rates": {**DROPOUT_RATES, "decoder": r, "source_head": r}},
+            {},
+        )
+        for r in (0.02, 0.1)
+    },
 }
 KEYS = {
     "basis": "basis mlp",
@@ -57,6 +72,8 @@ KEYS = {
     "fourier": "fourier 1x32",
     "dropout": "dropout 0.1",
     "m": "m 5-40",
+    "seed": "arch 2 seed 1",
+    "dropout-src": ["dropout src 0.02", "dropout src 0.1"],
 }
 
 
@@ -85,12 +102,20 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--out", default="runs/ablation")
     ap.add_argument(
-        "--only", default="", help="comma-separated: basis, moves, flux, fourier, dropout, m"
+        "--only",
+        default="",
+        help="comma-separated: basis, moves, flux, fourier, dropout, m, seed, dropout-src",
     )
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--score", type=int, default=0, help="test instances to score (0: none)")
     ap.add_argument("--score-only", action="store_true", help="score finished rows, no training")
     ap.add_argument("--md", default="", help="where to write the scored table (markdown)")
+    ap.add_argument(
+        "--calibration",
+        type=int,
+        default=0,
+        help="validation instances on which to measure each row's MC-dropout calibration",
+    )
     args = ap.parse_args()
     import torch
 
@@ -101,9 +126,20 @@ def main() -> None:
     recipe.pop("init_from", None)
     for k in ("m_range", "val_m"):
         recipe[k] = tuple(recipe[k])
-    labels = ["arch 2"] + ([KEYS[k] for k in args.only.split(",")] if args.only else list(ROWS)[1:])
+    unknown = [k for k in args.only.split(",") if k and k not in KEYS]
+    if unknown:
+        raise SystemExit(f"--only: unknown {unknown}; choose from {', '.join(KEYS)}")
+    picked = [KEYS[k] for k in args.only.split(",") if k]
+    labels = ["arch 2"] + (
+        [lab for p in picked for lab in ([p] if isinstance(p, str) else p)]
+        if picked
+        else list(ROWS)[1:]
+    )
     if args.score_only:
-        score(labels, args)
+        if args.score:
+            score(labels, args)
+        if args.calibration:
+            calibration(labels, args)
         return
     results = {}
     for label in labels:
@@ -151,6 +187,8 @@ def main() -> None:
         print(f"| {label} | " + " | ".join(cells) + f" | {res['elapsed_s'] / 60:.1f} |")
     if args.score:
         score(labels, args)
+    if args.calibration:
+        calibration(labels, args)
 
 
 SCORE_FIELDS = ["label", "step", "m", "instance", "w2_sq"]
@@ -169,9 +207,7 @@ def score(labels, args, ms=(20, 100)) -> None:
     rows = list(csv.DictReader(path.open())) if path.exists() else []
     have = {(r["label"], int(r["step"])) for r in rows}
     for label in labels:
-        w = _committed_baseline(label, args) or (
-            Path(args.out) / label.replace(" ", "-") / "snapshots" / f"step-{args.steps:06d}.pt"
-        )
+        w = _weights(label, args)
         if (label, args.steps) in have:
             continue
         if not w.is_file():
@@ -222,6 +258,132 @@ def score(labels, args, ms=(20, 100)) -> None:
     print(text)
     if args.md:
         Path(args.md).write_text(text)
+
+
+def _weights(label, args) -> Path:
+    return _committed_baseline(label, args) or (
+        Path(args.out) / label.replace(" ", "-") / "snapshots" / f"step-{args.steps:06d}.pt"
+    )
+
+
+CAL_FIELDS = ["label", "step", "m", "instance", "com_x", "com_y", "com_w2", "pred_cov", "pred_n"]
+
+
+def calibration(labels, args, ms=(20, 100), draws=(8, 4), n_source=64, n_heldout=50) -> None:
+    """Both draw levels of each row's MC-dropout posterior (shared masks, as BALD draws them)
+    on `args.calibration` validation instances (seed 1, never the test seed), at m = 20, 100:
+
+    * the source level: whether the central 90 % interval of the source's centre of mass over
+      `n_source` source draws holds the true centre (x and y), and the exact W2² of the draws'
+      mean source;
+    * the field level: the fraction of `n_heldout` held-out noisy readings inside the central
+      90 % interval of the S x T = 8 x 4 predictive draws (sensor noise added), the readings
+      and held-out points seeded as `infotaxis-bench calibrate` seeds them.
+
+    A calibrated posterior covers 0.90 at both. Per-instance rows go to
+    `OUT/calibration.csv` (kept: a row already measured is not measured again)."""
+    import csv
+
+    import numpy as np
+
+    from infotaxis_bench.data import generate
+    from infotaxis_bench.metrics import cost_matrix, w2_squared
+    from infotaxis_bench.models import load_surrogate
+    from infotaxis_bench.posteriors.calibration import VALIDATION_SEED
+    from infotaxis_bench.posteriors.mc_dropout import MCDropoutPosterior
+    from infotaxis_bench.scenarios import get_scenario
+    from infotaxis_bench.stats import mean_interval
+    from infotaxis_bench.training.sampler import ObservationSampler
+    from infotaxis_bench.validation import heldout_set, sensor_set
+
+    seed = VALIDATION_SEED
+    sc = get_scenario("circle")
+    dom = sc.domain
+    data = generate(sc.name, args.calibration, seed, 1, False)
+    F, U = data["f"].values, data["u"].values
+    sampler = ObservationSampler(dom, sigma=sc.sigma)
+    C = cost_matrix(dom.points)
+    post = MCDropoutPosterior(masks="shared")
+
+    def centroid(f):
+        w = np.atleast_2d(f) * dom.weights
+        return (w @ dom.points) / w.sum(1, keepdims=True)
+
+    path = Path(args.out) / "calibration.csv"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rows = list(csv.DictReader(path.open())) if path.exists() else []
+    have = {(r["label"], int(r["step"]), int(r["instance"])) for r in rows}
+    for label in labels:
+        w = _weights(label, args)
+        todo = [i for i in range(args.calibration) if (label, args.steps, i) not in have]
+        if not todo:
+            continue
+        if not w.is_file():
+            print(f"{label}: no weights at step {args.steps} ({w}); not measured", flush=True)
+            continue
+        sur = load_surrogate("cnwf", sc, checkpoint=str(w))
+        for i in todo:
+            true_c = centroid(F[i])[0]
+            for m in ms:
+                obs = sensor_set(sampler, U[i], m, (seed, i, m))
+                s = post.sample(sur, obs, n_source, 1, np.random.default_rng([seed, i, m, 3]))
+                c = centroid(s.source)
+                inside = []
+                for j in range(2):
+                    lo, hi = np.quantile(c[:, j], [0.05, 0.95])
+                    inside.append(float(lo <= true_c[j] <= hi))
+                mean = s.source.mean(0)
+                com_w2 = w2_squared(mean, F[i], dom.points, dom.weights, C, 1e-6)
+                cells, bary, noise = heldout_set(sampler, (seed, i, m, 1), n_heldout)
+                tri = dom.triangles[cells]
+                d = np.einsum("kv,kv->k", bary, U[i][tri]) + sc.sigma * noise
+                ps = post.sample(
+                    sur, obs, draws[0], draws[1], np.random.default_rng([seed, i, m, 2])
+                )
+                fld = ps.field.reshape(-1, ps.field.shape[-1])
+                pred = np.einsum("kv,skv->sk", bary, fld[:, tri])
+                pred = pred + sc.sigma * np.random.default_rng([seed, i, m, 4]).standard_normal(
+                    pred.shape
+                )
+                lo, hi = np.quantile(pred, [0.05, 0.95], axis=0)
+                rows.append({"label": label, "step": args.steps, "m": m, "instance": i,
+                             "com_x": inside[0], "com_y": inside[1], "com_w2": com_w2,
+                             "pred_cov": float(np.mean((d >= lo) & (d <= hi))),
+                             "pred_n": n_heldout})  # fmt: skip
+        tmp = path.with_suffix(".tmp")
+        with tmp.open("w", newline="") as f:
+            wr = csv.DictWriter(f, CAL_FIELDS)
+            wr.writeheader()
+            wr.writerows(rows)
+        tmp.replace(path)  # atomic, as the scores
+        print(f"{label}: calibration measured", flush=True)
+    lines = [
+        f"MC-dropout calibration at step {args.steps:,} ({args.calibration} validation "
+        f"instances, seed {seed}; shared masks; 90 % intervals, calibrated = 0.90):",
+        "",
+        "| run | m | centre of mass covered (x, y pooled) | W2² of the mean of "
+        f"{n_source} draws | held-out readings covered ({draws[0]} x {draws[1]} draws) |",
+        "|---|---|---|---|---|",
+    ]
+    for label in labels:
+        for m in ms:
+            got = [r for r in rows if r["label"] == label and int(r["step"]) == args.steps
+                   and int(r["m"]) == m and int(r["instance"]) < args.calibration]  # fmt: skip
+            if not got:
+                continue
+            com = np.array([float(r[k]) for r in got for k in ("com_x", "com_y")])
+            se = np.sqrt(com.mean() * (1 - com.mean()) / len(com))
+            w2, lo, hi, _ = mean_interval([float(r["com_w2"]) for r in got], nonnegative=True)
+            pc = np.array([float(r["pred_cov"]) for r in got])
+            lines.append(
+                f"| {label} | {m} | {com.mean():.2f} ± {se:.2f} | {w2:.3f} [{lo:.3f}, {hi:.3f}] "
+                f"| {pc.mean():.2f} ± {pc.std(ddof=1) / np.sqrt(len(pc)):.2f} |"
+            )
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.md:
+        with Path(args.md).open("a") as f:
+            f.write("\n" + text)
 
 
 if __name__ == "__main__":

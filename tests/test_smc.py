@@ -7,6 +7,7 @@ bumps are resolved as at the default mesh) for the numerical identities.
 from __future__ import annotations
 
 import copy
+import re
 
 import numpy as np
 import pyro
@@ -813,3 +814,101 @@ def test_negligible_counts_are_frozen_in_updates_and_the_posterior_is_unchanged(
     assert _rebuild_thawed(eng, pops, T, obs, np.random.default_rng(2)) == 1
     assert not pops[q].frozen and pops[q].stages > 1
     assert abs(pops[q].log_z - lz_off[q]) < 3.0  # its own evidence, not the one set by hand
+
+
+def _brute_force_one_source(smooth, eng, x, d, sigma, theta):
+    """The exact posterior of one source's centre under a known flow on a lattice of step
+    0.005 over A: its mean, covariance and log evidence."""
+    g = np.arange(-1, 1, 0.005)
+    C = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
+    C = C[eng.model.region.contains(C)]
+    r = eng.responses.responses(eng.responses.table(x), np.full(len(C), theta), C)
+    ll = -0.5 * np.sum(((d - r) / sigma) ** 2, 1) - 0.5 * len(d) * np.log(2 * np.pi * sigma**2)
+    w = np.exp(ll - ll.max())
+    mean = (w / w.sum()) @ C
+    cov = (C - mean).T @ ((C - mean) * (w / w.sum())[:, None])
+    log_z = np.log(w.sum()) + ll.max() + np.log(0.005**2 / eng.model.region.area)
+    return mean, cov, log_z
+
+
+def test_weighted_particles_keep_the_exact_posterior_and_evidence_of_an_update(smooth, exact):
+    """`reweight_ess`: an update whose last stage leaves the ESS above the threshold keeps the
+    particles weighted (no resampling, no sweeps after it), and the weighted particles
+    carry the exact posterior: n = 1 under a known flow, the weighted mean and covariance of
+    the centre and the log evidence against the brute-force lattice after 6 + 2 readings; the
+    next update starts from those weights."""
+    theta = 0.7
+    rng = np.random.default_rng(11)
+    inst = smooth.sample(np.random.default_rng(12), n_sources=1)
+    u = smooth.solve(inst.f, smooth.flow(theta))
+    dom = smooth.domain
+    x = np.array([[0.2, 0.1], [-0.1, 0.3], [0.3, -0.3], [0.0, 0.0], [-0.4, -0.1], [0.1, 0.5],
+                  [-0.5, 0.4], [0.5, 0.2], [0.1, -0.6]])  # fmt: skip
+    sigma = smooth.sigma * 5
+    d = dom.interpolate(u, x) + sigma * rng.standard_normal(len(x))
+    post = get_posterior("smc", n_particles=2000, counts=(1,), flow=theta, reweight_ess=0.5)
+    eng = post.engine(smooth)
+    post.sample(exact, Observations(x[:6], d[:6], sigma), 4, 1, np.random.default_rng(0))
+    s = post.sample(exact, Observations(x[:8], d[:8], sigma), 4, 1, np.random.default_rng(1))
+    pop = s.info["posterior"].pops[0]
+    # the last stage left the ESS above 0.5: kept weighted
+    assert pop.logw is not None and pop.ess >= 0.5 and pop.schedule[-1] == 1.0
+    w = pop.weights()
+    assert abs(w.sum() - 1) < 1e-12 and np.ptp(w) > 0
+    mean, cov, log_z = _brute_force_one_source(smooth, eng, x[:8], d[:8], sigma, theta)
+    c = pop.centres[:, 0]
+    sd = np.sqrt(np.diag(cov))
+    m_w = w @ c
+    assert np.all(np.abs(m_w - mean) < 0.15 * sd), (m_w, mean, sd)
+    np.testing.assert_allclose(np.cov(c.T, aweights=w), cov, rtol=0.25, atol=0.05 * sd.max() ** 2)
+    assert abs(pop.log_z - log_z) < 0.2, (pop.log_z, log_z)
+    # the draws and the mean source are the weighted ones (the unweighted mean is off here)
+    assert np.abs(c.mean(0) - m_w).max() > 1e-4
+    src = eng.responses.sources(pop.centres, pop.beta())
+    want = w @ src
+    assert np.abs(src.mean(0) - want).max() > 1e-3 * want.max()
+    np.testing.assert_allclose(s.info["posterior"].mean_source(), want, rtol=1e-9, atol=1e-12)
+    # the next update enters with the weights: the evidence of all nine readings
+    s9 = post.sample(exact, Observations(x, d, sigma), 4, 1, np.random.default_rng(2))
+    mean9, _, log_z9 = _brute_force_one_source(smooth, eng, x, d, sigma, theta)
+    p9 = s9.info["posterior"].pops[0]
+    assert abs(p9.log_z - log_z9) < 0.2, (p9.log_z, log_z9)
+    assert np.all(np.abs(p9.weights() @ p9.centres[:, 0] - mean9) < 0.15 * sd)
+
+
+def test_weighted_particles_are_drawn_averaged_and_counted_by_weight(smooth, exact):
+    """A population whose weight sits on one particle: every draw is that particle, the mean
+    source is its source, the flow probabilities its flow's stencil."""
+    rng = np.random.default_rng(5)
+    _, obs = readings(smooth, 6, rng)
+    post = get_posterior("smc", n_particles=64, counts=(1,), n_angles=4, reweight_ess=0.5)
+    state = post.sample(exact, obs, 4, 1, np.random.default_rng(0)).info["posterior"]
+    pop = state.pops[0]
+    j = 7
+    pop.logw = np.full(len(pop.flow), -np.inf)
+    pop.logw[j] = 0.0
+    state.__dict__.pop("_mean", None)  # the cached mean of the weights before
+    _, flow, c, b = state.draw(16, np.random.default_rng(1))
+    np.testing.assert_array_equal(c[:, 0], np.repeat(pop.centres[j : j + 1, 0], 16, 0))
+    np.testing.assert_array_equal(flow, np.full(16, pop.flow[j]))
+    rm = state.engine.responses
+    one = rm.sources(pop.centres[j : j + 1], pop.beta()[j : j + 1])[0]
+    np.testing.assert_allclose(state.mean_source(), one, rtol=1e-9, atol=1e-12)
+    fi, fw = rm.flow_stencil(pop.flow[j : j + 1])
+    want = np.zeros(rm.n_flows)
+    np.add.at(want, fi.ravel(), fw.ravel())
+    np.testing.assert_allclose(state.flow_probs(), want, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "kw, says",
+    [
+        ({"reweight_ess": 0.3}, "in [ess, 1]"),
+        ({"reweight_ess": 1.5}, "in [ess, 1]"),
+        ({"reweight_ess": True}, "must not be a boolean"),
+        ({"reweight_ess": 0.6, "jumps": True}, "fixed counts"),
+    ],
+)
+def test_reweight_ess_out_of_range_is_refused(kw, says):
+    with pytest.raises(UserInputError, match=re.escape(says)):
+        get_posterior("smc", **kw)

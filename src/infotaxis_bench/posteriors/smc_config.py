@@ -60,7 +60,12 @@ class SMCConfig:
     independent part, its sd, length and share fitted per sensor count by maximum likelihood
     on the validation residuals), the likelihood then the full Gaussian one
     (`smc_learned.whiten`); None (the default since 2026-12-18): `"correlated"` when `tau`
-    is fitted, `"white"` when it is given."""
+    is fitted, `"white"` when it is given. `reweight_ess` (fixed counts only): None (the
+    default) resamples and moves the particles at every tempering stage; a number t in
+    [`ess`, 1] keeps the last stage of a call as weighted particles, without resampling or
+    sweeps, when their ESS is t or above (the resample-move of Chopin 2002 for sequential
+    data): an update whose readings barely move the posterior then costs one reweighting,
+    and the next update starts from the weights."""
 
     @property
     def discrepancy_model(self) -> str:
@@ -84,6 +89,7 @@ class SMCConfig:
     freeze: float = 1e-8
     on_demand: bool = True
     discrepancy: str | None = None
+    reweight_ess: float | None = None
 
     def __post_init__(self) -> None:
         check_tau(self.tau)
@@ -126,6 +132,20 @@ class SMCConfig:
             raise UserInputError(f"smc: n_particles must be >= 8, got {self.n_particles}")
         if not 0 < self.ess < 1:
             raise UserInputError(f"smc: ess must be in (0, 1), got {self.ess}")
+        t = self.reweight_ess
+        if t is not None and (
+            isinstance(t, bool) or not isinstance(t, int | float) or not self.ess <= t <= 1
+        ):
+            raise UserInputError(
+                f"smc: reweight_ess must be None (resample at every stage) or a number in "
+                f"[ess, 1] = [{self.ess}, 1] (the ESS at which a call's last stage keeps its "
+                f"weights), got {t!r}"
+            )
+        if t is not None and self.jumps:
+            raise UserInputError(
+                "smc: reweight_ess needs fixed counts (jumps=False): the joint population "
+                "resamples across counts at every stage"
+            )
 
 
 #: the memory cap: a configuration whose estimate (`memory_estimate`) at `REFERENCE_READINGS`

@@ -60,6 +60,13 @@ class Population:
     schedule: list = field(default_factory=list)  # the tempering steps of the last update
     jumped: float = np.nan  # jumps=True: the share of particles that changed count last stage
     frozen: bool = False  # the last update reweighted it without moves (`SMCConfig.freeze`)
+    # normalised log weights of weighted particles (`SMCConfig.reweight_ess`); None: equal
+    logw: np.ndarray | None = None
+
+    def weights(self) -> np.ndarray:
+        """The particles' normalised weights `(N,)` (equal unless kept weighted)."""
+        N = len(self.flow)
+        return np.full(N, 1.0 / N) if self.logw is None else np.exp(self.logw)
 
     def beta(self, amp=None, Z=None) -> np.ndarray:
         w = (self.amp if amp is None else amp) * (self.Z if Z is None else Z)
@@ -99,12 +106,12 @@ class SMCState:
         for p, w in zip(self.pops, self._weights, strict=True):
             if w <= 1e-10:
                 continue
+            # weighted particles: each one's simplex weights scaled by N times its weight
+            beta = p.beta() if p.logw is None else p.beta() * (len(p.flow) * p.weights())[:, None]
             if eng.fast:
-                out += w * mean_bumps(
-                    _c3(p.centres), p.beta(), dom.points, dom.weights, float(rm.width)
-                )
+                out += w * mean_bumps(_c3(p.centres), beta, dom.points, dom.weights, float(rm.width))
             else:
-                out += w * rm.sources(p.centres, p.beta()).mean(0)
+                out += w * rm.sources(p.centres, beta).mean(0)
         return out
 
     def mean_source(self) -> np.ndarray:
@@ -117,7 +124,7 @@ class SMCState:
             if not len(p.flow):  # a count without particles (jumps): no mass
                 continue
             fi, fw = rm.flow_stencil(p.flow)
-            np.add.at(out, fi.ravel(), (w / len(p.flow)) * fw.ravel())
+            np.add.at(out, fi.ravel(), (w * p.weights()[:, None] * fw).ravel())
         return out
 
     def map_flow(self):
@@ -133,7 +140,10 @@ class SMCState:
         for k in np.unique(ks):
             sel = np.flatnonzero(ks == k)
             p = self.pops[k]
-            j = rng.choice(len(p.flow), size=len(sel), replace=len(sel) > len(p.flow))
+            if p.logw is None:
+                j = rng.choice(len(p.flow), size=len(sel), replace=len(sel) > len(p.flow))
+            else:  # weighted particles: drawn by weight
+                j = rng.choice(len(p.flow), size=len(sel), p=p.weights())
             flow[sel] = p.flow[j]
             c[sel, : p.n] = p.centres[j]
             c[sel, p.n :] = p.centres[j, :1]  # absent sources: weight 0
@@ -286,7 +296,9 @@ class SMCEngine:
         `d`; `table (F, L, m)` the responses at all sensors. Returns False (pop unusable) if
         the bridge needs more than `limit` stages. `moves=False` (a count of negligible
         posterior mass, `SMCConfig.freeze`): one importance step to the new posterior, the
-        evidence's increment estimated by the particles as they are, resampled, no sweeps."""
+        evidence's increment estimated by the particles as they are, resampled, no sweeps.
+        With `SMCConfig.reweight_ess` a last stage whose ESS reaches it is kept weighted
+        (`pop.logw`), not resampled or moved; a weighted `pop` enters with its weights."""
         N = len(pop.flow)
         m = len(d)
         self._ensure(pop.flow, m)
@@ -303,15 +315,30 @@ class SMCEngine:
         phi, stages = 0.0, 0
         pop.schedule = [0.0]
         pop.frozen = not moves
+        keep = self.cfg.reweight_ess
+        # the normalised log weights carried in (weighted particles of the last call)
+        lw0 = pop.logw
         while phi < 1.0:
-            dphi = self._next_step(ll_n, 1.0 - phi) if moves else 1.0
-            logw = dphi * ll_n
-            pop.log_z += float(logsumexp(logw) - np.log(N))
+            dphi = self._next_step(ll_n, 1.0 - phi, lw0) if moves else 1.0
+            if lw0 is None:
+                logw = dphi * ll_n
+                pop.log_z += float(logsumexp(logw) - np.log(N))
+            else:
+                logw = lw0 + dphi * ll_n
+                pop.log_z += float(logsumexp(logw))  # lw0 sums to one
             phi = 1.0 if dphi >= 1.0 - phi else phi + dphi
             pop.schedule.append(phi)
             w = np.exp(logw - logw.max())
             w /= w.sum()
             pop.ess = float(1.0 / np.sum(w**2) / N)
+            if moves and keep is not None and phi >= 1.0 and pop.ess >= keep:
+                # the last stage's weighted particles are kept as they are (no resampling,
+                # no sweeps): the next call starts from these weights
+                pop.logw = logw - logsumexp(logw)
+                stages += 1
+                pop.stages += 1
+                break
+            pop.logw = lw0 = None
             idx = _systematic(w, N, rng)
             for name in ("flow", "centres", "amp", "Z", "R"):
                 setattr(pop, name, getattr(pop, name)[idx])
@@ -515,13 +542,15 @@ class SMCEngine:
         for pop in pops:
             pop.jumped = sum(len(mv[1]) for mv in moved) / max(1, sum(len(k) for k in keep))
 
-    def _next_step(self, ll_n: np.ndarray, room: float) -> float:
-        """The largest step <= `room` keeping the ESS of `exp(step * ll_n)` >= `ess * N`."""
+    def _next_step(self, ll_n: np.ndarray, room: float, lw0=None) -> float:
+        """The largest step <= `room` keeping the ESS of `exp(lw0 + step * ll_n)` >= `ess * N`
+        (`lw0` the log weights carried in; None: equal)."""
         target = self.cfg.ess * len(ll_n)
         rel = ll_n - ll_n.max()
+        w0 = 1.0 if lw0 is None else np.exp(lw0 - lw0.max())
 
         def ess(s):
-            w = np.exp(s * rel)
+            w = w0 * np.exp(s * rel)
             return w.sum() ** 2 / np.dot(w, w)
 
         if ess(room) >= target:
