@@ -37,9 +37,10 @@ Parts (`--part`, comma list; default all):
 * `updates`: a closed loop's updates (+5 readings from 20 to 100), side by side in one
   process: every count swept and every flow's columns computed (the sampler before
   `freeze` and `on_demand`), the negligible counts frozen, and the defaults (frozen counts,
-  columns on demand): update times, frozen counts, restarts, the paired posterior-mean W2²
-  and p(true n) at 100 readings. `--updates ess0.5,ess0.3` compares tempering ESS targets
-  instead.
+  columns on demand): update times, frozen counts, restarts, the paired posterior-mean W2²,
+  p(true n) and the coverage of the count's and the flow's 90 % sets at 100 readings, and one
+  more update, +5 on 100. `--updates ess0.5,ess0.3` compares tempering ESS targets instead,
+  `--updates default,reweight` the weighted last stage (`reweight_ess`).
 * `sweeps`: the compiled sweeps (`models/sweeps.py`) against the same kernels driven from
   numpy, side by side in one process: the posterior from scratch on 100 readings, a closed
   loop's +5 updates from 20 to 100, the posterior-mean source, and whether p(n) agrees.
@@ -488,6 +489,7 @@ UPDATES = {
     "default": ("frozen counts, columns on demand (default)", {}),
     "ess0.5": ("ESS target 0.5", {"ess": 0.5}),
     "ess0.3": ("ESS target 0.3", {"ess": 0.3}),
+    "reweight": ("weighted last stage (reweight_ess 0.5)", {"reweight_ess": 0.5}),
 }
 
 
@@ -522,10 +524,12 @@ def updates(sc, ex, args):
     per_update = {k: [] for k in names}
     frozen, restarts = {k: [] for k in names}, {k: 0 for k in names}
     w2, pn = {k: [] for k in names}, {k: [] for k in names}
+    plus5, cov_n, cov_f = {k: [] for k in names}, {k: [] for k in names}, {k: [] for k in names}
     for seed in range(args.n):
         rng = np.random.default_rng([seed, 105])
         inst = sc.sample(rng)
-        obs = _sensors(sc, inst, 100, rng)
+        obs105 = _sensors(sc, inst, 105, rng)
+        obs = Observations(obs105.x[:100], obs105.d[:100], obs105.sigma)
         first = posts[names[0]]
         first._kept.clear()
         first.sample(ex, Observations(obs.x[:20], obs.d[:20], obs.sigma), 1, 1,
@@ -550,6 +554,20 @@ def updates(sc, ex, args):
             w2[k].append(w2_squared(s.info["posterior"].mean_source(), inst.f, d.points,
                                     d.weights, C, 1e-6))  # fmt: skip
             pn[k].append(float(s.info["p_n"][len(inst.source_xy) - 1]))
+            # the 90 % sets of the count and the flow at 100 readings
+            state = s.info["posterior"]
+            cov_n[k].append(_hpd_count(state.p_n, len(inst.amplitudes))[0])
+            if sc.flow_param == "theta":
+                _, flow, _, _ = state.draw(2000, np.random.default_rng([seed, 9]))
+                cov_f[k].append(_arc_covers(flow, inst.flow.params["theta"]))
+            else:
+                cov_f[k].append(
+                    _hpd_count(state.flow_probs(), int(_flow_value(sc, inst)) + 1)[0]
+                )
+            # and one more update, +5 on 100 readings
+            t = time.perf_counter()
+            post.sample(ex, obs105, 1, 1, np.random.default_rng([seed, 105]))
+            plus5[k].append(time.perf_counter() - t)
         print(f"<!-- seed {seed}: {len(inst.source_xy)} sources; updates "
               + ", ".join(f"{times[k][-1]:.2f} s" for k in names)
               + "; p(true n) " + ", ".join(f"{pn[k][-1]:.3f}" for k in names) + " -->",
@@ -559,17 +577,22 @@ def updates(sc, ex, args):
         f"| setting ({args.n} instances, 16 updates of +5 from 20 to 100 readings) | median "
         "update | the 16 updates per instance, median | speed-up, median [min, max] | frozen "
         "counts per update | restarts | posterior-mean W2² at 100 | W2² ratio (paired) | mean "
-        "p(true n) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "p(true n) | 90 % sets at 100 cover: n, flow | +5 on 100, median | +5 on 100, "
+        "speed-up median [min, max] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+    se = lambda v: np.sqrt(np.mean(v) * (1 - np.mean(v)) / len(v))  # noqa: E731
     for k in names:
         r = np.array(times[base]) / np.array(times[k])
+        r5 = np.array(plus5[base]) / np.array(plus5[k])
         wr, lo, hi = ratio_interval(np.array(w2[k]), np.array(w2[base]))
         rows.append(
             f"| {k} | {np.median(per_update[k]):.3f} s | {np.median(times[k]):.2f} s | "
             f"{np.median(r):.2f}x [{r.min():.2f}, {r.max():.2f}] | {np.mean(frozen[k]):.2f} | "
             f"{restarts[k]} | {np.mean(w2[k]):.4f} | {wr:.2f} [{lo:.2f}, {hi:.2f}] | "
-            f"{np.mean(pn[k]):.3f} |"
+            f"{np.mean(pn[k]):.3f} | {np.mean(cov_n[k]):.2f} ± {se(cov_n[k]):.2f}, "
+            f"{np.mean(cov_f[k]):.2f} ± {se(cov_f[k]):.2f} | {np.median(plus5[k]):.3f} s | "
+            f"{np.median(r5):.2f}x [{r5.min():.2f}, {r5.max():.2f}] |"
         )
     return rows
 

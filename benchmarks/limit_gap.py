@@ -13,7 +13,7 @@ sources agree before pairing. Prints a markdown table (mean W2 per iteration wit
 intervals, and the paired ratios of trial means with bootstrap intervals) and writes the
 figure.
 
-    python benchmarks/limit_gap.py SMC.nc CNWF.nc [--learned CNWF_SMC.nc] --out FIGURE.png
+    python benchmarks/limit_gap.py SMC.nc CNWF.nc [--learned CNWF_SMC.nc[,MORE.nc]] --out FIGURE.png
 
 Backs `reports/paper/limit_gap.png`, `limit_gap-v3.png` and `limit_gap-learned.png` and their
 tables in `reports/paper/README.md`, section 5 ("How far is the paper's method from the
@@ -50,8 +50,8 @@ def main() -> int:
     ap.add_argument(
         "--learned",
         default=None,
-        help="result of studies/cnwf_smc_bald.py (BALD, variance, random on cnwf@smc): adds "
-        "its arms and the two gaps (cnwf@smc-BALD / SMC-BALD, CNWF-BALD / cnwf@smc-BALD)",
+        help="result of studies/cnwf_smc_bald.py (BALD, variance, random on cnwf@smc; or a "
+        "comma list of files holding its arms, BALD among them): adds its arms and the two gaps (cnwf@smc-BALD / SMC-BALD, CNWF-BALD / cnwf@smc-BALD)",
     )
     ap.add_argument(
         "--cnwf-random",
@@ -63,8 +63,8 @@ def main() -> int:
     ap.add_argument("--out", default="reports/paper/limit_gap.png")
     args = ap.parse_args()
     files = {"smc": _load(args.smc), "cnwf": _load(args.cnwf)}
-    if args.learned:
-        files["learned"] = _load(args.learned)
+    for i, path in enumerate(args.learned.split(",") if args.learned else []):
+        files[f"learned{i}"] = _load(path)
     if args.cnwf_random:
         files["cnwf_random"] = _load(args.cnwf_random)
     n = min(ds.sizes["trial"] for ds in files.values())
@@ -90,11 +90,20 @@ def main() -> int:
     if "cnwf_random" in files:
         curves["random on the CNWF"] = _arm(files["cnwf_random"], "random")[:n]
         gaps.append((paper, "random on the CNWF", "CNWF-BALD / CNWF-random"))
-    if "learned" in files:
+    # the cnwf@smc arms, from one file or several (`run ... --arms bald`, then the others)
+    learned = {}
+    for key, ds in files.items():
+        if key.startswith("learned"):
+            for lab in (str(v) for v in ds["label"].values):
+                if lab in learned:
+                    raise SystemExit(f"--learned: arm {lab!r} is in more than one file")
+                learned[lab] = _arm(ds, lab)[:n]
+    if learned:
+        if "bald" not in learned:
+            raise SystemExit(f"--learned: no BALD arm (arms: {', '.join(learned)})")
         for acq in ("bald", "variance", "random"):
-            curves[f"{acq if acq != 'bald' else 'BALD'} on cnwf@smc"] = _arm(files["learned"], acq)[
-                :n
-            ]
+            if acq in learned:
+                curves[f"{acq if acq != 'bald' else 'BALD'} on cnwf@smc"] = learned[acq]
         gaps += [
             ("BALD on cnwf@smc", limit, "cnwf@smc-BALD / SMC-BALD (learned physics)"),
             (paper, "BALD on cnwf@smc", "CNWF-BALD / cnwf@smc-BALD (amortised inference)"),
