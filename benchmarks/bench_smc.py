@@ -490,6 +490,7 @@ UPDATES = {
     "ess0.5": ("ESS target 0.5", {"ess": 0.5}),
     "ess0.3": ("ESS target 0.3", {"ess": 0.3}),
     "reweight": ("weighted last stage (reweight_ess 0.5)", {"reweight_ess": 0.5}),
+    "reweight0.8": ("weighted last stage (reweight_ess 0.8)", {"reweight_ess": 0.8}),
 }
 
 
