@@ -562,9 +562,7 @@ def updates(sc, ex, args):
                 _, flow, _, _ = state.draw(2000, np.random.default_rng([seed, 9]))
                 cov_f[k].append(_arc_covers(flow, inst.flow.params["theta"]))
             else:
-                cov_f[k].append(
-                    _hpd_count(state.flow_probs(), int(_flow_value(sc, inst)) + 1)[0]
-                )
+                cov_f[k].append(_hpd_count(state.flow_probs(), int(_flow_value(sc, inst)) + 1)[0])
             # and one more update, +5 on 100 readings
             t = time.perf_counter()
             post.sample(ex, obs105, 1, 1, np.random.default_rng([seed, 105]))

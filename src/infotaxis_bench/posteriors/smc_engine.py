@@ -109,7 +109,9 @@ class SMCState:
             # weighted particles: each one's simplex weights scaled by N times its weight
             beta = p.beta() if p.logw is None else p.beta() * (len(p.flow) * p.weights())[:, None]
             if eng.fast:
-                out += w * mean_bumps(_c3(p.centres), beta, dom.points, dom.weights, float(rm.width))
+                out += w * mean_bumps(
+                    _c3(p.centres), beta, dom.points, dom.weights, float(rm.width)
+                )
             else:
                 out += w * rm.sources(p.centres, beta).mean(0)
         return out
