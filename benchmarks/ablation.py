@@ -194,6 +194,21 @@ def main() -> None:
 SCORE_FIELDS = ["label", "step", "m", "instance", "w2_sq"]
 
 
+def _write_rows(path: Path, fields, rows) -> None:
+    """`rows` (dicts) as a CSV at `path`, atomically."""
+    import csv
+
+    from infotaxis_bench.paths import atomic_write
+
+    def write(tmp):
+        with open(tmp, "w", newline="") as f:
+            wr = csv.DictWriter(f, fields)
+            wr.writeheader()
+            wr.writerows(rows)
+
+    atomic_write(path, write)
+
+
 def score(labels, args, ms=(20, 100)) -> None:
     """Test W2² of each row's step-`args.steps` weights, and its paired ratio to `arch 2`."""
     import csv
@@ -219,12 +234,7 @@ def score(labels, args, ms=(20, 100)) -> None:
             for i, v in enumerate(ds["w2_sq"].sel(m=m).values.ravel()):
                 rows.append({"label": label, "step": args.steps, "m": m, "instance": i,
                              "w2_sq": v})  # fmt: skip
-        tmp = path.with_suffix(".tmp")
-        with tmp.open("w", newline="") as f:
-            wr = csv.DictWriter(f, SCORE_FIELDS)
-            wr.writeheader()
-            wr.writerows(rows)
-        tmp.replace(path)  # atomic: an interrupted scoring keeps the rows before it
+        _write_rows(path, SCORE_FIELDS, rows)  # an interrupted scoring keeps the rows before
         print(f"{label}: scored", flush=True)
     by = {}
     for r in rows:
@@ -310,7 +320,6 @@ def calibration(labels, args, ms=(20, 100), draws=(8, 4), n_source=64, n_heldout
         return (w @ dom.points) / w.sum(1, keepdims=True)
 
     path = Path(args.out) / "calibration.csv"
-    path.parent.mkdir(parents=True, exist_ok=True)
     rows = list(csv.DictReader(path.open())) if path.exists() else []
     have = {(r["label"], int(r["step"]), int(r["instance"])) for r in rows}
     for label in labels:
@@ -350,12 +359,7 @@ def calibration(labels, args, ms=(20, 100), draws=(8, 4), n_source=64, n_heldout
                              "com_x": inside[0], "com_y": inside[1], "com_w2": com_w2,
                              "pred_cov": float(np.mean((d >= lo) & (d <= hi))),
                              "pred_n": n_heldout})  # fmt: skip
-        tmp = path.with_suffix(".tmp")
-        with tmp.open("w", newline="") as f:
-            wr = csv.DictWriter(f, CAL_FIELDS)
-            wr.writeheader()
-            wr.writerows(rows)
-        tmp.replace(path)  # atomic, as the scores
+        _write_rows(path, CAL_FIELDS, rows)
         print(f"{label}: calibration measured", flush=True)
     lines = [
         f"MC-dropout calibration at step {args.steps:,} ({args.calibration} validation "

@@ -229,6 +229,16 @@ def _arc_covers(theta_draws, theta, level=0.9):
     return np.mod(theta - lo, 2 * np.pi) <= widths[i]
 
 
+def _flow_covered(sc, state, inst, rng):
+    """Whether the posterior's 90 % set of the flow covers the instance's flow, and the set's
+    mass: the circle's shortest arc holding 90 % of 2,000 draws (mass 0.9), the hallway's
+    highest-probability outlet sets (`_hpd_count`)."""
+    if sc.flow_param == "theta":
+        _, flow, _, _ = state.draw(2000, rng)
+        return _arc_covers(flow, inst.flow.params["theta"]), 0.9
+    return _hpd_count(state.flow_probs(), int(_flow_value(sc, inst)) + 1)
+
+
 def calibration(sc, ex, args):
     from infotaxis_bench.posteriors import get_posterior
 
@@ -245,14 +255,9 @@ def calibration(sc, ex, args):
             hit, mass = _hpd_count(state.p_n, len(inst.amplitudes))
             cov_n.append(hit)
             mass_n.append(mass)
-            if sc.flow_param == "theta":
-                _, flow, _, _ = state.draw(2000, rng)
-                cov_f.append(_arc_covers(flow, inst.flow.params["theta"]))
-                mass_f.append(0.9)
-            else:
-                hit, mass = _hpd_count(state.flow_probs(), int(_flow_value(sc, inst)) + 1)
-                cov_f.append(hit)
-                mass_f.append(mass)
+            hit, mass = _flow_covered(sc, state, inst, rng)
+            cov_f.append(hit)
+            mass_f.append(mass)
         se = lambda v: np.sqrt(np.mean(v) * (1 - np.mean(v)) / len(v))  # noqa: E731
         rows.append(
             f"| m = {m}, {args.n} prior instances | n: {np.mean(cov_n):.2f} ± {se(cov_n):.2f} "
@@ -558,11 +563,7 @@ def updates(sc, ex, args):
             # the 90 % sets of the count and the flow at 100 readings
             state = s.info["posterior"]
             cov_n[k].append(_hpd_count(state.p_n, len(inst.amplitudes))[0])
-            if sc.flow_param == "theta":
-                _, flow, _, _ = state.draw(2000, np.random.default_rng([seed, 9]))
-                cov_f[k].append(_arc_covers(flow, inst.flow.params["theta"]))
-            else:
-                cov_f[k].append(_hpd_count(state.flow_probs(), int(_flow_value(sc, inst)) + 1)[0])
+            cov_f[k].append(_flow_covered(sc, state, inst, np.random.default_rng([seed, 9]))[0])
             # and one more update, +5 on 100 readings
             t = time.perf_counter()
             post.sample(ex, obs105, 1, 1, np.random.default_rng([seed, 105]))
