@@ -15,7 +15,11 @@ schedule compressed to those steps):
   decoder and source head, 0.05 in the recipe) at 0.02 and 0.1, every other module as the
   recipe has it (`--only dropout-src`);
 * `arch 2 seed 1` — the recipe with another seed (initial weights, batches, dropout masks;
-  the same data): the run-to-run spread a row's effect is read against (`--only seed`).
+  the same data): the run-to-run spread a row's effect is read against (`--only seed`);
+* seed replicas (`--only seeds`, `REPLICAS`): `arch 2 seed 2` and the rows at the edge of the
+  spread (`fourier 1x32`, `dropout src 0.02`, `static centres`) with seed 1. A row with seed s
+  is paired with `arch 2` at seed s; the scored table adds one pooled row per design, its ratio
+  paired over (seed, instance).
 
 Each run writes `OUT/LABEL/` (resumable: re-running the command continues unfinished runs) and
 the table reports the last validation at m = 20 and 100 (field error, forward error, entropic
@@ -65,6 +69,18 @@ ROWS = {
         for r in (0.02, 0.1)
     },
 }
+# seed replicas: the recipe and the design rows whose single-seed effect was at the edge of
+# the run-to-run spread, trained again with other seeds (`--only seeds`); each is paired with
+# `arch 2` at its own seed, and `--score` also pools a design's seeds into one paired ratio
+REPLICAS = {
+    "fourier 1x32": (1,),
+    "arch 2": (2,),
+    "dropout src 0.02": (1,),
+    "static centres": (1,),
+}
+for _label, _seeds in REPLICAS.items():
+    for _s in _seeds:
+        ROWS[f"{_label} seed {_s}"] = (ROWS[_label][0], {**ROWS[_label][1], "seed": _s})
 KEYS = {
     "basis": "basis mlp",
     "flux": "flux legacy",
@@ -74,7 +90,20 @@ KEYS = {
     "m": "m 5-40",
     "seed": "arch 2 seed 1",
     "dropout-src": ["dropout src 0.02", "dropout src 0.1"],
+    "seeds": [f"{lab} seed {s}" for lab, ss in REPLICAS.items() for s in ss],
 }
+
+
+def split_seed(label: str) -> tuple[str, int]:
+    """`"fourier 1x32 seed 1"` -> `("fourier 1x32", 1)`; a label without a seed is seed 0."""
+    head, sep, tail = label.rpartition(" seed ")
+    return (head, int(tail)) if sep and tail.isdigit() else (label, 0)
+
+
+def baseline_of(label: str) -> str:
+    """The `arch 2` run a row is paired with: the recipe at the row's own seed."""
+    _, s = split_seed(label)
+    return "arch 2" if s == 0 else f"arch 2 seed {s}"
 
 
 # the committed step-3,000 weights of the `arch 2` row (see the docstring)
@@ -104,7 +133,7 @@ def main() -> None:
     ap.add_argument(
         "--only",
         default="",
-        help="comma-separated: basis, moves, flux, fourier, dropout, m, seed, dropout-src",
+        help="comma-separated: " + ", ".join(KEYS),
     )
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--score", type=int, default=0, help="test instances to score (0: none)")
@@ -250,24 +279,66 @@ def score(labels, args, ms=(20, 100)) -> None:
     for label in labels:
         cells = []
         for m in ms:
-            got, base = by.get((label, m)), by.get(("arch 2", m))
+            got, base = by.get((label, m)), by.get((baseline_of(label), m))
             if not got:
                 cells += ["–", "–"]
                 continue
             w = np.array([got[i] for i in sorted(got)])
             mean, lo, hi, _ = mean_interval(w, nonnegative=True)
             cells.append(f"{mean:.3f} [{lo:.3f}, {hi:.3f}]")
-            if base and label != "arch 2" and sorted(base) == sorted(got):
+            if base and label != baseline_of(label) and sorted(base) == sorted(got):
                 b = np.array([base[i] for i in sorted(base)])
                 r, rlo, rhi = ratio_interval(w, b)
                 cells.append(f"{r:.2f} [{rlo:.2f}, {rhi:.2f}]")
             else:
-                cells.append("1" if label == "arch 2" else "–")
+                cells.append("1" if label == baseline_of(label) else "–")
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    lines += pooled(by, ms)
     text = "\n".join(lines) + "\n"
     print(text)
     if args.md:
         Path(args.md).write_text(text)
+
+
+def pooled(by, ms) -> list[str]:
+    """Table rows pooling each design's seeds: the paired ratio to `arch 2` at the same seed
+    over every (seed, instance) pair that both have, with its paired bootstrap interval.
+    Designs scored at one seed only get no row; `arch 2` pools its seeds against seed 0's
+    run, the spread between seeds (so its ratio is the seed-to-seed ratio, not 1)."""
+    import numpy as np
+
+    from infotaxis_bench.stats import ratio_interval
+
+    designs = {}
+    for label, m in by:
+        design, s = split_seed(label)
+        designs.setdefault(design, set()).add(s)
+    out = []
+    for design, seeds in designs.items():
+        if len(seeds) < 2:
+            continue
+        cells = []
+        for m in ms:
+            w, b = [], []
+            for s in sorted(seeds):
+                label = design if s == 0 else f"{design} seed {s}"
+                base = "arch 2" if design == "arch 2" else baseline_of(label)
+                if design == "arch 2" and s == 0:
+                    continue
+                got, ref = by.get((label, m), {}), by.get((base, m), {})
+                both = sorted(set(got) & set(ref))
+                w += [got[i] for i in both]
+                b += [ref[i] for i in both]
+            if not w:
+                cells.append("–")
+                continue
+            r, lo, hi = ratio_interval(np.array(w), np.array(b))
+            cells.append(f"{r:.2f} [{lo:.2f}, {hi:.2f}] ({len(w)} pairs)")
+        seeds_txt = ", ".join(str(s) for s in sorted(seeds))
+        what = "other seeds / seed 0" if design == "arch 2" else "/ arch 2 at its seed"
+        out.append(f"| {design}, seeds {seeds_txt} pooled ({what}) | " +
+                   " | ".join(f"| {c}" for c in cells) + " |")  # fmt: skip
+    return out
 
 
 def _weights(label, args) -> Path:

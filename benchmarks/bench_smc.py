@@ -286,6 +286,9 @@ def calibration_learned(sc, ex, args):
         # named, not left to the default (correlated since 2026-12-18, so `{}` was correlated)
         "white": ("cnwf@smc, white", cnwf, {"discrepancy": "white"}),
         "correlated": ("cnwf@smc, correlated", cnwf, {"discrepancy": "correlated"}),
+        # the correlated discrepancy with the likelihood's temperature fitted for coverage
+        "tempered": ("cnwf@smc, correlated, temper fit", cnwf,
+                     {"discrepancy": "correlated", "temper": "fit"}),  # fmt: skip
     }
     unknown = set(args.models.split(",")) - set(runs)
     if unknown:
@@ -300,11 +303,12 @@ def calibration_learned(sc, ex, args):
 
     rows = [
         "| m | model | n: 90 % set covers (sets' mean mass) | centre of mass x: 90 % interval "
-        "covers | y | tau | posterior-mean W2², mean |",
-        "|---|---|---|---|---|---|---|",
+        "covers | y | tau | temper | posterior-mean W2², mean |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for m in args.m:
-        got = {k: {"n": [], "mass": [], "x": [], "y": [], "tau": [], "w2": []} for k in runs}
+        got = {k: {"n": [], "mass": [], "x": [], "y": [], "tau": [], "kappa": [], "w2": []}
+               for k in runs}  # fmt: skip
         for seed in range(args.n):
             rng = np.random.default_rng([seed, m, 11])
             inst = sc.sample(rng)
@@ -322,6 +326,7 @@ def calibration_learned(sc, ex, args):
                     lo, hi = np.quantile(c[:, j], [0.05, 0.95])
                     g[ax].append(lo <= true_c[j] <= hi)
                 g["tau"].append(s.info.get("tau", 0.0))
+                g["kappa"].append(s.info.get("temper", 1.0))
                 mean = s.info["posterior"].mean_source()
                 g["w2"].append(w2_squared(mean, inst.f, d.points, d.weights, C, 1e-6))
             print(f"<!-- m {m} seed {seed} -->", flush=True)
@@ -331,7 +336,8 @@ def calibration_learned(sc, ex, args):
             rows.append(
                 f"| {m} | {label} | {np.mean(g['n']):.2f} ± {se(g['n']):.2f} "
                 f"({np.mean(g['mass']):.2f}) | {np.mean(g['x']):.2f} ± {se(g['x']):.2f} | "
-                f"{np.mean(g['y']):.2f} ± {se(g['y']):.2f} | {np.mean(g['tau']):.4f} | {np.mean(g['w2']):.4f} |"
+                f"{np.mean(g['y']):.2f} ± {se(g['y']):.2f} | {np.mean(g['tau']):.4f} | "
+                f"{np.mean(g['kappa']):.3g} | {np.mean(g['w2']):.4f} |"
             )
     return rows
 
@@ -499,6 +505,14 @@ UPDATES = {
 }
 
 
+def _paired_diff(a, b) -> str:
+    """Mean of the paired differences `a - b` with its standard error (`±`)."""
+    diff = np.asarray(a, float) - np.asarray(b, float)
+    if len(diff) < 2:
+        return f"{diff.mean():+.3f}"
+    return f"{diff.mean():+.3f} ± {diff.std(ddof=1) / np.sqrt(len(diff)):.3f}"
+
+
 def updates(sc, ex, args):
     """A closed loop's updates, side by side in one process: every count swept and every
     flow's columns computed (`freeze=0, on_demand=False`, the sampler before these options),
@@ -531,7 +545,7 @@ def updates(sc, ex, args):
     frozen, restarts = {k: [] for k in names}, {k: 0 for k in names}
     w2, pn = {k: [] for k in names}, {k: [] for k in names}
     plus5, cov_n, cov_f = {k: [] for k in names}, {k: [] for k in names}, {k: [] for k in names}
-    for seed in range(args.n):
+    for seed in range(args.first, args.first + args.n):
         rng = np.random.default_rng([seed, 105])
         inst = sc.sample(rng)
         obs105 = _sensors(sc, inst, 105, rng)
@@ -570,16 +584,17 @@ def updates(sc, ex, args):
             plus5[k].append(time.perf_counter() - t)
         print(f"<!-- seed {seed}: {len(inst.source_xy)} sources; updates "
               + ", ".join(f"{times[k][-1]:.2f} s" for k in names)
-              + "; p(true n) " + ", ".join(f"{pn[k][-1]:.3f}" for k in names) + " -->",
+              + "; p(true n) " + ", ".join(f"{pn[k][-1]:.3f}" for k in names)
+              + "; flow covered " + ", ".join(f"{cov_f[k][-1]:g}" for k in names) + " -->",
               flush=True)  # fmt: skip
     base = names[0]
     rows = [
         f"| setting ({args.n} instances, 16 updates of +5 from 20 to 100 readings) | median "
         "update | the 16 updates per instance, median | speed-up, median [min, max] | frozen "
         "counts per update | restarts | posterior-mean W2² at 100 | W2² ratio (paired) | mean "
-        "p(true n) | 90 % sets at 100 cover: n, flow | +5 on 100, median | +5 on 100, "
-        "speed-up median [min, max] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "p(true n) | 90 % sets at 100 cover: n, flow | flow coverage − the first's (paired) "
+        "| +5 on 100, median | +5 on 100, speed-up median [min, max] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     se = lambda v: np.sqrt(np.mean(v) * (1 - np.mean(v)) / len(v))  # noqa: E731
     for k in names:
@@ -591,7 +606,8 @@ def updates(sc, ex, args):
             f"{np.median(r):.2f}x [{r.min():.2f}, {r.max():.2f}] | {np.mean(frozen[k]):.2f} | "
             f"{restarts[k]} | {np.mean(w2[k]):.4f} | {wr:.2f} [{lo:.2f}, {hi:.2f}] | "
             f"{np.mean(pn[k]):.3f} | {np.mean(cov_n[k]):.2f} ± {se(cov_n[k]):.2f}, "
-            f"{np.mean(cov_f[k]):.2f} ± {se(cov_f[k]):.2f} | {np.median(plus5[k]):.3f} s | "
+            f"{np.mean(cov_f[k]):.2f} ± {se(cov_f[k]):.2f} | {_paired_diff(cov_f[k], cov_f[base])} "
+            f"| {np.median(plus5[k]):.3f} s | "
             f"{np.median(r5):.2f}x [{r5.min():.2f}, {r5.max():.2f}] |"
         )
     return rows
@@ -1049,7 +1065,7 @@ def main() -> None:
     ap.add_argument("--part", default=",".join(PARTS))
     ap.add_argument("--n", type=int, default=10, help="instances (replications) per part and m")
     ap.add_argument("--m", default="20,100", help="sensor counts (sbc: the first)")
-    ap.add_argument("--first", type=int, default=0, help="first instance (part moves)")
+    ap.add_argument("--first", type=int, default=0, help="first instance (parts moves, updates)")
     ap.add_argument(
         "--moves",
         default="all",
@@ -1074,7 +1090,7 @@ def main() -> None:
         "--models",
         default="exact,white,correlated",
         help="part calibration_learned: exact (exact@smc), white and correlated (cnwf@smc with "
-        "that discrepancy model)",
+        "that discrepancy model), tempered (correlated, temper='fit')",
     )
     args = ap.parse_args()
     args.m = [int(v) for v in args.m.split(",")]

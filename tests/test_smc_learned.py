@@ -197,3 +197,138 @@ def test_correlated_discrepancy_option_is_checked_and_is_the_fitted_default():
     assert SMCConfig().discrepancy_model == "correlated"
     assert SMCConfig(tau=0.1).discrepancy_model == "white"
     assert SMCConfig(discrepancy="white").discrepancy_model == "white"
+
+
+def test_temper_scales_the_noise_covariance_of_both_discrepancy_models(
+    linear_cnwf, readings, tiny_circle
+):
+    """`temper=4` is the likelihood with the noise covariance four times larger: the same
+    draws and evidence as the untempered posterior of readings whose sensor noise and
+    discrepancy are both doubled (powers of two: exactly the same arithmetic), with an
+    independent and with a correlated discrepancy. Fails if kappa is not applied in either."""
+    from infotaxis_bench.posteriors.smc_config import SMCConfig
+    from infotaxis_bench.posteriors.smc_learned import update
+
+    _, obs = readings
+    wide = Observations(obs.x, obs.d, 2 * obs.sigma)
+    opts = {"n_particles": 48, "n_moves": 1, "tau": 0.03}
+    hot = get_posterior("smc", temper=4, **opts).sample(
+        linear_cnwf, obs, 8, 1, np.random.default_rng(5)
+    )
+    ref = get_posterior("smc", **{**opts, "tau": 0.06}).sample(
+        linear_cnwf, wide, 8, 1, np.random.default_rng(5)
+    )
+    np.testing.assert_array_equal(hot.source, ref.source)
+    np.testing.assert_allclose(hot.info["log_evidence"], ref.info["log_evidence"], rtol=1e-12)
+    assert hot.info["temper"] == 4.0 and ref.info["temper"] == 1.0
+    cold = get_posterior("smc", **opts).sample(linear_cnwf, obs, 8, 1, np.random.default_rng(5))
+    assert not np.allclose(cold.info["log_evidence"], hot.info["log_evidence"])
+    # the correlated discrepancy (engine level: its tau and shape given)
+    eng = LearnedSMCEngine(tiny_circle, SMCConfig(n_particles=48, n_moves=1))
+    shape = (0.3, 0.9)
+    a = update(eng, linear_cnwf, obs, 0.03, np.random.default_rng(2), shape, kappa=4.0)
+    b = update(eng, linear_cnwf, wide, 0.06, np.random.default_rng(2), shape)
+    np.testing.assert_allclose(a.log_evidence, b.log_evidence, rtol=1e-10)
+    np.testing.assert_array_equal(a.pops[0].centres, b.pops[0].centres)
+
+
+def test_temper_is_checked_and_refused_for_the_exact_posterior(tiny_circle):
+    """A temper below 1, non-numeric or boolean is refused with what is expected; so is a
+    temper other than 1 on the exact-physics posterior, which needs none."""
+    from infotaxis_bench.models import load_surrogate
+
+    for bad in (0.5, -1, "auto", True, None, float("nan")):
+        with pytest.raises(UserInputError, match="temper must be"):
+            get_posterior("smc", temper=bad)
+    ex = load_surrogate("exact", tiny_circle)
+    post = get_posterior("smc", temper=2.0, n_particles=16)
+    with pytest.raises(UserInputError, match="leave temper at 1"):
+        post.check(ex)
+
+
+def test_temper_fit_interpolates_log_kappa_in_log_m(monkeypatch):
+    """Between two anchors log kappa is linear in log m; outside them the end anchors hold;
+    no readings, no tempering."""
+    import infotaxis_bench.posteriors.smc_learned as sl
+
+    monkeypatch.setattr(sl, "TEMPER_ANCHORS", (5, 20, 100))
+    fits = {5: 2.0, 20: 8.0, 100: 8.0}
+    monkeypatch.setattr(sl, "temper_at", lambda p, mo, sc, m: {"kappa": fits[m]})
+    assert sl.fit_temper(None, None, None, 5) == 2.0
+    assert sl.fit_temper(None, None, None, 3) == 2.0
+    assert sl.fit_temper(None, None, None, 10) == pytest.approx(4.0)
+    assert sl.fit_temper(None, None, None, 20) == 8.0
+    assert sl.fit_temper(None, None, None, 50) == pytest.approx(8.0)
+    assert sl.fit_temper(None, None, None, 400) == 8.0
+    post = get_posterior("smc", temper="fit")
+    assert sl.temper(post, None, None, 0) == 1.0
+
+
+def test_temper_bisection_finds_the_smallest_kappa_that_covers():
+    """On a known coverage curve (0.5 + 0.1 log2 kappa) the level 0.9 is first reached at
+    kappa = 16: the fit returns a kappa within one bisection step above it, covering, with every
+    smaller kappa tried short of the level; a curve that already covers gives 1, one that never
+    does the bracket's top, flagged."""
+    from infotaxis_bench.posteriors.smc_learned import bisect_temper
+
+    curve = lambda t: min(1.0, 0.5 + 0.1 * t)  # noqa: E731
+    fit = bisect_temper(curve, 0.9, 8.0, 6)
+    assert 16.0 <= fit["kappa"] <= 16.0 * 2 ** (8 / 2**6) and not fit["capped"]
+    tried = dict((k, c) for k, c in fit["coverage"])
+    assert tried[fit["kappa"]] >= 0.9
+    assert all(c < 0.9 for k, c in tried.items() if k < fit["kappa"])
+    assert len(tried) == 2 + 6
+    assert bisect_temper(lambda t: 0.95, 0.9, 8.0, 6) == {
+        "kappa": 1.0, "coverage": [[1.0, 0.95]], "capped": False}  # fmt: skip
+    never = bisect_temper(lambda t: 0.5, 0.9, 8.0, 6)
+    assert never["kappa"] == 256.0 and never["capped"]
+
+
+def test_temper_fit_covers_on_its_validation_instances_and_is_cached_on_disk(
+    linear_cnwf, tiny_circle, tmp_path, monkeypatch
+):
+    """The fitted kappa is the smallest tried whose validation coverage reaches the level
+    (or 1 when the untempered posterior does); the fit is kept in memory and in a file keyed
+    by the weights, which a fresh process reads instead of fitting again, and a damaged file is
+    fitted again rather than trusted. `sample` reports the kappa it used."""
+    import infotaxis_bench.posteriors.smc_learned as sl
+    from infotaxis_bench.models import load_surrogate
+    from infotaxis_bench.models.checkpoint import save_checkpoint
+
+    monkeypatch.setenv("INFOTAXIS_BENCH_CACHE", str(tmp_path / "cache"))
+    for name, v in {"TEMPER_INSTANCES": 4, "TEMPER_DRAWS": 40, "TEMPER_STEPS": 2,
+                    "TEMPER_LOG2_MAX": 6.0, "TEMPER_ANCHORS": (6,), "TAU_INSTANCES": 4}.items():  # fmt: skip
+        monkeypatch.setattr(sl, name, v)
+    path = tmp_path / "tiny.pt"
+    save_checkpoint(path, linear_cnwf, tiny_circle)
+    model = load_surrogate("cnwf", tiny_circle, checkpoint=str(path))
+    post = get_posterior("smc", temper="fit", n_particles=32, n_moves=1)
+    fit = sl.temper_at(post, model, tiny_circle, 6)
+    tried = dict((k, c) for k, c in fit["coverage"])
+    assert 1.0 <= fit["kappa"] <= 2.0**6 and fit["kappa"] in tried
+    if not fit["capped"]:
+        assert tried[fit["kappa"]] >= sl.TEMPER_LEVEL
+        assert all(c < sl.TEMPER_LEVEL for k, c in tried.items() if k < fit["kappa"])
+    files = list((tmp_path / "cache" / "temper").glob("*.json"))
+    assert len(files) == 1
+    # a fresh process: nothing in memory, the file answers
+    sl._TEMPER.clear()
+    monkeypatch.setattr(sl, "_fit_temper_at", lambda *a: pytest.fail("fitted again"))
+    assert sl.temper_at(post, model, tiny_circle, 6) == fit
+    s = post.sample(model, Observations(*_six(tiny_circle)), 4, 1, np.random.default_rng(0))
+    assert s.info["temper"] == fit["kappa"]
+    # a damaged file is fitted again
+    sl._TEMPER.clear()
+    files[0].write_text("{not json")
+    monkeypatch.setattr(sl, "_fit_temper_at", lambda *a: {"kappa": 3.0, "coverage": [],
+                                                          "capped": False})  # fmt: skip
+    assert sl.temper_at(post, model, tiny_circle, 6)["kappa"] == 3.0
+
+
+def _six(sc):
+    rng = np.random.default_rng(11)
+    inst = sc.sample(rng)
+    dom = sc.domain
+    x = rng.uniform(dom.points.min(0), dom.points.max(0), (100, 2))
+    x = x[dom.contains(x)][:6]
+    return x, inst.sense(x, rng), sc.sigma

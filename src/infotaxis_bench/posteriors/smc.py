@@ -69,6 +69,7 @@ from .smc_config import (  # noqa: F401 - the options and estimate, importable f
 from .smc_engine import Population, SMCEngine, SMCState  # noqa: F401
 from .smc_learned import LearnedSMCEngine, LearnedState, is_learned_forward
 from .smc_learned import noise as learned_noise
+from .smc_learned import temper as learned_temper
 from .smc_learned import update as learned_update
 
 #: engines of this process by (mesh, scenario, configuration); the oldest is dropped first
@@ -252,6 +253,12 @@ class SMCPosterior(Posterior):
                 f"posterior 'smc' needs the exact-physics surrogate ('exact') or a learned "
                 f"forward model ('cnwf'), got {name!r}"
             )
+        if self.config.temper != 1 and not is_learned_forward(surrogate):
+            raise UserInputError(
+                f"smc: temper={self.config.temper!r} tempers a learned forward map's likelihood "
+                "(cnwf@smc); the exact-physics posterior is calibrated as it is: leave temper "
+                "at 1"
+            )
         check_memory(surrogate.scenario, self.config)
 
     def engine(self, scenario, learned: bool = False) -> SMCEngine:
@@ -389,7 +396,10 @@ class SMCPosterior(Posterior):
         if is_learned_forward(surrogate):
             sc = surrogate.scenario
             tau, shape = learned_noise(self, surrogate, sc, len(obs))
-            state = learned_update(self.engine(sc, learned=True), surrogate, obs, tau, rng, shape)
+            kappa = learned_temper(self, surrogate, sc, len(obs))
+            state = learned_update(
+                self.engine(sc, learned=True), surrogate, obs, tau, rng, shape, kappa=kappa
+            )
             sigma = float(np.sqrt(obs.sigma**2 + tau**2))
         else:
             state = self.update(surrogate.scenario, obs, rng)
@@ -415,6 +425,7 @@ class SMCPosterior(Posterior):
         }
         if isinstance(state, LearnedState):
             info["tau"] = float(np.sqrt(max(sigma**2 - obs.sigma**2, 0.0)))
+            info["temper"] = kappa
             if shape is not None:
                 info["tau_length"], info["tau_share"] = shape
         return PosteriorSamples(source, fields[:, None, :], sigma, info=info)

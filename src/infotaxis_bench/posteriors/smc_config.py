@@ -17,6 +17,20 @@ _MOVES = ("centre", "amplitude", "flow")
 DISCREPANCIES = ("white", "correlated")
 
 
+def check_temper(temper) -> None:
+    if temper == "fit":
+        return
+    if (
+        isinstance(temper, bool)
+        or not isinstance(temper, int | float)
+        or not (temper >= 1 and temper <= 1e6)
+    ):
+        raise UserInputError(
+            f'smc: temper must be "fit" or a number in [1, 1e6] (the factor on the learned '
+            f"map's noise covariance; 1 leaves the likelihood as it is), got {temper!r}"
+        )
+
+
 def check_tau(tau) -> None:
     if tau == "fit":
         return
@@ -65,7 +79,12 @@ class SMCConfig:
     [`ess`, 1] keeps the last stage of a call as weighted particles, without resampling or
     sweeps, when their ESS is t or above (the resample-move of Chopin 2002 for sequential
     data): an update whose readings barely move the posterior then costs one reweighting,
-    and the next update starts from the weights."""
+    and the next update starts from the weights. `temper` (with a learned map only): the
+    factor kappa >= 1 on the noise covariance of the learned map's likelihood (its
+    likelihood raised to 1 / kappa, a generalised posterior's learning rate); 1 (the
+    default) leaves it as it is, a number fixes it, `"fit"` chooses it per sensor count so
+    that the central 90 % intervals of the sources' centre of mass cover the truth 90 % of
+    the time on validation instances (`smc_learned.fit_temper`)."""
 
     @property
     def discrepancy_model(self) -> str:
@@ -90,9 +109,11 @@ class SMCConfig:
     on_demand: bool = True
     discrepancy: str | None = None
     reweight_ess: float | None = None
+    temper: object = 1.0
 
     def __post_init__(self) -> None:
         check_tau(self.tau)
+        check_temper(self.temper)
         if self.discrepancy is not None and self.discrepancy not in DISCREPANCIES:
             raise UserInputError(
                 f"smc: discrepancy must be one of {', '.join(DISCREPANCIES)}, got "

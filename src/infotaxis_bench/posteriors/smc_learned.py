@@ -29,6 +29,21 @@ Gaussian one through whitened readings and table columns (`whiten`); `"white"` k
 independent per reading. The draws' fields are the learned linear map's (the model the
 likelihood uses) and their noise is `sqrt(sigma^2 + tau^2)`, tau the marginal sd.
 
+The discrepancy is fitted on the true source's residuals, so it treats the map's error as
+noise that does not depend on the source; measured, the posterior over the sources is then too
+narrow (its 90 % sets cover the truth less often the more readings there are,
+`reports/benchmarks.md`). `temper` corrects that with a generalised posterior's learning rate
+(Syring & Martin 2019, Biometrika 106, "Calibrating general posterior credible regions"): the
+likelihood raised to 1 / kappa, i.e. the noise covariance scaled by kappa >= 1. `"fit"`
+chooses kappa per sensor count by coverage on validation instances (`fit_temper`): the
+smallest kappa on a bisection in log2 kappa whose posteriors' central 90 % intervals of the
+sources' centre of mass hold the truth at least 90 % of the time. It is fitted at the sensor
+counts `TEMPER_ANCHORS` and interpolated linearly in log m between them (held at the end
+anchors outside), cached per model in memory and, for a model loaded from a file, on disk (the
+weights' digest in the key; `paths.cache_dir("temper")`). The predictive's noise
+(`PosteriorSamples.sigma`, for the acquisitions) stays `sqrt(sigma^2 + tau^2)`: the spread of
+one new reading about the learned field, which tempering the source posterior does not change.
+
 Every call starts from the prior with all readings: the latent, and so the table, changes with
 each new reading, so `exact@smc`'s bridge from the last posterior does not apply (it would need
 a bridge between two tables); kept histories are not used.
@@ -36,8 +51,9 @@ a bridge between two tables); kept histories are not used.
 
 from __future__ import annotations
 
+import json
 import weakref
-from dataclasses import replace
+from dataclasses import asdict, replace
 
 import numpy as np
 import torch
@@ -51,6 +67,16 @@ TAU_INSTANCES = 32
 _TAU: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # model -> {m: tau}
 _CORR: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # model -> {m: (tau, l, s)}
 _RESIDUALS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # model -> {m: [(x, e)]}
+#: the coverage fit of `temper="fit"` (`fit_temper`): validation instances per anchor, source
+#: draws per posterior, the anchors (sensor counts), the bracket of log2 kappa and the
+#: bisection's steps in it, the coverage sought
+TEMPER_INSTANCES = 32
+TEMPER_DRAWS = 200
+TEMPER_ANCHORS = (5, 20, 100)
+TEMPER_LOG2_MAX = 8.0
+TEMPER_STEPS = 5
+TEMPER_LEVEL = 0.9
+_TEMPER: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # model -> {key: {m: fit}}
 #: the correlated discrepancy's length scales tried (fractions of the domain's extent) and
 #: the shares of its correlated part
 CORR_LENGTHS = (0.025, 0.05, 0.1, 0.2, 0.4, 0.8)
@@ -222,18 +248,26 @@ def whiten(table: np.ndarray, d: np.ndarray, x: np.ndarray, sigma: float, tau: f
 
 
 def update(
-    engine: LearnedSMCEngine, model, obs: Observations, tau: float, rng, shape=None
+    engine: LearnedSMCEngine,
+    model,
+    obs: Observations,
+    tau: float,
+    rng,
+    shape=None,
+    kappa: float = 1.0,
+    adj=None,
 ) -> LearnedState:
     """The posterior over the sources given `obs` through the learned map, from the prior;
-    `shape` the correlated discrepancy's `(length, share)` (`noise`), or None."""
-    Y, W, L = adjoints(model, obs)
+    `shape` the correlated discrepancy's `(length, share)` (`noise`), or None; `kappa` the
+    factor on the noise covariance (`temper`); `adj` the readings' `adjoints`, if known."""
+    Y, W, L = adj if adj is not None else adjoints(model, obs)
     table = engine.responses.fill(Y)
     d = obs.d
-    s = float(np.sqrt(obs.sigma**2 + tau**2))
+    s = float(np.sqrt(kappa * (obs.sigma**2 + tau**2)))
     shift = 0.0
     if shape is not None and len(obs):
         table, d, shift = whiten(table, obs.d, obs.x, obs.sigma, tau, shape)
-        s = 1.0
+        s = float(np.sqrt(kappa))
     pops = []
     if engine.cfg.jumps:
         pops = [engine.prior_population(n, rng) for n in engine.counts]
@@ -246,3 +280,151 @@ def update(
     for pop in pops:
         pop.log_z += shift
     return LearnedState(engine, pops, len(obs), W, L, _mass_apply(model))
+
+
+def temper(posterior, model, scenario, m: int) -> float:
+    """The factor kappa on the noise covariance at `m` readings (`SMCConfig.temper`)."""
+    t = posterior.config.temper
+    if t != "fit":
+        return float(t)
+    return fit_temper(posterior, model, scenario, m) if m else 1.0
+
+
+def fit_temper(posterior, model, scenario, m: int) -> float:
+    """kappa at `m` readings from the fits at the anchors (`TEMPER_ANCHORS`): log kappa
+    interpolated linearly in log m, held at the end anchors outside them."""
+    a = TEMPER_ANCHORS
+    if m <= a[0] or m >= a[-1]:
+        return temper_at(posterior, model, scenario, a[0] if m <= a[0] else a[-1])["kappa"]
+    j = int(np.searchsorted(a, m))
+    lo, hi = a[j - 1], a[j]
+    k_hi = temper_at(posterior, model, scenario, hi)["kappa"]
+    if m == hi:
+        return k_hi
+    k_lo = temper_at(posterior, model, scenario, lo)["kappa"]
+    t = (np.log(m) - np.log(lo)) / (np.log(hi) - np.log(lo))
+    return float(np.exp((1 - t) * np.log(k_lo) + t * np.log(k_hi)))
+
+
+def _temper_key(posterior, scenario) -> str:
+    """What a fit depends on besides the weights: the sampler's settings (not `temper`), the
+    scenario, and the fit's own constants."""
+    cfg = {k: v for k, v in asdict(posterior.config).items() if k != "temper"}
+    fit = (TEMPER_INSTANCES, TEMPER_DRAWS, TEMPER_LOG2_MAX, TEMPER_STEPS, TEMPER_LEVEL)
+    return repr((cfg, scenario.domain.hash, repr(scenario.describe()), fit, TAU_INSTANCES))
+
+
+def _temper_file(model, key: str):
+    """The on-disk cache of a model loaded from a file (None for one built in memory)."""
+    import hashlib
+
+    from ..paths import cache_dir, file_digest
+
+    path = getattr(model, "checkpoint_path", None)
+    if path is None:
+        return None
+    try:
+        digest = file_digest(path)
+    except OSError:
+        return None
+    h = hashlib.sha256(key.encode()).hexdigest()[:16]
+    return cache_dir("temper") / f"{digest}-{h}.json"
+
+
+def temper_at(posterior, model, scenario, m: int) -> dict:
+    """The coverage fit of kappa at `m` readings: `{"kappa", "coverage"}` (the bisection's
+    kappas and coverages), cached per model and configuration, in memory and on disk."""
+    from ..paths import atomic_write
+
+    key = _temper_key(posterior, scenario)
+    per = _TEMPER.setdefault(model, {}).setdefault(key, {})
+    if m in per:
+        return per[m]
+    path = _temper_file(model, key)
+    if path is not None and path.is_file():
+        try:
+            per.update({int(k): v for k, v in json.loads(path.read_text()).items()})
+        except (OSError, ValueError):  # a damaged cache file is refitted, not trusted
+            pass
+        if m in per:
+            return per[m]
+    per[m] = fit = _fit_temper_at(posterior, model, scenario, m)
+    if fit["capped"]:
+        import warnings
+
+        warnings.warn(
+            f"cnwf@smc: temper='fit' at m = {m}: even kappa = {fit['kappa']:g} covers the "
+            f"validation sources' centre of mass only {fit['coverage'][-1][1]:.2f} of the time "
+            f"(sought {TEMPER_LEVEL}); using {fit['kappa']:g}, the posterior stays too narrow",
+            stacklevel=3,
+        )
+    if path is not None:
+        text = json.dumps({str(k): v for k, v in sorted(per.items())}, indent=1)
+
+        def write(tmp):
+            with open(tmp, "w") as f:
+                f.write(text)
+
+        atomic_write(path, write)
+    return fit
+
+
+def _fit_temper_at(posterior, model, scenario, m: int) -> dict:
+    """Bisection in log2 kappa over [0, `TEMPER_LOG2_MAX`] for the smallest kappa whose
+    posteriors on `TEMPER_INSTANCES` validation instances (seed 1, sensors uniform, common
+    random numbers for every kappa) cover the sources' centre of mass (x and y pooled) with
+    their central 90 % intervals at least `TEMPER_LEVEL` of the time. kappa = 1 if the
+    untempered posterior already does; the bracket's top (reported as `capped`) if even it
+    does not."""
+    from ..training.sampler import ObservationSampler
+    from ..validation import sensor_set
+    from .calibration import VALIDATION_SEED
+
+    dom = scenario.domain
+    engine = posterior.engine(scenario, learned=True)
+    tau, shape = noise(posterior, model, scenario, m)
+    sampler = ObservationSampler(dom, sigma=scenario.sigma)
+    rng = np.random.default_rng([VALIDATION_SEED, m, 13])
+    cases = []
+    for i in range(TEMPER_INSTANCES):
+        inst = scenario.sample(rng)
+        obs = sensor_set(sampler, inst.u, m, (VALIDATION_SEED, i, m, 13))
+        w = inst.f * dom.weights
+        cases.append((obs, adjoints(model, obs), (w @ dom.points) / w.sum()))
+
+    def coverage(log2k: float) -> float:
+        hits = []
+        for i, (obs, adj, truth) in enumerate(cases):
+            r = np.random.default_rng([VALIDATION_SEED, m, 13, i])
+            st = update(engine, model, obs, tau, r, shape, kappa=2.0**log2k, adj=adj)
+            _, _, c, b = st.draw(TEMPER_DRAWS, r)
+            w = engine.responses.sources(c, b) * dom.weights
+            com = (w @ dom.points) / w.sum(1, keepdims=True)
+            lo, hi = np.quantile(com, [0.05, 0.95], axis=0)
+            hits += list((lo <= truth) & (truth <= hi))
+        return float(np.mean(hits))
+
+    return bisect_temper(coverage, TEMPER_LEVEL, TEMPER_LOG2_MAX, TEMPER_STEPS)
+
+
+def bisect_temper(coverage, level: float, log2_max: float, steps: int) -> dict:
+    """The smallest kappa = 2^t, t in [0, `log2_max`], with `coverage(t) >= level`, by
+    bisection (`steps` halvings of the bracket, then its upper end): `{"kappa", "coverage"
+    (each tried kappa with its coverage), "capped"}`; 1 without bisecting if `coverage(0)`
+    reaches the level, the bracket's top (capped) if `coverage(log2_max)` does not."""
+    tried = {0.0: coverage(0.0)}
+    if tried[0.0] >= level:
+        return {"kappa": 1.0, "coverage": [[1.0, tried[0.0]]], "capped": False}
+    lo, hi = 0.0, float(log2_max)
+    tried[hi] = coverage(hi)
+    capped = tried[hi] < level
+    if not capped:
+        for _ in range(steps):
+            mid = 0.5 * (lo + hi)
+            tried[mid] = coverage(mid)
+            lo, hi = (lo, mid) if tried[mid] >= level else (mid, hi)
+    return {
+        "kappa": float(2.0**hi),
+        "coverage": [[float(2.0**k), v] for k, v in sorted(tried.items())],
+        "capped": bool(capped),
+    }
