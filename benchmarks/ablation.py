@@ -310,7 +310,7 @@ def pooled(by, ms) -> list[str]:
     from infotaxis_bench.stats import ratio_interval
 
     designs = {}
-    for label, m in by:
+    for label, _m in by:
         design, s = split_seed(label)
         designs.setdefault(design, set()).add(s)
     out = []

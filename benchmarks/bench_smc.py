@@ -287,8 +287,11 @@ def calibration_learned(sc, ex, args):
         "white": ("cnwf@smc, white", cnwf, {"discrepancy": "white"}),
         "correlated": ("cnwf@smc, correlated", cnwf, {"discrepancy": "correlated"}),
         # the correlated discrepancy with the likelihood's temperature fitted for coverage
-        "tempered": ("cnwf@smc, correlated, temper fit", cnwf,
-                     {"discrepancy": "correlated", "temper": "fit"}),  # fmt: skip
+        "tempered": (
+            "cnwf@smc, correlated, temper fit",
+            cnwf,
+            {"discrepancy": "correlated", "temper": "fit"},
+        ),  # fmt: skip
     }
     unknown = set(args.models.split(",")) - set(runs)
     if unknown:
