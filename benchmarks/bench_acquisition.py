@@ -3,7 +3,12 @@
 1. One full-mesh BALD evaluation from given draws, S = 16 source x T = 8 field draws on the
    default circle mesh: ms per call for the `accurate`, `fast` and closed-form `exact`
    estimators (and `variance` for scale).
-2. Gossip cost growth in robots (8, 32, 128): seconds per iteration of (a) the controller alone
+2. The joint batch rule (`acquisitions/joint.py`): the five greedy steps of one batch over the
+   full mesh from S = 16 exact draws (T = 1, 16 noise draws, as in
+   `studies/bald_vs_variance_smc.py`'s `bald-joint` arm), the compiled kernel against the numpy
+   reference side by side (order alternating, median of the repeats), and their largest
+   difference.
+3. Gossip cost growth in robots (8, 32, 128): seconds per iteration of (a) the controller alone
    (share + move) and (b) the whole distributed iteration, every robot drawing from its own
    exact posterior (S = 16) and computing its own BALD field.
 
@@ -66,6 +71,41 @@ def bench_bald(scenario, model, repeats: int) -> list[tuple[str, float]]:
     return rows
 
 
+def bench_joint(scenario, model, repeats: int) -> list[str]:
+    from infotaxis_bench.acquisitions.joint import joint_information, noise_draws
+
+    dom = scenario.domain
+    rng = np.random.default_rng(0)
+    inst = scenario.sample(rng)
+    x = dom.points[rng.choice(np.flatnonzero(~dom.boundary), 5, replace=False)]
+    obs = Observations(x, inst.sense(x, rng), scenario.sigma)
+    ex = get_posterior("gaussian").sample(model, obs, 16, 1, rng)
+    eps = noise_draws(16, 5, 16, rng)
+
+    def batch(kernels):
+        picked, out = [], []
+        for _ in range(5):
+            u = joint_information(ex.field, ex.sigma, picked, eps, kernels=kernels)
+            picked.append(int(np.argmax(u)))
+            out.append(u)
+        return picked, np.array(out)
+
+    times = {"numba": [], "numpy": []}
+    got = {k: batch(k) for k in times}  # warm-up (and the compilation, or its cache load)
+    for i in range(repeats):
+        for k in ("numba", "numpy") if i % 2 else ("numpy", "numba"):
+            t = time.perf_counter()
+            batch(k)
+            times[k].append(time.perf_counter() - t)
+    a, b = np.median(times["numpy"]), np.median(times["numba"])
+    diff = np.abs(got["numba"][1] - got["numpy"][1]).max()
+    return [
+        f"| joint batch, 5 greedy steps, numpy reference | {1e3 * a:.0f} |",
+        f"| joint batch, 5 greedy steps, compiled | {1e3 * b:.0f} ({a / b:.2f}x faster; same "
+        f"sites: {got['numba'][0] == got['numpy'][0]}, largest difference {diff:.1e} nats) |",
+    ]
+
+
 def bench_gossip(scenario, model, teams, iterations: int) -> list[tuple[int, float, float]]:
     dom = scenario.domain
     post, acq = get_posterior("gaussian"), get_acquisition("bald")
@@ -94,6 +134,7 @@ def bench_gossip(scenario, model, teams, iterations: int) -> list[tuple[int, flo
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats, teams 8 and 32 only")
+    ap.add_argument("--joint-only", action="store_true", help="only the joint batch rule (2)")
     args = ap.parse_args()
     scenario = get_scenario("circle")
     t0 = time.perf_counter()
@@ -103,8 +144,13 @@ def main() -> None:
     print(f"date {datetime.date.today()}  machine {platform.machine()}  nproc {os.cpu_count()}")
     print(f"circle mesh: {scenario.domain.n} nodes; exact model setup {setup:.2f} s")
     print("\n| evaluation (S=16, T=8, full mesh) | ms per call |\n|---|---|")
-    for label, ms in bench_bald(scenario, model, 3 if args.quick else 10):
-        print(f"| {label} | {ms:.1f} |")
+    if not args.joint_only:
+        for label, ms in bench_bald(scenario, model, 3 if args.quick else 10):
+            print(f"| {label} | {ms:.1f} |")
+    for row in bench_joint(scenario, model, 3 if args.quick else 6):
+        print(row)
+    if args.joint_only:
+        return
     teams = (8, 32) if args.quick else (8, 32, 128)
     print("\n| robots | controller s/iter (share+move) | full iteration s/iter |\n|---|---|---|")
     for R, tc, ta in bench_gossip(scenario, model, teams, 2 if args.quick else 3):

@@ -98,3 +98,20 @@ def test_joint_batch_rule_runs_in_a_study_and_needs_bald(monkeypatch):
     )
     with pytest.raises(UserInputError, match="needs acquisition 'bald'"):
         Study(arms=[bad], **base).run(progress=False)
+
+
+@pytest.mark.parametrize("S,T", [(6, 1), (3, 4)])
+def test_compiled_joint_information_matches_the_numpy_reference(S, T):
+    """The compiled kernel (the default) against the numpy reference, with exact draws and
+    with several field draws per source draw, an empty batch, one site and a site taken
+    twice: equal to rounding. A bad `kernels` is refused."""
+    rng = np.random.default_rng(4)
+    field = rng.normal(0, 0.05, (S, T, 40))
+    eps = noise_draws(S * T, 4, 12, rng)
+    for picked in ([], [5], [5, 9, 9]):
+        ref = joint_information(field, 0.02, picked, eps, kernels="numpy")
+        got = joint_information(field, 0.02, picked, eps)
+        assert np.abs(ref).max() > 0.1
+        np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-12)
+    with pytest.raises(ValueError, match="kernels must be one of numba, numpy"):
+        joint_information(field, 0.02, [], eps, kernels="cuda")

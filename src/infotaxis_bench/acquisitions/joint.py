@@ -30,16 +30,37 @@ def noise_draws(K: int, q_max: int, n_noise: int, rng: np.random.Generator) -> n
     return rng.standard_normal((K, int(n_noise), int(q_max)))
 
 
-def joint_information(field: np.ndarray, sigma: float, picked, eps: np.ndarray) -> np.ndarray:
+#: implementations of `joint_information`: the compiled kernel (`joint_kernels.py`, the
+#: default) and the numpy reference it is tested against
+KERNELS = ("numba", "numpy")
+
+
+def joint_information(
+    field: np.ndarray, sigma: float, picked, eps: np.ndarray, kernels: str = "numba"
+) -> np.ndarray:
     """`(n,)`: `I(y_{picked + [c]}; f | D)` for every node c (nats).
 
     `field (S, T, n)` posterior field draws, `picked` node indices already in the batch,
-    `eps (S*T, J, q_max)` from `noise_draws` with `q_max > len(picked)`."""
+    `eps (S*T, J, q_max)` from `noise_draws` with `q_max > len(picked)`; `kernels` one of
+    `KERNELS`."""
     S, T, n = field.shape
     K, q = S * T, len(picked)
-    U = field.reshape(K, n)
     if eps.shape[0] != K or eps.shape[2] <= q:
         raise ValueError(f"noise draws {eps.shape} do not cover {K} components and {q + 1} sites")
+    if kernels == "numba":
+        from .joint_kernels import joint_information_compiled
+
+        Ut = np.ascontiguousarray(np.asarray(field, dtype=np.float64).reshape(K, n).T)
+        return joint_information_compiled(
+            Ut,
+            np.asarray(list(picked), dtype=np.int64),
+            np.ascontiguousarray(eps, dtype=np.float64),
+            float(sigma),
+            int(T),
+        )
+    if kernels != "numpy":
+        raise ValueError(f"kernels must be one of {', '.join(KERNELS)}, got {kernels!r}")
+    U = field.reshape(K, n)
     J = eps.shape[1]
     UA = U[:, list(picked)]  # (K, q)
     diff = UA[:, None, :] - UA[None, :, :]  # (K, K, q): u_r - u_s
