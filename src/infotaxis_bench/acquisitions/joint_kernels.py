@@ -16,7 +16,6 @@ import numpy as np
 
 from ..models.kernels import _jit
 
-
 #: a component whose log density is this far under the largest one adds less than
 #: exp(-40) = 4e-18 of the sum (the largest adds 1): left out, with its exponential, which
 #: is slow for such arguments
