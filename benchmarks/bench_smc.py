@@ -505,6 +505,8 @@ UPDATES = {
     "ess0.3": ("ESS target 0.3", {"ess": 0.3}),
     "reweight": ("weighted last stage (reweight_ess 0.5)", {"reweight_ess": 0.5}),
     "reweight0.8": ("weighted last stage (reweight_ess 0.8)", {"reweight_ess": 0.8}),
+    "freeze1e-4": ("counts under 1e-4 frozen", {"freeze": 1e-4}),
+    "freeze1e-3": ("counts under 1e-3 frozen", {"freeze": 1e-3}),
 }
 
 
@@ -520,7 +522,7 @@ def updates(sc, ex, args):
     """A closed loop's updates, side by side in one process: every count swept and every
     flow's columns computed (`freeze=0, on_demand=False`, the sampler before these options),
     the negligible counts frozen (`freeze`, 1e-8), and the defaults (frozen counts and
-    columns on demand). From one posterior of the first 20 readings, 16 updates of +5
+    columns on demand). From one posterior of the first `--start` readings (20), updates of +5
     readings to 100, the settings' turns rotating per instance; the updates' time, the frozen
     counts, the restarts, and at 100 readings the posterior-mean W2² (paired ratio to the
     first setting) and p(true n)."""
@@ -548,6 +550,10 @@ def updates(sc, ex, args):
     frozen, restarts = {k: [] for k in names}, {k: 0 for k in names}
     w2, pn = {k: [] for k in names}, {k: [] for k in names}
     plus5, cov_n, cov_f = {k: [] for k in names}, {k: [] for k in names}, {k: [] for k in names}
+    m0 = args.start
+    if not 0 < m0 < 100 or m0 % 5:
+        raise SystemExit(f"--start {m0}: expected a multiple of 5 in 5..95")
+    n_up = (100 - m0) // 5
     for seed in range(args.first, args.first + args.n):
         rng = np.random.default_rng([seed, 105])
         inst = sc.sample(rng)
@@ -555,7 +561,7 @@ def updates(sc, ex, args):
         obs = Observations(obs105.x[:100], obs105.d[:100], obs105.sigma)
         first = posts[names[0]]
         first._kept.clear()
-        first.sample(ex, Observations(obs.x[:20], obs.d[:20], obs.sigma), 1, 1,
+        first.sample(ex, Observations(obs.x[:m0], obs.d[:m0], obs.sigma), 1, 1,
                      np.random.default_rng(seed))  # fmt: skip
         start = type("H", (), {"_kept": copy.copy(first._kept)})()
         turn = seed % len(names)
@@ -563,7 +569,7 @@ def updates(sc, ex, args):
             post = posts[k]
             _copy_kept(start, post)
             t_all, fr = 0.0, 0
-            for m in range(25, 101, 5):
+            for m in range(m0 + 5, 101, 5):
                 o = Observations(obs.x[:m], obs.d[:m], obs.sigma)
                 t = time.perf_counter()
                 s = post.sample(ex, o, 1, 1, np.random.default_rng([seed, m]))
@@ -572,7 +578,7 @@ def updates(sc, ex, args):
                 per_update[k].append(dt)
                 fr += int(s.info["frozen"].sum())
             times[k].append(t_all)
-            frozen[k].append(fr / 16)
+            frozen[k].append(fr / n_up)
             restarts[k] += s.info["restarts"]
             w2[k].append(w2_squared(s.info["posterior"].mean_source(), inst.f, d.points,
                                     d.weights, C, 1e-6))  # fmt: skip
@@ -592,8 +598,8 @@ def updates(sc, ex, args):
               flush=True)  # fmt: skip
     base = names[0]
     rows = [
-        f"| setting ({args.n} instances, 16 updates of +5 from 20 to 100 readings) | median "
-        "update | the 16 updates per instance, median | speed-up, median [min, max] | frozen "
+        f"| setting ({args.n} instances, {n_up} updates of +5 from {m0} to 100 readings) | "
+        f"median update | the {n_up} updates per instance, median | speed-up, median [min, max] | frozen "
         "counts per update | restarts | posterior-mean W2² at 100 | W2² ratio (paired) | mean "
         "p(true n) | 90 % sets at 100 cover: n, flow | flow coverage − the first's (paired) "
         "| +5 on 100, median | +5 on 100, speed-up median [min, max] |",
@@ -1086,6 +1092,12 @@ def main() -> None:
         default="",
         help="part updates: a comma list of its settings (default all,frozen,default): "
         + "; ".join(f"{k} ({v[0]})" for k, v in UPDATES.items()),
+    )
+    ap.add_argument(
+        "--start",
+        type=int,
+        default=20,
+        help="part updates: the readings of the first posterior (then +5 to 100)",
     )
     ap.add_argument("--save", default="", help="part moves: JSON-lines files (comma list)")
     ap.add_argument("--checkpoint", default="", help="part calibration_learned: a CNWF checkpoint")
