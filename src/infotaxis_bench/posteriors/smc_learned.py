@@ -328,7 +328,10 @@ def _temper_file(model, key: str):
     except OSError:
         return None
     h = hashlib.sha256(key.encode()).hexdigest()[:16]
-    return cache_dir("temper") / f"{digest}-{h}.json"
+    try:
+        return cache_dir("temper") / f"{digest}-{h}.json"
+    except OSError:  # no writable cache: the fit is kept in memory only
+        return None
 
 
 def temper_at(posterior, model, scenario, m: int) -> dict:
@@ -365,7 +368,10 @@ def temper_at(posterior, model, scenario, m: int) -> dict:
             with open(tmp, "w") as f:
                 f.write(text)
 
-        atomic_write(path, write)
+        try:
+            atomic_write(path, write)
+        except OSError:  # a cache that cannot be written costs a refit elsewhere, not the call
+            pass
     return fit
 
 
