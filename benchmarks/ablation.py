@@ -321,10 +321,10 @@ def pooled(by, ms) -> list[str]:
         for m in ms:
             w, b = [], []
             for s in sorted(seeds):
+                if design == "arch 2" and s == 0:
+                    continue  # the recipe's other seeds are read against seed 0
                 label = design if s == 0 else f"{design} seed {s}"
                 base = "arch 2" if design == "arch 2" else baseline_of(label)
-                if design == "arch 2" and s == 0:
-                    continue
                 got, ref = by.get((label, m), {}), by.get((base, m), {})
                 both = sorted(set(got) & set(ref))
                 w += [got[i] for i in both]

@@ -49,15 +49,21 @@ def _median_ms(fn, repeats: int) -> float:
     return 1e3 * float(np.median(t))
 
 
-def bench_bald(scenario, model, repeats: int) -> list[tuple[str, float]]:
-    """Draws: the exact posterior after 5 readings (S = 16), each field perturbed by T = 8
-    forward-model draws (5 % relative noise), as a learned forward model would give."""
+def _after_five_readings(scenario, model, T: int):
+    """16 x `T` draws of the Gaussian reference after 5 readings at interior nodes of a
+    seeded instance, and the generator that drew them (its later draws continue the stream)."""
     dom = scenario.domain
     rng = np.random.default_rng(0)
     inst = scenario.sample(rng)
     x = dom.points[rng.choice(np.flatnonzero(~dom.boundary), 5, replace=False)]
     obs = Observations(x, inst.sense(x, rng), scenario.sigma)
-    ex = get_posterior("gaussian").sample(model, obs, 16, 8, rng)
+    return get_posterior("gaussian").sample(model, obs, 16, T, rng), rng
+
+
+def bench_bald(scenario, model, repeats: int) -> list[tuple[str, float]]:
+    """Draws: the exact posterior after 5 readings (S = 16), each field perturbed by T = 8
+    forward-model draws (5 % relative noise), as a learned forward model would give."""
+    ex, rng = _after_five_readings(scenario, model, 8)
     field = ex.field * (1 + 0.05 * rng.standard_normal(ex.field.shape))
     ps = PosteriorSamples(ex.source, field, ex.sigma)
     rows = []
@@ -74,12 +80,7 @@ def bench_bald(scenario, model, repeats: int) -> list[tuple[str, float]]:
 def bench_joint(scenario, model, repeats: int) -> list[str]:
     from infotaxis_bench.acquisitions.joint import joint_information, noise_draws
 
-    dom = scenario.domain
-    rng = np.random.default_rng(0)
-    inst = scenario.sample(rng)
-    x = dom.points[rng.choice(np.flatnonzero(~dom.boundary), 5, replace=False)]
-    obs = Observations(x, inst.sense(x, rng), scenario.sigma)
-    ex = get_posterior("gaussian").sample(model, obs, 16, 1, rng)
+    ex, rng = _after_five_readings(scenario, model, 1)
     eps = noise_draws(16, 5, 16, rng)
 
     def batch(kernels):

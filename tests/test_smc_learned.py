@@ -285,7 +285,7 @@ def test_temper_bisection_finds_the_smallest_kappa_that_covers():
 
 
 def test_temper_fit_covers_on_its_validation_instances_and_is_cached_on_disk(
-    linear_cnwf, tiny_circle, tmp_path, monkeypatch
+    linear_cnwf, readings, tiny_circle, tmp_path, monkeypatch
 ):
     """The fitted kappa is the smallest tried whose validation coverage reaches the level
     (or 1 when the untempered posterior does); the fit is kept in memory and in a file keyed
@@ -315,7 +315,7 @@ def test_temper_fit_covers_on_its_validation_instances_and_is_cached_on_disk(
     sl._TEMPER.clear()
     monkeypatch.setattr(sl, "_fit_temper_at", lambda *a: pytest.fail("fitted again"))
     assert sl.temper_at(post, model, tiny_circle, 6) == fit
-    s = post.sample(model, Observations(*_six(tiny_circle)), 4, 1, np.random.default_rng(0))
+    s = post.sample(model, readings[1], 4, 1, np.random.default_rng(0))  # past the anchor
     assert s.info["temper"] == fit["kappa"]
     # a damaged file is fitted again
     sl._TEMPER.clear()
@@ -323,12 +323,3 @@ def test_temper_fit_covers_on_its_validation_instances_and_is_cached_on_disk(
     monkeypatch.setattr(sl, "_fit_temper_at", lambda *a: {"kappa": 3.0, "coverage": [],
                                                           "capped": False})  # fmt: skip
     assert sl.temper_at(post, model, tiny_circle, 6)["kappa"] == 3.0
-
-
-def _six(sc):
-    rng = np.random.default_rng(11)
-    inst = sc.sample(rng)
-    dom = sc.domain
-    x = rng.uniform(dom.points.min(0), dom.points.max(0), (100, 2))
-    x = x[dom.contains(x)][:6]
-    return x, inst.sense(x, rng), sc.sigma

@@ -391,12 +391,16 @@ def _fit_temper_at(posterior, model, scenario, m: int) -> dict:
     tau, shape = noise(posterior, model, scenario, m)
     sampler = ObservationSampler(dom, sigma=scenario.sigma)
     rng = np.random.default_rng([VALIDATION_SEED, m, 13])
+
+    def centroid(f):  # centres of mass (S, 2) of nodal sources (S, n)
+        w = np.atleast_2d(f) * dom.weights
+        return (w @ dom.points) / w.sum(1, keepdims=True)
+
     cases = []
     for i in range(TEMPER_INSTANCES):
         inst = scenario.sample(rng)
         obs = sensor_set(sampler, inst.u, m, (VALIDATION_SEED, i, m, 13))
-        w = inst.f * dom.weights
-        cases.append((obs, adjoints(model, obs), (w @ dom.points) / w.sum()))
+        cases.append((obs, adjoints(model, obs), centroid(inst.f)[0]))
 
     def coverage(log2k: float) -> float:
         hits = []
@@ -404,8 +408,7 @@ def _fit_temper_at(posterior, model, scenario, m: int) -> dict:
             r = np.random.default_rng([VALIDATION_SEED, m, 13, i])
             st = update(engine, model, obs, tau, r, shape, kappa=2.0**log2k, adj=adj)
             _, _, c, b = st.draw(TEMPER_DRAWS, r)
-            w = engine.responses.sources(c, b) * dom.weights
-            com = (w @ dom.points) / w.sum(1, keepdims=True)
+            com = centroid(engine.responses.sources(c, b))
             lo, hi = np.quantile(com, [0.05, 0.95], axis=0)
             hits += list((lo <= truth) & (truth <= hi))
         return float(np.mean(hits))
