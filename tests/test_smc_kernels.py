@@ -124,6 +124,28 @@ def test_each_kernel_matches_the_reference_function(case):
     assert np.array_equal(a, b)
 
 
+def test_compiled_exponential_is_within_one_ulp_of_numpys():
+    """`exp_into`, the vectorised exponential of the kernel densities, the posterior mean and
+    the joint rule: within 1 ulp of numpy's over the whole range it serves, 0 below its
+    floor, in place as out of place."""
+    rng = np.random.default_rng(0)
+    x = np.concatenate(
+        [-708 * rng.random(20_000), -3 * rng.random(20_000), 709 * rng.random(5_000),
+         [0.0, -708.0, 709.0, -1e-300, np.log(2.0), -np.log(2.0) / 2]]
+    )  # fmt: skip
+    out = np.empty_like(x)
+    kernels.exp_into(x, out)
+    ref = np.exp(x)
+    assert np.all(np.abs(out - ref) <= np.spacing(ref))
+    low = np.array([-708.5, -745.0, -1e6, -np.inf])
+    got = low.copy()
+    kernels.exp_into(got, got)
+    assert np.array_equal(got, np.zeros(4))
+    y = x.copy()
+    kernels.exp_into(y, y)
+    assert np.array_equal(y, out)
+
+
 def test_compiled_mean_source_matches_the_nodal_bumps(case):
     """The posterior-mean source of a population (`SMCState.mean_source` on the compiled
     path) against the reference's nodal bumps, a zero weight included."""

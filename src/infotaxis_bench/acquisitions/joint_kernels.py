@@ -5,8 +5,8 @@ One pass per candidate node, noise draw and component: the log densities of the 
 noisy reading under every component, their log-sum-exp over all components and over those of
 the same source draw, without the `(candidates, J, K, K)` temporaries of the numpy reference.
 The term `sigma^2 |eps|^2`, the same for every component a reading is scored under, cancels
-between the two sums and is left out, and so are components under exp(-40) of the largest in
-the sum over all (`_FAR`). `tests/test_joint.py` checks the kernel against the
+between the two sums and is left out. The exponentials are `models.kernels.exp_into`'s
+(within 1 ulp of numpy's, vectorised). `tests/test_joint.py` checks the kernel against the
 reference.
 """
 
@@ -14,12 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..models.kernels import _jit
-
-#: a component whose log density is this far under the largest one adds less than
-#: exp(-40) = 4e-18 of the sum (the largest adds 1): left out, with its exponential, which
-#: is slow for such arguments
-_FAR = -40.0
+from ..models.kernels import _jit, exp_into
 
 
 @_jit
@@ -49,7 +44,7 @@ def joint_information_compiled(Ut, picked, eps, sigma, T):
     two_sigma = 2.0 * sigma
     logK, logT = np.log(K), np.log(T)
     out = np.empty(n)
-    a = np.empty(K)
+    a, b = np.empty(K), np.empty(K)
     for c in range(n):
         u = Ut[c]
         acc = 0.0
@@ -63,15 +58,16 @@ def joint_information_compiled(Ut, picked, eps, sigma, T):
                     v = -(D[r, s] + dc * dc + two_sigma * (E[j, r, s] + ec * dc)) * inv
                     a[s] = v
                     mx = max(mx, v)
+                for s in range(K):
+                    a[s] -= mx
+                exp_into(a, b)
                 tot = 0.0
                 for s in range(K):
-                    d = a[s] - mx
-                    if d > _FAR:  # a farther component adds under 1e-17 of the sum
-                        tot += np.exp(d)
+                    tot += b[s]
                 own = 0.0
                 g0 = (r // T) * T
                 for s in range(g0, g0 + T):  # the components of r's source draw
-                    own += np.exp(a[s] - mx)
+                    own += b[s]
                 acc += (np.log(own) - logT) - (np.log(tot) - logK)
         out[c] = max(acc / (J * K), 0.0)
     return out

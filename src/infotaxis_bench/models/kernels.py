@@ -65,6 +65,52 @@ _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 _KEYS_A = -0.5
 _TWO_PI = 2.0 * np.pi
 
+#: `exp_into`'s constants: log2(e), and ln 2 split in two (fdlibm's split: the high part has
+#: 32 significant bits, so k * hi is exact for |k| < 2^21) for the Cody-Waite reduction
+_LOG2E = 1.4426950408889634
+_LN2_HI = 6.93147180369123816490e-01
+_LN2_LO = 1.90821492927058770002e-10
+#: below this, `exp_into` gives 0 (numpy's exp gives subnormals down to -745)
+EXP_MIN = -708.0
+# 1 / k! for k = 2..13: the Taylor series of exp on |r| <= ln(2) / 2, whose remainder after
+# the r^13 term is under 4e-18 relative
+_I2, _I3, _I4, _I5 = 1 / 2, 1 / 6, 1 / 24, 1 / 120
+_I6, _I7, _I8, _I9 = 1 / 720, 1 / 5040, 1 / 40320, 1 / 362880
+_I10, _I11, _I12, _I13 = 1 / 3628800, 1 / 39916800, 1 / 479001600, 1 / 6227020800
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
+def exp_into(x, out):
+    """`out[:] = exp(x[:])` for C-contiguous float64 arrays `(n,)`, within 1 ulp of numpy's
+    `exp` for -708 <= x <= 709, and 0 below -708 (no subnormals). numba's `np.exp` is a
+    scalar call per element (about 8 ns on this project's machine); this loop (x = k ln 2 + r,
+    exp(r) by its Taylor polynomial, 2^k added to the exponent bits) vectorises, about 4x
+    faster, when `out` and `x` are distinct arrays: `out` may be `x`, with the same numbers,
+    but then the loop runs scalar, about as slow as `np.exp` (`tests/test_smc_kernels.py`
+    checks the accuracy; the timings are in `reports/benchmarks.md`)."""
+    bits = out.view(np.int64)
+    for i in range(x.shape[0]):
+        xi = x[i]
+        c = min(max(xi, EXP_MIN), 709.0)
+        k = np.floor(c * _LOG2E + 0.5)
+        r = (c - k * _LN2_HI) - k * _LN2_LO
+        p = _I12 + r * _I13
+        p = _I11 + r * p
+        p = _I10 + r * p
+        p = _I9 + r * p
+        p = _I8 + r * p
+        p = _I7 + r * p
+        p = _I6 + r * p
+        p = _I5 + r * p
+        p = _I4 + r * p
+        p = _I3 + r * p
+        p = _I2 + r * p
+        p = 1.0 + r * p
+        out[i] = 1.0 + r * p
+        bits[i] += np.int64(k) << 52
+        if xi < EXP_MIN:
+            out[i] = 0.0
+
 
 @_jit
 def _keys4(t, out):

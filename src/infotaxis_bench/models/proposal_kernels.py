@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import UserInputError
-from .kernels import _TWO_PI, _jit
+from .kernels import _TWO_PI, _jit, exp_into
 
 
 @_jit
@@ -39,10 +39,20 @@ def _wrapped_exponents(to, pts, h):
     return out
 
 
+@_jit
 def _log_sum_exp0(E, norm):
-    # numpy's SIMD exp is several times faster than a compiled scalar loop's
-    with np.errstate(divide="ignore"):
-        return np.log(np.exp(E).sum(1)) - norm
+    """`log(sum(exp(E), 1)) - norm` `(P,)` of exponents `E (P, Q)`, -inf where
+    a row's exponentials all underflow."""
+    P, Q = E.shape
+    out = np.empty(P)
+    row = np.empty(Q)
+    for p in range(P):
+        exp_into(E[p], row)
+        s = 0.0
+        for q in range(Q):
+            s += row[q]
+        out[p] = np.log(s) - norm if s > 0.0 else -np.inf
+    return out
 
 
 def log_kde(c, pts, h):

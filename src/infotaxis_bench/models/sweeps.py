@@ -28,6 +28,7 @@ from .kernels import (
     _order,
     _split_ll,
     _workspace,
+    exp_into,
     moved_source,
 )
 from .proposal_kernels import raster_contains, raster_point
@@ -62,12 +63,18 @@ def _region_draws(rng, total, R, lo, hi, step, width, out):
 
 
 @_jit
-def _log_kde1(x, y, pts, g, norm):
-    s = 0.0
+def _log_kde1(x, y, pts, g, norm, buf):
+    """The log kernel density at (x, y) of the kernels at `pts (Q, 2)` (`g = -1 / (2 h^2)`);
+    `buf (2, Q)` work space (exponents, exponentials)."""
+    e, v = buf[0], buf[1]
     for q in range(pts.shape[0]):
         dx = x - pts[q, 0]
         dy = y - pts[q, 1]
-        s += np.exp((dx * dx + dy * dy) * g)
+        e[q] = (dx * dx + dy * dy) * g
+    exp_into(e, v)
+    s = 0.0
+    for q in range(pts.shape[0]):
+        s += v[q]
     return np.log(s) - norm if s > 0.0 else -np.inf
 
 
@@ -103,6 +110,7 @@ def centre_amp_sweep(
     z_new = np.empty(N)
     lo, ln = np.zeros(N), np.zeros(N)
     prior = np.empty((N, 2))
+    kbuf = np.empty((2, Q))
     ws = _workspace(n, m, sigma)
     beta, pred, inv, const = ws[4:]
     for k in range(n):
@@ -135,7 +143,7 @@ def centre_amp_sweep(
             dx = new[p, 0] - centres[p, k, 0]
             dy = new[p, 1] - centres[p, k, 1]
             walk = -0.5 * (dx * dx + dy * dy) / (step * step) - wnorm
-            kde_new[p] = _log_kde1(new[p, 0], new[p, 1], pts, g, knorm)
+            kde_new[p] = _log_kde1(new[p, 0], new[p, 1], pts, g, knorm, kbuf)
             log_q[p] = _lse3(lw_walk + walk, lw_kde + kde_c[p, k], lw_prior) - _lse3(
                 lw_walk + walk, lw_kde + kde_new[p], lw_prior
             )
@@ -199,8 +207,10 @@ def _wrap(x):
 
 
 @_jit
-def _log_kde_wrapped1(to, pts, h, norm):
-    s = 0.0
+def _log_kde_wrapped1(to, pts, h, norm, buf):
+    """The log wrapped kernel density at angle `to` of the kernels at `pts (Q,)`, bandwidth
+    `h`; `buf (2, Q)` work space (exponents, exponentials)."""
+    e, v = buf[0], buf[1]
     for q in range(pts.shape[0]):
         x = to - pts[q] + np.pi
         # np.mod(x, 2 pi), exactly, without the division where one addition or subtraction
@@ -212,7 +222,11 @@ def _log_kde_wrapped1(to, pts, h, norm):
         elif not (x >= 0.0 and x < _TWO_PI):
             x = x % _TWO_PI
         x = (x - np.pi) / h
-        s += np.exp(-0.5 * x * x)
+        e[q] = -0.5 * x * x
+    exp_into(e, v)
+    s = 0.0
+    for q in range(pts.shape[0]):
+        s += v[q]
     return np.log(s) - norm if s > 0.0 else -np.inf
 
 
@@ -233,6 +247,7 @@ def angle_propose(rng, flow, pts, h, kde_flow, mix, out, log_q, kde_new, walk):
     for p in range(N):
         out[p] = flow[p] + h * rng.standard_normal()
     pick = np.empty(N, np.int64)
+    kbuf = np.empty((2, Q))
     for p in range(N):
         if u[p] >= p_walk and u[p] < p_walk + p_kde:
             pick[p] = rng.integers(0, Q)
@@ -246,7 +261,7 @@ def angle_propose(rng, flow, pts, h, kde_flow, mix, out, log_q, kde_new, walk):
         out[p] = out[p] % _TWO_PI
         dd = _wrap(out[p] - flow[p]) / h
         wk = -0.5 * dd * dd - wnorm
-        kde_new[p] = _log_kde_wrapped1(out[p], pts, h, norm)
+        kde_new[p] = _log_kde_wrapped1(out[p], pts, h, norm, kbuf)
         log_q[p] = _lse3(lw_walk + wk, lw_kde + kde_flow[p], lw_prior) - _lse3(
             lw_walk + wk, lw_kde + kde_new[p], lw_prior
         )

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .kernels import _jit
+from .kernels import _jit, exp_into
 
 
 @_jit
@@ -20,18 +20,20 @@ def mean_bumps(centres, beta, points, weights, width):
     N, K = beta.shape
     n = points.shape[0]
     out = np.zeros(n)
-    g = np.empty(n)
+    g, x = np.empty(n), np.empty(n)
     e = -0.5 / (width * width)
     for p in range(N):
         for k in range(K):
             if beta[p, k] == 0.0:
                 continue
             cx, cy = centres[p, k, 0], centres[p, k, 1]
-            z = 0.0
             for i in range(n):
                 dx = points[i, 0] - cx
                 dy = points[i, 1] - cy
-                g[i] = np.exp((dx * dx + dy * dy) * e)
+                x[i] = (dx * dx + dy * dy) * e
+            exp_into(x, g)
+            z = 0.0
+            for i in range(n):
                 z += g[i] * weights[i]
             c = beta[p, k] / max(z, 1e-300)
             for i in range(n):
