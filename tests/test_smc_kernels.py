@@ -124,6 +124,34 @@ def test_each_kernel_matches_the_reference_function(case):
     assert np.array_equal(a, b)
 
 
+def test_compiled_angle_proposal_matches_the_reference_draw_for_draw():
+    """`sweeps.angle_propose` against `_FlowProposal.propose` (numpy) from the same generator
+    state: the same proposals, Hastings terms and kernel densities, angles near 0 and 2 pi
+    included (where the wrapped kernels' reduction adds or subtracts 2 pi)."""
+    from infotaxis_bench.models import sweeps
+    from infotaxis_bench.posteriors.smc_engine import _MIX
+
+    sc = get_scenario("circle", h=0.3, width=0.3)
+    rm = ResponseMap(sc, n_angles=8)
+    rng = np.random.default_rng(4)
+    flow = np.concatenate([rng.uniform(0, 2 * np.pi, 200), [0.0, 1e-9, 2 * np.pi - 1e-9]])
+    flow[:40] = rng.normal(0.0, 0.3, 40) % (2 * np.pi)  # a mode across 0 = 2 pi
+    for h in (0.05, 0.4, 2.0):
+        kf = _FlowProposal(flow, h, rm, np.random.default_rng(1), proposal_kernels)
+        kde = kf.log_kde(flow)
+        want, want_q = kf.propose(flow, np.random.default_rng(9), kde)
+        N = len(flow)
+        out, log_q, kde_new = np.empty(N), np.empty(N), np.empty(N)
+        walk = np.empty(N, dtype=bool)
+        sweeps.angle_propose(
+            np.random.default_rng(9), flow, kf.pts, kf.step, kde, _MIX, out, log_q, kde_new, walk
+        )
+        np.testing.assert_allclose(out, want, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(kde_new, kf.kde_new, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(log_q, want_q, rtol=1e-12, atol=1e-12)
+        assert np.array_equal(walk, kf.walk)
+
+
 def test_compiled_exponential_is_within_one_ulp_of_numpys():
     """`exp_into`, the vectorised exponential of the kernel densities, the posterior mean and
     the joint rule: within 1 ulp of numpy's over the whole range it serves, 0 below its

@@ -207,22 +207,33 @@ def _wrap(x):
 
 
 @_jit
-def _log_kde_wrapped1(to, pts, h, norm, buf):
+def _log_kde_wrapped1(to, pts, h, norm, buf, pts_in_range):
     """The log wrapped kernel density at angle `to` of the kernels at `pts (Q,)`, bandwidth
-    `h`; `buf (2, Q)` work space (exponents, exponentials)."""
+    `h`; `buf (2, Q)` work space (exponents, exponentials); `pts_in_range`: every point is in
+    [0, 2 pi]."""
     e, v = buf[0], buf[1]
-    for q in range(pts.shape[0]):
-        x = to - pts[q] + np.pi
-        # np.mod(x, 2 pi), exactly, without the division where one addition or subtraction
-        # of 2 pi gives it (that is exact for x in [-2 pi, 4 pi))
-        if x < 0.0 and x >= -_TWO_PI:
-            x += _TWO_PI
-        elif x >= _TWO_PI and x < 2.0 * _TWO_PI:
-            x -= _TWO_PI
-        elif not (x >= 0.0 and x < _TWO_PI):
-            x = x % _TWO_PI
-        x = (x - np.pi) / h
-        e[q] = -0.5 * x * x
+    if pts_in_range and to >= 0.0 and to <= _TWO_PI:
+        # x = to - pts + pi is in [-pi, 3 pi]: its reduction mod 2 pi is the one addition or
+        # subtraction of 2 pi of the general loop below (adding or subtracting 0.0 is
+        # exact), without its branches, so this loop vectorises and gives the same numbers
+        for q in range(pts.shape[0]):
+            x = to - pts[q] + np.pi
+            x = x + (_TWO_PI if x < 0.0 else 0.0) - (_TWO_PI if x >= _TWO_PI else 0.0)
+            x = (x - np.pi) / h
+            e[q] = -0.5 * x * x
+    else:
+        for q in range(pts.shape[0]):
+            x = to - pts[q] + np.pi
+            # np.mod(x, 2 pi), exactly, without the division where one addition or
+            # subtraction of 2 pi gives it (that is exact for x in [-2 pi, 4 pi))
+            if x < 0.0 and x >= -_TWO_PI:
+                x += _TWO_PI
+            elif x >= _TWO_PI and x < 2.0 * _TWO_PI:
+                x -= _TWO_PI
+            elif not (x >= 0.0 and x < _TWO_PI):
+                x = x % _TWO_PI
+            x = (x - np.pi) / h
+            e[q] = -0.5 * x * x
     exp_into(e, v)
     s = 0.0
     for q in range(pts.shape[0]):
@@ -248,6 +259,9 @@ def angle_propose(rng, flow, pts, h, kde_flow, mix, out, log_q, kde_new, walk):
         out[p] = flow[p] + h * rng.standard_normal()
     pick = np.empty(N, np.int64)
     kbuf = np.empty((2, Q))
+    pts_in_range = True
+    for q in range(Q):
+        pts_in_range &= pts[q] >= 0.0 and pts[q] <= _TWO_PI
     for p in range(N):
         if u[p] >= p_walk and u[p] < p_walk + p_kde:
             pick[p] = rng.integers(0, Q)
@@ -261,7 +275,7 @@ def angle_propose(rng, flow, pts, h, kde_flow, mix, out, log_q, kde_new, walk):
         out[p] = out[p] % _TWO_PI
         dd = _wrap(out[p] - flow[p]) / h
         wk = -0.5 * dd * dd - wnorm
-        kde_new[p] = _log_kde_wrapped1(out[p], pts, h, norm, kbuf)
+        kde_new[p] = _log_kde_wrapped1(out[p], pts, h, norm, kbuf, pts_in_range)
         log_q[p] = _lse3(lw_walk + wk, lw_kde + kde_flow[p], lw_prior) - _lse3(
             lw_walk + wk, lw_kde + kde_new[p], lw_prior
         )

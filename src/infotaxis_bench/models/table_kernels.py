@@ -32,9 +32,18 @@ def mean_bumps(centres, beta, points, weights, width):
                 dy = points[i, 1] - cy
                 x[i] = (dx * dx + dy * dy) * e
             exp_into(x, g)
-            z = 0.0
-            for i in range(n):
-                z += g[i] * weights[i]
+            # the bump's mass in four partial sums (independent chains: the loop runs
+            # several times faster than one running sum, whose every addition waits for
+            # the last)
+            z0, z1, z2, z3 = 0.0, 0.0, 0.0, 0.0
+            for i in range(0, n - 3, 4):
+                z0 += g[i] * weights[i]
+                z1 += g[i + 1] * weights[i + 1]
+                z2 += g[i + 2] * weights[i + 2]
+                z3 += g[i + 3] * weights[i + 3]
+            for i in range(n - n % 4, n):
+                z0 += g[i] * weights[i]
+            z = (z0 + z1) + (z2 + z3)
             c = beta[p, k] / max(z, 1e-300)
             for i in range(n):
                 out[i] += c * g[i]
