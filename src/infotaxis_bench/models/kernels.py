@@ -83,11 +83,11 @@ _I10, _I11, _I12, _I13 = 1 / 3628800, 1 / 39916800, 1 / 479001600, 1 / 622702080
 def exp_into(x, out):
     """`out[:] = exp(x[:])` for C-contiguous float64 arrays `(n,)`, within 1 ulp of numpy's
     `exp` for -708 <= x <= 709, and 0 below -708 (no subnormals). numba's `np.exp` is a
-    scalar call per element (about 8 ns on this project's machine); this loop (x = k ln 2 + r,
-    exp(r) by its Taylor polynomial, 2^k added to the exponent bits) vectorises, about 4x
-    faster, when `out` and `x` are distinct arrays: `out` may be `x`, with the same numbers,
-    but then the loop runs scalar, about as slow as `np.exp` (`tests/test_smc_kernels.py`
-    checks the accuracy; the timings are in `reports/benchmarks.md`)."""
+    scalar call per element; this loop (x = k ln 2 + r, exp(r) by its Taylor polynomial, 2^k
+    added to the exponent bits) vectorises when `out` and `x` are distinct arrays. `out` may
+    be `x`, with the same numbers, but then the loop runs scalar, about as slow as `np.exp`
+    (`tests/test_smc_kernels.py` checks the accuracy; the timings are in
+    `reports/benchmarks.md`)."""
     bits = out.view(np.int64)
     for i in range(x.shape[0]):
         xi = x[i]

@@ -314,7 +314,7 @@ class ResponseMap:
         solver = self.scenario.solver
         I = solver.interior
         HI = sp.csc_matrix(Hm[:, I].T).toarray()  # (nI, k)
-        MI = solver._M_I  # (nI, n)
+        MIT = solver._M_I.T  # (n, nI); once, not per flow (a transpose is a new matrix)
         # flows in chunks of about 2048 columns (512 for the separable product, whose grid
         # holds 4x the lattice): one large matrix product per chunk
         per = max(1, (2048 if self.product == "dense" else 512) // k)
@@ -327,7 +327,7 @@ class ResponseMap:
                 z = self._adjoint(fac.lu, rhs, int(j))
                 if fac.perm is not None:
                     z[fac.perm] = z.copy()
-                Y[:, q * k : (q + 1) * k] = MI.T @ z  # (n, k)
+                Y[:, q * k : (q + 1) * k] = MIT @ z  # (n, k)
             R = self._product(Y)  # (L_active, chunk k)
             out[c0 : c0 + len(js), self._active] = R.reshape(-1, len(js), k).transpose(1, 0, 2)
         out[:, self._inactive] = 0.0
