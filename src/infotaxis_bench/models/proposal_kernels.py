@@ -40,6 +40,17 @@ def _wrapped_exponents(to, pts, h):
 
 
 @_jit
+def log_sum_exp_into(e, v, norm):
+    """`log(sum(exp(e))) - norm` of exponents `e (Q,)`, with `v (Q,)` (another array) the
+    work space of the exponentials; -inf where they all underflow."""
+    exp_into(e, v)
+    s = 0.0
+    for q in range(e.shape[0]):
+        s += v[q]
+    return np.log(s) - norm if s > 0.0 else -np.inf
+
+
+@_jit
 def _log_sum_exp0(E, norm):
     """`log(sum(exp(E), 1)) - norm` `(P,)` of exponents `E (P, Q)`, -inf where
     a row's exponentials all underflow."""
@@ -47,11 +58,7 @@ def _log_sum_exp0(E, norm):
     out = np.empty(P)
     row = np.empty(Q)
     for p in range(P):
-        exp_into(E[p], row)
-        s = 0.0
-        for q in range(Q):
-            s += row[q]
-        out[p] = np.log(s) - norm if s > 0.0 else -np.inf
+        out[p] = log_sum_exp_into(E[p], row, norm)
     return out
 
 

@@ -28,10 +28,9 @@ from .kernels import (
     _order,
     _split_ll,
     _workspace,
-    exp_into,
     moved_source,
 )
-from .proposal_kernels import raster_contains, raster_point
+from .proposal_kernels import log_sum_exp_into, raster_contains, raster_point
 
 
 @_jit
@@ -71,11 +70,7 @@ def _log_kde1(x, y, pts, g, norm, buf):
         dx = x - pts[q, 0]
         dy = y - pts[q, 1]
         e[q] = (dx * dx + dy * dy) * g
-    exp_into(e, v)
-    s = 0.0
-    for q in range(pts.shape[0]):
-        s += v[q]
-    return np.log(s) - norm if s > 0.0 else -np.inf
+    return log_sum_exp_into(e, v, norm)
 
 
 @_jit
@@ -234,11 +229,7 @@ def _log_kde_wrapped1(to, pts, h, norm, buf, pts_in_range):
                 x = x % _TWO_PI
             x = (x - np.pi) / h
             e[q] = -0.5 * x * x
-    exp_into(e, v)
-    s = 0.0
-    for q in range(pts.shape[0]):
-        s += v[q]
-    return np.log(s) - norm if s > 0.0 else -np.inf
+    return log_sum_exp_into(e, v, norm)
 
 
 @_jit
