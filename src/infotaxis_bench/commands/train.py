@@ -27,6 +27,8 @@ FIELDS = (
     "teacher",
     "velocity_weight",
     "source_coupling",
+    "field_weight",
+    "source_loss",
     "sensor_layout",
     "m_dist",
     "m_range",
@@ -111,6 +113,20 @@ def add_parser(sub):
         default=None,
         help="cnwf: scale of the field loss's gradient into the source head through G "
         "(1 = joint training as in the paper, the default; 0 = source head trained by the OT term only)",
+    )
+    p.add_argument(
+        "--field-weight",
+        type=float,
+        default=None,
+        help="weight of the field error in the loss (1.0); 0 trains a source-only regressor "
+        "(the paper's baseline as its text describes it)",
+    )
+    p.add_argument(
+        "--source-loss",
+        choices=("ot", "l2"),
+        default=None,
+        help="the source term: ot (entropic W2^2, the default) or l2 (relative M-norm error of "
+        "the source field, a plain regression); weighted by --lambda-ot",
     )
     p.add_argument(
         "--sensor-layout",

@@ -51,11 +51,22 @@ def scale_grad(x: torch.Tensor, c: float) -> torch.Tensor:
 
 
 def loss_terms(
-    model, ot_loss, x, d, mask, f_true, u_true, teacher: float, v_true=None, coupling=1.0
+    model,
+    ot_loss,
+    x,
+    d,
+    mask,
+    f_true,
+    u_true,
+    teacher: float,
+    v_true=None,
+    coupling=1.0,
+    source_loss: str = "ot",
 ):
     """Loss parts `(B,)` each: field error, forward (teacher) error, OT, convergence flags and
     the velocity error (CNWF with `v_true (B, n, 2)` given; zeros otherwise). `coupling` scales
-    the field error's gradient into the source head (`TrainConfig.source_coupling`)."""
+    the field error's gradient into the source head (`TrainConfig.source_coupling`). With
+    `source_loss="l2"` a sixth part follows: the source's relative M-norm error."""
     mesh = model.mesh
     ctx = model.context(x, d, mask)
     f_hat = model.source(ctx)
@@ -77,4 +88,6 @@ def loss_terms(
     field_err = rel_m_error(mesh, u_hat, u_true)
     w = mesh.weights
     ot = ot_loss(f_hat * w, f_true * w)
+    if source_loss == "l2":
+        return field_err, fwd, ot, conv, vel, rel_m_error(mesh, f_hat, f_true)
     return field_err, fwd, ot, conv, vel

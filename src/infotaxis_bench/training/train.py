@@ -80,6 +80,14 @@ class TrainConfig:
     # joint training; 0 = the source head learns from the OT term only; the forward value is the
     # same either way). An ablation knob: does the physics coupling help the source estimate?
     source_coupling: float = 1.0
+    # weight of the field error ||u_hat - u||_M^2 / ||u||_M^2 in the loss (1 = the bench's
+    # recipe: both models learn from the field; 0 = a source-only regressor, the paper's
+    # baseline as its text describes it: "trained to regress from sensor data to the source
+    # field"). Validation still reports the field error.
+    field_weight: float = 1.0
+    # the source term: "ot" (the entropic W2^2, weight lambda_ot) or "l2" (the relative M-norm
+    # error of the source field, weight lambda_ot: a plain regression loss)
+    source_loss: str = "ot"
     eval_every: int = 250
     checkpoint_every: int = 250
     # every this many steps also keep the weights as `snapshots/step-NNNNNN.pt` (the learning
@@ -110,6 +118,16 @@ class TrainConfig:
         ):
             raise UserInputError(
                 f"ot_eps must be a number in (0, 10) (a squared length), got {self.ot_eps!r}"
+            )
+        if isinstance(self.field_weight, bool) or not (
+            isinstance(self.field_weight, int | float) and 0.0 <= self.field_weight <= 100.0
+        ):
+            raise UserInputError(
+                f"field_weight must be a number in [0, 100], got {self.field_weight!r}"
+            )
+        if self.source_loss not in SOURCE_LOSSES:
+            raise UserInputError(
+                f"source_loss must be one of {', '.join(SOURCE_LOSSES)}, got {self.source_loss!r}"
             )
         if not (0.0 <= self.source_coupling <= 1.0):
             raise UserInputError(f"source_coupling must be in [0, 1], got {self.source_coupling}")
@@ -217,6 +235,7 @@ def _load_data(cfg: TrainConfig, scenario, out: Path, progress: bool):
 
 
 SCHEDULES = ("wsd", "cosine")
+SOURCE_LOSSES = ("ot", "l2")
 # the OT loss's eps on the circle (extent 2), and of every run made before `ot_eps` existed
 OT_EPS_CIRCLE = 0.01
 
@@ -250,6 +269,8 @@ RESUME_KEYS = (
     "teacher",
     "velocity_weight",
     "source_coupling",
+    "field_weight",
+    "source_loss",
     "m_range",
     "sensor_layout",
     "model_config",
@@ -319,7 +340,13 @@ class Trainer:
         stored = blob.get("train_config", {})
         mine = json.loads(json.dumps(asdict(self.cfg)))
         # a key added after the run started counts as its default then
-        stored = {"source_coupling": 1.0, "ot_eps": OT_EPS_CIRCLE, **stored}
+        stored = {
+            "source_coupling": 1.0,
+            "ot_eps": OT_EPS_CIRCLE,
+            "field_weight": 1.0,
+            "source_loss": "ot",
+            **stored,
+        }
         changed = [
             k
             for k in RESUME_KEYS
@@ -406,6 +433,7 @@ class Trainer:
             self.cfg.teacher,
             v_true=v_true,
             coupling=self.cfg.source_coupling,
+            source_loss=self.cfg.source_loss,
         )
 
     # ---- loop -------------------------------------------------------------------------------
@@ -416,9 +444,11 @@ class Trainer:
         self.model.eval()
         out: dict = {}
         names = ("val_field", "val_forward", "val_ot", "val_converged", "val_velocity")
+        if self.cfg.source_loss != "ot":
+            names += ("val_source",)
         idx = np.arange(len(self.vu))
         for m, (x, d, mask) in self.val_obs.items():
-            parts = [[], [], [], [], []]
+            parts = [[] for _ in names]
             for s in range(0, len(idx), 32):
                 sl = idx[s : s + 32]
                 res = self._loss(x[sl], d[sl], mask[sl], sl, self.vf, self.vu, self.vv)
@@ -441,9 +471,9 @@ class Trainer:
     def score(self, m: dict) -> float:
         """Model selection on what users rely on (fields and source); the velocity
         supervision is an auxiliary training signal and is left out on purpose."""
-        return (
-            m["val_field"] + self.cfg.teacher * m["val_forward"] + self.cfg.lambda_ot * m["val_ot"]
-        )
+        cfg = self.cfg
+        src = m["val_ot"] if cfg.source_loss == "ot" else m["val_source"]
+        return cfg.field_weight * m["val_field"] + cfg.teacher * m["val_forward"] + cfg.lambda_ot * src
 
     def lr_at(self) -> float:
         """The learning rate at the current step (a schedule in steps, not wall clock)."""
@@ -484,8 +514,14 @@ class Trainer:
             x, d, mask = self.sampler.sample(rng, self.u[idx])
             for g in self.opt.param_groups:
                 g["lr"] = self.lr_at()
-            fe, fw, ot, conv, vel = self._loss(x, d, mask, idx, self.f, self.u, self.v)
-            loss = (fe + cfg.teacher * fw + cfg.lambda_ot * ot + cfg.velocity_weight * vel).mean()
+            fe, fw, ot, conv, vel, *l2 = self._loss(x, d, mask, idx, self.f, self.u, self.v)
+            src = ot if cfg.source_loss == "ot" else l2[0]
+            loss = (
+                cfg.field_weight * fe
+                + cfg.teacher * fw
+                + cfg.lambda_ot * src
+                + cfg.velocity_weight * vel
+            ).mean()
             if not torch.isfinite(loss):
                 raise SolverError(
                     f"non-finite training loss at step {self.step}; lower --lr or check the data"
