@@ -2,9 +2,9 @@
 placement with 3 robots, on `exact@smc` (the file's own prior and Stokes flows inferred by
 sequential Monte Carlo: no training). Small enough for a few minutes on 2 cores:
 
-    infotaxis-bench scenario check examples/lab/lab.toml --out examples/lab/lab.png
+    infotaxis-bench scenario check examples/lab/lab.toml --out results/lab.png
     infotaxis-bench run examples/lab/study.py --out results/lab.nc
-    infotaxis-bench report results/lab.nc --out reports/lab
+    infotaxis-bench report results/lab.nc --out results/lab
 """
 
 from dataclasses import replace

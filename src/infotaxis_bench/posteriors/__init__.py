@@ -17,6 +17,10 @@ from . import (
 from .base import POSTERIORS, Posterior, PosteriorSamples
 from .exact import ExactPhysicsPosterior, GaussianPosterior
 
+# Class decorator, as `register_acquisition` and `register_controller`: registers a Posterior
+# subclass under a name and sets its `name` attribute (a taken name is refused).
+register_posterior = POSTERIORS.register_named
+
 
 def get_posterior(name: str, **cfg) -> Posterior:
     """Instantiate a registered posterior by name (unknown names list the known ones)."""
@@ -35,4 +39,5 @@ __all__ = [
     "PosteriorSamples",
     "available_posteriors",
     "get_posterior",
+    "register_posterior",
 ]
