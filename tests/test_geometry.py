@@ -194,7 +194,11 @@ def test_corrupt_mesh_cache_is_rebuilt(tmp_path, monkeypatch, damage):
     if damage == "garbage":
         path.write_bytes(b"not an npz file")
     else:
-        np.savez(path, points=first.points, triangles=first.triangles + len(first.points))
+        from infotaxis_bench.paths import save_checked_npz  # a true checksum: the checks still bite
+
+        save_checked_npz(
+            path, {"points": first.points, "triangles": first.triangles + len(first.points)}
+        )
     with pytest.warns(UserWarning, match="corrupt"):
         again = load_mesh("circle", 0.3)
     np.testing.assert_array_equal(again.points, first.points)

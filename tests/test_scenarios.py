@@ -228,7 +228,11 @@ def test_corrupt_flow_cache_is_rebuilt(tmp_path, monkeypatch, damage):
         path.write_bytes(b"\x00" * 10)
     else:
         bad = v[:-1] if damage == "wrong_shape" else 2 * v
-        np.savez(path, velocity=bad, mesh_hash=np.array(sc.domain.hash), open_outlets=mask)
+        from infotaxis_bench.paths import save_checked_npz  # a true checksum: the checks still bite
+
+        save_checked_npz(
+            path, {"velocity": bad, "mesh_hash": np.array(sc.domain.hash), "open_outlets": mask}
+        )
     monkeypatch.setattr(flow_cache, "_FLOWS", {})
     with pytest.warns(UserWarning, match="flow cache .* is corrupt"):
         rebuilt = sc.velocity(mask)

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import UserInputError
-from ..paths import atomic_write, cache_dir
+from ..paths import cache_dir, load_checked_npz, save_checked_npz
 
 MESHER_VERSION = 1  # bump when the meshing code changes what it produces
 
@@ -281,13 +281,14 @@ def load_mesh(kind: str, h: float | None = None, *, use_cache: bool = True) -> M
 
 def read_cached_mesh(path, params: dict) -> MeshData | None:
     """The mesh stored at `path` with `params`, or None if there is none; a corrupt file
-    (unreadable, or arrays that do not form a mesh) warns and gives None, to be rebuilt."""
+    (unreadable, content that does not match the checksum stored with it, or arrays that do
+    not form a mesh) warns and gives None, to be rebuilt."""
     if not path.exists():
         return None
     try:
-        with np.load(path, allow_pickle=False) as z:
-            groups = {k[6:]: z[k] for k in z.files if k.startswith("group_")}
-            mesh = MeshData(z["points"], z["triangles"], groups, params)
+        z = load_checked_npz(path)
+        groups = {k[6:]: z[k] for k in z if k.startswith("group_")}
+        mesh = MeshData(z["points"], z["triangles"], groups, params)
         if _valid(mesh):
             return mesh
         raise ValueError("inconsistent arrays")
@@ -297,12 +298,8 @@ def read_cached_mesh(path, params: dict) -> MeshData | None:
 
 
 def write_cached_mesh(path, mesh: MeshData) -> None:
-    """Store `mesh` at `path` atomically (points, triangles and one array per edge group)."""
+    """Store `mesh` at `path` atomically (points, triangles and one array per edge group),
+    with the checksum of that content (`paths.save_checked_npz`)."""
     arrays = {"points": mesh.points, "triangles": mesh.triangles}
     arrays.update({f"group_{k}": v for k, v in mesh.edge_groups.items()})
-
-    def write(tmp: str) -> None:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
-
-    atomic_write(path, write)
+    save_checked_npz(path, arrays)

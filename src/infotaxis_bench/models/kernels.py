@@ -9,11 +9,14 @@ stream; the kernels accumulate in float64 (the reference's gather in float32), w
 the two paths differ (`tests/test_smc_kernels.py` bounds it).
 
 Compilation is cached on disk (`cache=True`), so it is paid once per machine and source
-version, not per process or dask worker. The cache is numba's own beside this file
-(`models/__pycache__`) when that folder is writable (an editable install); for a read-only
-install it goes under the project's cache (`paths.cache_dir("numba")`, which follows
-`INFOTAXIS_BENCH_CACHE`), since numba's fallback, the user-wide cache, may be unwritable too;
-a `NUMBA_CACHE_DIR` the user set wins. The kernels take fixed dtypes and layouts (float32
+version, not per process or dask worker. numba's cache index is a pickle: whoever can write
+the cache runs code in the next study, so only a cache private to the user is used. It is
+numba's own beside this file (`models/__pycache__`, `acquisitions/__pycache__`) when those
+folders are writable and no one else can write them (an editable install of one's own); else
+it goes under the project's cache (`paths.cache_dir("numba")`, which follows
+`INFOTAXIS_BENCH_CACHE`, created 0o700 and refused when another user could write it), since
+numba's fallback, the user-wide cache, may be unwritable too; a `NUMBA_CACHE_DIR` the user set
+wins, checked the same way. With no writable cache the kernels compile once per process. The kernels take fixed dtypes and layouts (float32
 tables, C-contiguous float64 arrays), so each compiles once. The one-time cost is in
 `reports/benchmarks.md`.
 
@@ -32,29 +35,60 @@ import numba
 import numpy as np
 
 
-def _place_cache(here: str | None = None) -> str:
+def _in_tree_folders() -> list[str]:
+    """numba's in-tree caches of the package's compiled modules (models/, acquisitions/)."""
+    pkg = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    return [os.path.join(pkg, sub, "__pycache__") for sub in ("models", "acquisitions")]
+
+
+def _private_in_tree(here: str) -> bool:
+    """Whether the in-tree cache `here` can be written and no one else can write it or its
+    folder (else another user could plant an index there, which numba unpickles)."""
+    from ..paths import unsafe_reason
+
+    try:
+        os.makedirs(here, mode=0o700, exist_ok=True)
+        tempfile.TemporaryFile(dir=here).close()
+        return unsafe_reason(here) is None and unsafe_reason(os.path.dirname(here)) is None
+    except OSError:
+        return False
+
+
+def _place_cache(here: str | list[str] | None = None) -> str:
     """Where the compiled kernels are cached (see the module docstring): numba's in-tree
-    `__pycache__` (`here`) when writable, else a folder under the project's cache, set as
-    numba's `CACHE_DIR` (numba's own fallback, the user-wide cache, may be unwritable too,
-    and then `cache=True` fails)."""
-    if numba.config.CACHE_DIR:  # the user's NUMBA_CACHE_DIR
+    `__pycache__` folders (`here`) when writable and private to this user, else a private
+    folder under the project's cache, set as numba's `CACHE_DIR` (numba's own fallback, the
+    user-wide cache, may be unwritable too, and then `cache=True` fails). A cache folder
+    another user could write is refused (`paths.CacheError`), the user's `NUMBA_CACHE_DIR`
+    included; with no writable cache the kernels are cached for this process only, in a
+    fresh private temporary folder (never a predictable path another user could create
+    first)."""
+    from ..paths import cache_dir, private_dir
+
+    if numba.config.CACHE_DIR:  # the user's NUMBA_CACHE_DIR (created 0o700 where missing)
+        private_dir(numba.config.CACHE_DIR, what="NUMBA_CACHE_DIR", env="NUMBA_CACHE_DIR")
         return numba.config.CACHE_DIR
     if here is None:
-        here = os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__")
-    try:
-        os.makedirs(here, exist_ok=True)
-        tempfile.TemporaryFile(dir=here).close()
-        return here
-    except OSError:
-        pass
-    from ..paths import cache_dir
-
+        here = _in_tree_folders()
+    folders = [here] if isinstance(here, str) else list(here)
+    if all(_private_in_tree(f) for f in folders):
+        return folders[0]
     try:
         path = str(cache_dir("numba"))
         tempfile.TemporaryFile(dir=path).close()
-    except OSError:
-        path = os.path.join(tempfile.gettempdir(), "infotaxis_bench-numba")
-        os.makedirs(path, exist_ok=True)
+    except OSError as exc:  # not a CacheError (refused above): no writable cache at all
+        import atexit
+        import shutil
+        import warnings
+
+        path = tempfile.mkdtemp(prefix="infotaxis_bench-numba-")  # 0o700, unguessable
+        atexit.register(shutil.rmtree, path, True)
+        warnings.warn(
+            f"no writable kernel cache ({exc.strerror or exc}: "
+            f"{getattr(exc, 'filename', None) or 'the cache folder'}); the kernels compile "
+            "again in each process (set INFOTAXIS_BENCH_CACHE to a writable folder)",
+            stacklevel=2,
+        )
     numba.config.CACHE_DIR = path
     return path
 

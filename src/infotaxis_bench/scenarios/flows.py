@@ -4,8 +4,8 @@ plan's `stokes` family).
 A flow is the Taylor-Hood Stokes velocity from the named inlets to the open outlets
 (`physics/stokes.py`), scaled to unit mean speed, as its nodal P1 field. `outlet_velocity`
 keeps each in memory (per process) and on disk at the path its scenario names, keyed there by
-the mesh's content hash and the outlet set; a cache file that does not match its name or
-fails the checks is rebuilt with a warning. The arrays are read-only, so a scenario can tell
+the mesh's content hash and the outlet set, with a checksum of what it holds; a cache file
+that does not match its checksum or its name, or fails the checks, is rebuilt with a warning. The arrays are read-only, so a scenario can tell
 a cached flow from any other velocity by identity (`is_cached`) and reuse its factorisation.
 """
 
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import UserInputError
-from ..paths import atomic_write
+from ..paths import load_checked_npz, save_checked_npz
 from ..physics.stokes import mean_speed
 
 # process-wide memory cache: (mesh hash, outlet key) -> read-only velocity (n, 2)
@@ -53,9 +53,9 @@ def _read(path: Path, domain, mask: np.ndarray) -> np.ndarray | None:
     if not path.exists():
         return None
     try:
-        with np.load(path, allow_pickle=False) as z:
-            v = np.array(z["velocity"], dtype=float)
-            stored_hash, stored_mask = str(z["mesh_hash"]), np.asarray(z["open_outlets"])
+        z = load_checked_npz(path)  # the content the file claims, or a ValueError
+        v = np.array(z["velocity"], dtype=float)
+        stored_hash, stored_mask = str(z["mesh_hash"]), np.asarray(z["open_outlets"])
         problems = []
         if v.shape != (domain.n, 2) or not np.all(np.isfinite(v)):
             problems.append(f"velocity of shape {v.shape} (expected ({domain.n}, 2), finite)")
@@ -87,12 +87,7 @@ def outlet_velocity(
             opened = [name for name, is_open in zip(outlets, mask, strict=True) if is_open]
             v = stokes_velocity(domain, inlets, opened)
             arrays = {"velocity": v, "mesh_hash": np.array(domain.hash), "open_outlets": mask}
-
-            def write(tmp: str) -> None:
-                with open(tmp, "wb") as fh:
-                    np.savez(fh, **arrays)
-
-            atomic_write(path, write)
+            save_checked_npz(path, arrays)
         v.setflags(write=False)
         _FLOWS[key] = v
     return v
