@@ -11,7 +11,9 @@ handful of trials, and two groups of arms on the same trials:
   readings allow.
 
 Writes `results.nc` and the report (`report.md`, `report.html`, PNG figures) into `--out`
-(default `reports/demo/`) and prints a summary naming the winner within each posterior and
+(default `results/demo/`, a folder the repository does not commit, so a run in the checkout
+leaves the committed run in `reports/demo/` alone; `--out reports/demo` refreshes that one)
+and prints a summary naming the winner within each posterior and
 how far the paper's method is from BALD on the exact posterior.
 
 `run_demo(...)` is the same as a function with every size exposed, so the test suite runs it
@@ -35,7 +37,7 @@ from .options import SCENARIO_HELP
 DEFAULT_TRIALS = 6
 DEFAULT_ITERATIONS = 6
 DEFAULT_ROBOTS = 5
-DEFAULT_OUT = "reports/demo"
+DEFAULT_OUT = "results/demo"  # not committed: the committed run is reports/demo/
 # (S, T) posterior draws per update: a learned surrogate's MC-dropout draws cost ~0.05 s each
 # (the study default of 16 x 8 would make the demo ~4x slower); the SMC's T is always 1
 DRAWS = (8, 4)
