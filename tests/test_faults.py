@@ -207,6 +207,27 @@ def test_a_lock_from_another_host_is_not_taken_over(tmp_path):
         OutputLock(out).acquire()
 
 
+@pytest.mark.parametrize("link", ["folder", "file"])
+def test_two_spellings_of_one_output_share_one_lock(tmp_path, link):
+    """A train folder (or a results file) reached through a symbolic link is locked by its
+    resolved path: the second writer is refused, not the last writer winning."""
+    real = tmp_path / "run"
+    real.mkdir()
+    alias = tmp_path / "alias"
+    if link == "folder":  # `train --out run` and `train --out alias`, alias -> run
+        alias.symlink_to(real, target_is_directory=True)
+        first, second = real, alias
+    else:  # `run --out run/x.nc` and `run --out y.nc`, y.nc -> run/x.nc
+        (real / "x.nc").write_bytes(b"")
+        (tmp_path / "y.nc").symlink_to(real / "x.nc")
+        first, second = real / "x.nc", tmp_path / "y.nc"
+    with OutputLock(first):
+        with pytest.raises(UserInputError, match="is being written by"):
+            OutputLock(second).acquire()
+    with OutputLock(second):  # released: free again, under either spelling
+        pass
+
+
 # ---- signals: pool workers die with their parent ---------------------------------------------
 LONG_STUDY = """
 from infotaxis_bench.studies import Arm, Study

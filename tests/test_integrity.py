@@ -150,6 +150,49 @@ def test_cli_run_on_an_edited_file_is_one_line_and_nothing_changes(tmp_path, cap
     verify_checksum(xr.load_dataset(out), out)
 
 
+def _unsealed_edit(ds):  # a value edited, then the checksum that would tell deleted
+    ds = _halve_a_w2(ds)
+    del ds.attrs["data_checksum"]
+    return ds
+
+
+@pytest.mark.parametrize("trials", [2, 3, 1], ids=["same", "more", "fewer"])
+def test_run_refuses_a_file_without_a_checksum_unless_adopted(tmp_path, written, trials):
+    """Deleting `data_checksum` after an edit must not get the edit re-sealed."""
+    out = tmp_path / "x.nc"
+    shutil.copy(written, out)
+    _rewrite(out, _unsealed_edit)
+    before = out.read_bytes()
+    ran = []
+    with pytest.raises(UserInputError, match=r"x\.nc has no data_checksum.*--adopt-unsealed"):
+        tiny(n_trials=trials).run(out=out, progress=False, on_trial=lambda t, r: ran.append(t))
+    assert ran == [] and out.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.nc"]  # no parts, no lock
+    ds = tiny(n_trials=trials).run(out=out, progress=False, adopt_unsealed=True)  # trusted
+    assert ds.sizes["trial"] == trials
+
+
+def test_cli_run_on_a_file_without_a_checksum_says_how_to_adopt_it(tmp_path, capsys, written):
+    study = tmp_path / "s.py"
+    study.write_text(
+        "from infotaxis_bench.studies import Arm, Study\n"
+        "study = Study(name='tiny', arms=[Arm('bald', posterior='gaussian'), Arm('random', posterior='gaussian', acquisition='random')], "
+        "scenario='circle', scenario_kwargs={'h': 0.2}, n_robots=2, n_iterations=1, "
+        "n_trials=2, n_source=4, n_field=2, seed=3)\n"
+    )
+    out = tmp_path / "x.nc"
+    shutil.copy(written, out)
+    _rewrite(out, _unsealed_edit)
+    before = out.read_bytes()
+    assert cli.main(["run", str(study), "--trials", "3", "--quiet", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "--adopt-unsealed" in err, err
+    assert out.read_bytes() == before
+    argv = ["run", str(study), "--trials", "3", "--quiet", "--adopt-unsealed", "--out", str(out)]
+    assert cli.main(argv) == 0
+    verify_checksum(xr.load_dataset(out), out)  # adopted: now sealed
+
+
 # ---- files written before coordinates and attributes were covered ----------------------------
 def _as_version_1(ds):
     ds.attrs["data_checksum"] = data_checksum(ds, version=1)

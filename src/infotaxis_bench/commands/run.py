@@ -70,6 +70,12 @@ def add_parser(sub):
         help="replace an existing output of a different study, or rewrite one that holds more "
         "trials than --trials (without it, such a file is kept and its first trials returned)",
     )
+    p.add_argument(
+        "--adopt-unsealed",
+        action="store_true",
+        help="reuse a finished --out that carries no data_checksum (written before checksums); "
+        "without it such a file is refused, since its content cannot be checked",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -110,6 +116,7 @@ def run(args) -> int:
         out=args.out,
         progress=not args.quiet,
         overwrite=args.overwrite,
+        adopt_unsealed=args.adopt_unsealed,
     )
     if not args.quiet:
         final = ds["w2"].isel(iteration=-1).mean("trial")

@@ -151,13 +151,15 @@ def _postfix(study: Study, results: dict[int, dict]) -> dict[str, str]:
 
 
 def _existing_output(
-    out: Path, study: Study, config_json: str, overwrite: bool
+    out: Path, study: Study, config_json: str, overwrite: bool, adopt_unsealed: bool = False
 ) -> tuple[xr.Dataset | None, dict[int, dict[str, np.ndarray]], bool]:
     """What a finished output at `out` gives this run: `(dataset, reused trials, keep)`;
     `keep`: the file already holds every trial asked for and is not written again.
 
     A file whose content does not match its `data_checksum` is refused (nothing of it is
-    reused). The same study (config and trial hash, which includes the package version) -> the
+    reused), and so is one without a `data_checksum` (written before checksums, or the
+    attribute removed after an edit) unless `adopt_unsealed`: its content cannot be checked,
+    and reusing it would seal whatever it holds with a fresh checksum. The same study (config and trial hash, which includes the package version) -> the
     stored dataset, returned as is. The same trials (trial hash) under another name, or M >= N =
     `study.n_trials` of them -> its first N trials, rebuilt as this study's dataset; the file
     is left untouched (a warning says it holds M when M > N). The same trials, M < N of them
@@ -177,6 +179,13 @@ def _existing_output(
         raise UserInputError(
             f"{out} exists and is not a readable dataset ({exc}); remove it"
         ) from None
+    if loaded is not None and "data_checksum" not in loaded.attrs and not adopt_unsealed:
+        raise UserInputError(
+            f"{out} has no data_checksum (written before checksums, or the attribute was "
+            "removed), so its content cannot be checked and it is not reused; pass "
+            "--adopt-unsealed (adopt_unsealed=True) if you trust it (a new file is sealed with "
+            "a checksum), or --overwrite to run the study again"
+        )
     if loaded is not None:  # its trials are reused: never carry damaged data into a new file
         verify_checksum(
             loaded, out, fix="remove it, or pass overwrite=True (--overwrite) to run it again"
@@ -220,6 +229,7 @@ def run_study(
     progress: bool = True,
     overwrite: bool = False,
     on_trial: Callable[[int, dict], None] | None = None,
+    adopt_unsealed: bool = False,
 ) -> xr.Dataset:
     """Run `study` and return its result dataset (schema in `studies.results`).
 
@@ -228,6 +238,7 @@ def run_study(
     `overwrite=True`: a finished output holding more trials than asked is left untouched and
     its first `n_trials` are returned (with a `StorageWarning` saying how many it holds), and
     stored parts of trials beyond `n_trials` are kept (the module docstring, docs/faults.md).
+    A finished output without a `data_checksum` is refused unless `adopt_unsealed=True`.
     """
     _check_args(executor, workers, address)
     if out is not None and not isinstance(out, str | os.PathLike):
@@ -245,7 +256,9 @@ def run_study(
         raise UserInputError(f"output path must end in .nc, got {out}")
     with OutputLock(out):
         remove_stale_temporaries(out)  # of a run killed mid-write; we hold the lock
-        existing, reused, keep = _existing_output(out, study, config_json, overwrite)
+        existing, reused, keep = _existing_output(
+            out, study, config_json, overwrite, adopt_unsealed
+        )
         if existing is not None:
             return existing
         if keep:  # the file holds all N trials asked for (and maybe more): left untouched

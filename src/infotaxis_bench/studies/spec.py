@@ -268,6 +268,7 @@ class Study:
         progress: bool = True,
         overwrite: bool = False,
         on_trial=None,
+        adopt_unsealed: bool = False,
     ):
         """Run every trial and return the result `xarray.Dataset` (see `studies.results`).
 
@@ -275,6 +276,8 @@ class Study:
         `LocalCluster` of `workers` single-threaded processes, or the scheduler at `address`).
         `out=PATH.nc` stores trials as they finish and resumes an interrupted run.
         `on_trial(index, result)` is called after each finished trial is stored.
+        `adopt_unsealed=True` reuses a finished `out` that carries no `data_checksum`
+        (otherwise refused: its content cannot be checked).
         """
         return _CARRIERS["run_study"](
             self,
@@ -285,6 +288,7 @@ class Study:
             progress=progress,
             overwrite=overwrite,
             on_trial=on_trial,
+            adopt_unsealed=adopt_unsealed,
         )
 
 

@@ -258,11 +258,13 @@ class OutputLock:
     whose PID no longer runs on this host (a killed run), names no possible PID, or names a
     process that started after the lock was written (the PID reused by another program) is
     taken over. A lock from another host cannot be checked: the message says to remove it if
-    no run is going there."""
+    no run is going there. The lock is taken on the resolved path, so two spellings of one
+    output (a symbolic link to it, or to a folder above it) share one lock."""
 
     def __init__(self, out: str | os.PathLike) -> None:
         self.out = Path(out)
-        self.path = self.out.with_name(self.out.name + ".lock")
+        real = Path(os.path.realpath(self.out))
+        self.path = real.with_name(real.name + ".lock")
         self.held = False
         self._made: list[Path] = []  # folders this lock created (removed again if left empty)
 
