@@ -1,6 +1,7 @@
 """Meshes (gmsh) and the discrete domain (point location, interpolation, projection)."""
 
 from .domain import Domain
+from .geodesic import Geodesic
 from .mesh import (
     DEFAULT_H,
     HALLWAY_INLETS,
@@ -14,6 +15,7 @@ from .mesh import (
 __all__ = [
     "DEFAULT_H",
     "Domain",
+    "Geodesic",
     "HALLWAY_INLETS",
     "HALLWAY_OUTLETS",
     "HALLWAY_POLYGON",
