@@ -260,7 +260,7 @@ def test_controller_refuses_bad_readings_and_utilities(name, domain):
         ctrl.move(state, np.full(domain.n, np.nan), domain, rng)
 
 
-LENGTH_OPTIONS = ("dt", "exclusion_radius", "r_c")
+LENGTH_OPTIONS = ("dt", "exclusion_radius", "r_c", "speed", "budget", "sample_every")
 BAD_CONFIGS = [
     (name, opt, value)
     for name in CTRL
@@ -278,8 +278,8 @@ def test_controller_bad_lengths(name, option, value):
 
 @pytest.mark.parametrize("name", CTRL)
 def test_controller_unknown_option(name):
-    with pytest.raises(UserInputError, match=f"unknown option.*'speed'.*controller {name!r}"):
-        get_controller(name, speed=2.0)
+    with pytest.raises(UserInputError, match=f"unknown option.*'warp'.*controller {name!r}"):
+        get_controller(name, warp=2.0)
 
 
 def test_unknown_controller_lists_known():

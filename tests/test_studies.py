@@ -198,6 +198,7 @@ def test_result_schema(reference):
         "xy": 2,
         "lag": K1,
         "source": 5,
+        "point": 16,
         "node": ds.sizes["node"],
         "cell": ds.sizes["cell"],
         "vertex": 3,

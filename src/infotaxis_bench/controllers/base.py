@@ -46,7 +46,9 @@ class ControllerState:
     readings `log_x (M, 2)`, `log_d (M,)`, `log_id (M, 2)` = (iteration, robot); `known (R, M)`
     which log entries each robot holds; `comm (R, R)` the messages delivered in the last round
     (`comm[i, j]`: i received j's) and `comm_radius` (distributed controllers); `sigma` the
-    sensor noise of the readings.
+    sensor noise of the readings; `paths` the polylines `(P_r, 2)` the robots drove in the last
+    move, from their previous positions to these (None: not recorded by the controller; an
+    entry None: no path inside Omega, a disconnected mesh).
     """
 
     positions: np.ndarray
@@ -60,6 +62,7 @@ class ControllerState:
     comm: np.ndarray | None = None
     comm_radius: float | None = None
     sigma: float = 0.02
+    paths: list | None = None
 
     @property
     def n_robots(self) -> int:
@@ -95,9 +98,12 @@ def check_utilities(utilities, n_robots: int, n_nodes: int) -> np.ndarray:
     return U
 
 
-def with_positions(state: ControllerState, positions: np.ndarray) -> ControllerState:
-    """A copy of `state` with new positions (the other fields shared, they are not mutated)."""
-    return dataclasses.replace(state, positions=np.asarray(positions, dtype=float))
+def with_positions(
+    state: ControllerState, positions: np.ndarray, paths: list | None = None
+) -> ControllerState:
+    """A copy of `state` with new positions and the paths driven to them (the other fields
+    shared, they are not mutated)."""
+    return dataclasses.replace(state, positions=np.asarray(positions, dtype=float), paths=paths)
 
 
 def check_fraction(what: str, v) -> None:
@@ -144,9 +150,12 @@ class Controller(Configurable, ABC):
         readings: np.ndarray,
         sigma: float,
         rng: np.random.Generator,
+        along: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> ControllerState:
         """The robots have just measured `readings (R,)` at `state.positions`: record them and
-        run this round's communication; returns the new state (iteration + 1)."""
+        run this round's communication; returns the new state (iteration + 1). `along`:
+        readings taken on the way, `(x (m, 2), d (m,), robot (m,))`, shared like the others
+        (a failed robot's are dropped)."""
         R = state.n_robots
         d = np.asarray(readings, dtype=float)
         if d.shape != (R,):
@@ -157,19 +166,34 @@ class Controller(Configurable, ABC):
             raise UserInputError(f"sensor noise sigma must be positive, got {sigma!r}")
         alive = self._update_alive(state, rng)
         senders = np.flatnonzero(alive)
+        xs, ds, who = state.positions[senders], d[senders], senders
+        if along is not None:
+            ax, ad, ar = (np.asarray(a) for a in along)
+            m = len(ar)
+            if ax.shape != (m, 2) or ad.shape != (m,) or not np.all((ar >= 0) & (ar < R)):
+                raise UserInputError(
+                    f"readings along the way must be x (m, 2), d (m,), robot (m,) with robots "
+                    f"in 0..{R - 1}, got shapes {ax.shape}, {ad.shape}, {ar.shape}"
+                )
+            if not np.all(np.isfinite(ad)):
+                raise UserInputError("readings along the way contain NaN or infinite values")
+            keep = alive[ar.astype(np.int64)]
+            xs = np.vstack([xs, ax[keep]])
+            ds = np.concatenate([ds, ad[keep]])
+            who = np.concatenate([senders, ar[keep].astype(np.int64)])
         k = state.iteration
-        new_id = np.column_stack([np.full(len(senders), k), senders]).astype(np.int64)
-        # robot j holds its own new reading; the others learn it through _exchange
-        own = np.zeros((R, len(senders)), dtype=bool)
-        own[senders, np.arange(len(senders))] = True
+        new_id = np.column_stack([np.full(len(who), k), who]).astype(np.int64)
+        # robot j holds its own new readings; the others learn them through _exchange
+        own = np.zeros((R, len(who)), dtype=bool)
+        own[who, np.arange(len(who))] = True
         held = np.hstack([state.known, own])  # (R, M + new): before this round's messages
         known, comm = self._exchange(state, held, alive, rng)
         new = dataclasses.replace(
             state,
             iteration=k + 1,
             alive=alive,
-            log_x=np.vstack([state.log_x, state.positions[senders]]),
-            log_d=np.concatenate([state.log_d, d[senders]]),
+            log_x=np.vstack([state.log_x, xs]),
+            log_d=np.concatenate([state.log_d, ds]),
             log_id=np.vstack([state.log_id, new_id]),
             known=known,
             comm=comm,

@@ -38,7 +38,8 @@ from .base import (
     register_controller,
     with_positions,
 )
-from .gradient import GradientAscent
+from .gradient import GradientAscent, check_step_options
+from .travel import TravelConfig, route_paths, travel_to_nodes
 from .waypoint import independent_maxima
 
 DEFAULT_RC = 0.35  # x domain diameter
@@ -46,11 +47,12 @@ POLICIES = ("gradient_ascent", "global_waypoint")
 
 
 @dataclass(frozen=True)
-class GossipConfig:
+class GossipConfig(TravelConfig):
     """`r_c` communication radius (None: 0.35 x diameter; `inf`: all-to-all; 0: nobody);
     `policy` the local control policy; `dt` its step for gradient ascent (None: 0.1 x
     diameter); `drop_prob`, `failure_prob` in [0, 1]; `failed` robot indices that fail at the
-    start of round `fail_at` (0: from the start)."""
+    start of round `fail_at` (0: from the start); the travel options of `TravelConfig`
+    (`speed` is gradient ascent's step, given instead of `dt`)."""
 
     r_c: float | None = None
     policy: str = "gradient_ascent"
@@ -61,14 +63,14 @@ class GossipConfig:
     fail_at: int = 0
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.r_c is not None:
             check_length("r_c", self.r_c, allow_inf=True)
         if self.policy not in POLICIES:
             raise UserInputError(
                 f"unknown gossip policy {self.policy!r}; known: {', '.join(POLICIES)}"
             )
-        if self.dt is not None:
-            check_length("dt", self.dt, allow_zero=False)
+        check_step_options(self.dt, self.speed)
         check_fraction("drop_prob", self.drop_prob)
         check_fraction("failure_prob", self.failure_prob)
         failed = tuple(np.atleast_1d(self.failed).tolist()) if np.ndim(self.failed) < 2 else ()
@@ -106,7 +108,8 @@ class Gossip(Controller):
 
     def __init__(self, config=None, **options) -> None:
         super().__init__(config, **options)
-        self._ascent = GradientAscent(dt=self.config.dt)
+        c = self.config
+        self._ascent = GradientAscent(dt=c.dt, speed=c.speed, budget=c.budget)
 
     def _initial_alive(self, n_robots: int) -> np.ndarray:
         alive = np.ones(n_robots, dtype=bool)
@@ -147,7 +150,7 @@ class Gossip(Controller):
     def move(self, state, utilities, domain, rng):
         if self.config.policy == "gradient_ascent":
             x = self._ascent.targets(state, utilities, domain)
-        else:
-            x = independent_maxima(state, utilities, domain)
-            x[~state.alive] = state.positions[~state.alive]
-        return with_positions(state, x)
+            return with_positions(state, x, route_paths(domain, state.positions, x))
+        sites = independent_maxima(state, utilities, domain, self.config.budget)
+        x, paths = travel_to_nodes(domain, state.positions, sites, self.config.speed, state.alive)
+        return with_positions(state, x, paths)

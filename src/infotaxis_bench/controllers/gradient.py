@@ -17,6 +17,9 @@ a baseline).
   stops at, and slides along, the wall it hit instead of tunnelling through it.
 * Default `dt` = 0.1 x the domain's bounding-box diameter (0.2 on the unit disk, 0.6 in the
   6 x 4 hallway), about twice the source width on the disk.
+* Travel options (`controllers/travel.py`): `speed` is the step length (give it or `dt`, not
+  both); `budget` caps the step; `sample_every` adds readings along it. The step driven is
+  recorded as the robot's path.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import UserInputError
 from .base import (
     Controller,
     ControllerState,
@@ -33,22 +37,40 @@ from .base import (
     register_controller,
     with_positions,
 )
+from .travel import TravelConfig, route_paths
 
 DEFAULT_DT = 0.1  # x domain diameter
 
 
+def check_step_options(dt, speed) -> None:
+    if dt is not None:
+        check_length("dt", dt, allow_zero=False)
+    if dt is not None and speed is not None:
+        raise UserInputError(
+            f"give the step length as dt or as speed, not both (got dt={dt!r}, speed={speed!r})"
+        )
+
+
+def step_length(dt, speed, budget, domain) -> float:
+    """The step per iteration: `speed`, else `dt`, else 0.1 x diameter; at most `budget`."""
+    step = speed if speed is not None else dt
+    step = DEFAULT_DT * domain.diameter if step is None else float(step)
+    return step if budget is None else min(step, float(budget))
+
+
 @dataclass(frozen=True)
-class GradientConfig:
-    """`dt` step length per iteration in domain length units (None: 0.1 x diameter)."""
+class GradientConfig(TravelConfig):
+    """`dt` step length per iteration in domain length units (None: 0.1 x diameter; `speed`
+    is the same length under its travel name); the travel options of `TravelConfig`."""
 
     dt: float | None = None
 
     def __post_init__(self) -> None:
-        if self.dt is not None:
-            check_length("dt", self.dt, allow_zero=False)
+        super().__post_init__()
+        check_step_options(self.dt, self.speed)
 
     def step(self, domain) -> float:
-        return DEFAULT_DT * domain.diameter if self.dt is None else float(self.dt)
+        return step_length(self.dt, self.speed, self.budget, domain)
 
 
 def wall_substep(domain) -> float:
@@ -107,4 +129,5 @@ class GradientAscent(Controller):
         return new
 
     def move(self, state, utilities, domain, rng):
-        return with_positions(state, self.targets(state, utilities, domain))
+        x = self.targets(state, utilities, domain)
+        return with_positions(state, x, route_paths(domain, state.positions, x))

@@ -26,7 +26,10 @@ information"; U is BALD, Houlsby et al. 2011, or a baseline), made a team rule:
   `utility(picked) -> (n,)`; the exclusion radius applies as a floor, as for fantasies. Cost
   per batch: `R` evaluations of `O(n (ST)^2 (R + J))`, `J` = 16 noise draws per component.
 
-Robots jump to their sites (waypoints are reached within one iteration).
+By default robots reach their sites within one iteration; the path each drove (the
+shortest one inside Omega) is recorded. With `speed`, `budget` or `sample_every`
+(`controllers/travel.py`) they travel: at most `speed` per iteration, to sites within `budget`
+only, reading along the way; with a speed, sites are assigned by least geodesic travel.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from ..errors import UserInputError
+from ..geometry.geodesic import geodesic
 from .base import (
     Controller,
     ControllerState,
@@ -45,19 +49,22 @@ from .base import (
     register_controller,
     with_positions,
 )
+from .travel import TravelConfig, reachable, travel_to_nodes
 
 DEFAULT_EXCLUSION = 0.1  # x domain diameter
 BATCH_RULES = ("exclusion", "fantasize", "joint")
 
 
 @dataclass(frozen=True)
-class WaypointConfig:
-    """`exclusion_radius` in domain length units (None: 0.1 x diameter; 0: distinct nodes)."""
+class WaypointConfig(TravelConfig):
+    """`exclusion_radius` in domain length units (None: 0.1 x diameter; 0: distinct nodes);
+    `batch` the team rule; the travel options of `TravelConfig`."""
 
     exclusion_radius: float | None = None
     batch: str = "exclusion"
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.exclusion_radius is not None:
             check_length("exclusion_radius", self.exclusion_radius)
         if self.batch not in BATCH_RULES:
@@ -70,12 +77,15 @@ class WaypointConfig:
         return DEFAULT_EXCLUSION * domain.diameter if r is None else float(r)
 
 
-def greedy_sites(U, points: np.ndarray, radius: float, n_sites: int | None = None) -> np.ndarray:
+def greedy_sites(
+    U, points: np.ndarray, radius: float, n_sites: int | None = None, allowed=None
+) -> np.ndarray:
     """Node indices `(R,)`: row i's best node outside the discs of radius `radius` around the
     sites of rows < i (`U (R, n)`, `points (n, 2)`); falls back to distinct nodes, then to any.
 
     `U` may instead be a callable `U(picked) -> (n,)` giving row i from the sites picked so far
-    (the fantasised batch rule); then `n_sites` rows are drawn."""
+    (the fantasised batch rule); then `n_sites` rows are drawn. `allowed (R, n)`: row i picks
+    among its allowed nodes only (a travel budget), each row holding at least one."""
     lazy = callable(U)
     R = int(n_sites) if lazy else U.shape[0]
     n = len(points)
@@ -84,7 +94,10 @@ def greedy_sites(U, points: np.ndarray, radius: float, n_sites: int | None = Non
     sites = np.empty(R, dtype=np.int64)
     for i in range(R):
         row = check_utilities(U(tuple(int(j) for j in sites[:i])), 1, n)[0] if lazy else U[i]
-        pool = free if free.any() else unused if unused.any() else np.ones(n, dtype=bool)
+        ok = np.ones(n, dtype=bool) if allowed is None else allowed[i]
+        pool = free & ok
+        if not pool.any():
+            pool = unused & ok if (unused & ok).any() else ok
         sites[i] = int(np.argmax(np.where(pool, row, -np.inf)))
         unused[sites[i]] = False
         free &= np.sum((points - points[sites[i]]) ** 2, axis=1) > radius**2
@@ -109,29 +122,54 @@ class GlobalWaypoint(Controller):
         """True when the study loop should pass a joint-information utility callable."""
         return self.config.batch == "joint"
 
-    def targets(self, state: ControllerState, utilities: np.ndarray, domain) -> np.ndarray:
-        """Next positions `(R, 2)` (mesh nodes) for the team."""
-        radius = self.config.radius(domain)
+    def sites(self, state: ControllerState, utilities: np.ndarray, domain) -> np.ndarray:
+        """The team's sites, node indices `(R,)` (robot i heads for `sites[i]`)."""
+        cfg = self.config
+        radius = cfg.radius(domain)
+        allowed = dist = None
+        if cfg.budget is not None:  # only the sites a robot can reach are its candidates
+            allowed, dist = reachable(domain, state.positions, cfg.budget)
+        elif cfg.speed is not None:
+            dist = geodesic(domain).field(state.positions)
         if callable(utilities):
-            if self.config.batch not in ("fantasize", "joint"):
+            if cfg.batch not in ("fantasize", "joint"):
                 raise UserInputError("a utility callable needs batch='fantasize' or 'joint'")
             team = True
-            sites = greedy_sites(utilities, domain.points, radius, state.n_robots)
+            sites = greedy_sites(utilities, domain.points, radius, state.n_robots, allowed)
         else:
             team = np.ndim(utilities) == 1
             U = check_utilities(utilities, state.n_robots, domain.n)
-            sites = greedy_sites(U, domain.points, radius)
-        if team and state.n_robots > 1:  # same field for all: assign sites by least travel
-            cost = np.linalg.norm(state.positions[:, None] - domain.points[sites][None], axis=-1)
+            sites = greedy_sites(U, domain.points, radius, allowed=allowed)
+        # same field for all: assign sites by least travel (a budget already tied each site to
+        # the robot that can reach it)
+        if team and state.n_robots > 1 and allowed is None:
+            if dist is not None:  # travelling robots: by the path inside Omega
+                cost = dist[:, sites]
+            else:
+                cost = np.linalg.norm(
+                    state.positions[:, None] - domain.points[sites][None], axis=-1
+                )
             rows, cols = linear_sum_assignment(cost)
             sites = sites[cols[np.argsort(rows)]]
-        return domain.points[sites].copy()
+        return sites
+
+    def targets(self, state: ControllerState, utilities: np.ndarray, domain) -> np.ndarray:
+        """The team's sites as positions `(R, 2)` (mesh nodes)."""
+        return domain.points[self.sites(state, utilities, domain)].copy()
 
     def move(self, state, utilities, domain, rng):
-        return with_positions(state, self.targets(state, utilities, domain))
+        sites = self.sites(state, utilities, domain)
+        x, paths = travel_to_nodes(domain, state.positions, sites, self.config.speed)
+        return with_positions(state, x, paths)
 
 
-def independent_maxima(state: ControllerState, utilities: np.ndarray, domain) -> np.ndarray:
-    """Each robot to the best node of its own field, no coordination (distributed use)."""
+def independent_maxima(
+    state: ControllerState, utilities: np.ndarray, domain, budget: float | None = None
+) -> np.ndarray:
+    """Each robot's site, the best node of its own field, no coordination (distributed use);
+    within `budget` of it when one is given. Node indices `(R,)`."""
     U = check_utilities(utilities, state.n_robots, domain.n)
-    return domain.points[np.argmax(U, axis=1)].copy()
+    if budget is not None:
+        allowed, _ = reachable(domain, state.positions, budget)
+        U = np.where(allowed, U, -np.inf)
+    return np.argmax(U, axis=1)

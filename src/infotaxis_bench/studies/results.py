@@ -10,6 +10,7 @@ Dimensions
     cell, vertex  mesh triangles (3 vertices)
     source     5, the true source centres, NaN-padded
     lag        0..K: lag j means the measurements made at iteration K - j
+    point      0..15, the points of a stored path
 
 Variables
     w2 (arm, trial, iteration)            W2 (not squared, exact emd2) between the posterior-mean
@@ -30,6 +31,13 @@ Variables
                                           mean of the robots' estimates for distributed arms)
     utility (arm, trial, node)            the last utility field computed (the one that drove the
                                           last move; team mean for distributed arms; NaN if K = 0)
+    travel (arm, trial, iteration, robot)  the distance each robot drove to where it measured at
+                                          that iteration, along its path inside Omega (0 at
+                                          iteration 0; NaN: no path, a disconnected mesh)
+    path (arm, trial, iteration, robot, point, xy)  that path as a polyline from the previous
+                                          position to the new one, NaN-padded (iteration 0: the
+                                          start alone; a path of more than 16 points keeps its
+                                          first 15 and its end)
     true_source (trial, node), true_field (trial, node)  the instance's f and u
     source_xy (trial, source, xy)         true source centres
     triangles (cell, vertex)              the mesh
@@ -79,7 +87,10 @@ ARM_VARIABLES: dict[str, tuple[str, ...]] = {
     "converged": ("iteration",),
     "source_estimate": ("node",),
     "utility": ("node",),
+    "travel": ("iteration", "robot"),
+    "path": ("iteration", "robot", "point", "xy"),
 }
+PATH_POINTS = 16  # = trial.PATH_POINTS
 TRIAL_VARIABLES: dict[str, tuple[str, ...]] = {
     "true_source": ("node",),
     "true_field": ("node",),
@@ -94,6 +105,7 @@ def trial_shapes(study: Study, n_nodes: int) -> dict[str, tuple[int, ...]]:
     K1 = study.n_iterations + 1
     sizes = {"iteration": K1, "lag": K1, "robot": study.n_robots, "xy": 2, "node": n_nodes}
     sizes["source"] = MAX_TRUE_SOURCES
+    sizes["point"] = PATH_POINTS
     out = {k: (len(study.arms), *(sizes[d] for d in dims)) for k, dims in ARM_VARIABLES.items()}
     out.update({k: tuple(sizes[d] for d in dims) for k, dims in TRIAL_VARIABLES.items()})
     return out
@@ -138,6 +150,7 @@ def build_dataset(study: Study, domain, trials: list[dict[str, np.ndarray]]) -> 
         "iteration": np.arange(K1),
         "robot": np.arange(study.n_robots),
         "lag": np.arange(K1),
+        "point": np.arange(PATH_POINTS),
         "xy": ["x", "y"],
         "x": ("node", np.asarray(domain.points[:, 0], dtype=float)),
         "y": ("node", np.asarray(domain.points[:, 1], dtype=float)),
@@ -252,6 +265,12 @@ def verify_checksum(ds: xr.Dataset, path, fix: str = "re-run the study") -> None
 
 def trial_arrays(ds: xr.Dataset, trial: int) -> dict[str, np.ndarray]:
     """Trial `trial`'s arrays as `run_trial` returned them (the inverse of `build_dataset`)."""
+    missing = [key for key in ARM_VARIABLES if key not in ds]
+    if missing:
+        raise UserInputError(
+            f"the stored results lack {', '.join(missing)} (written before travel was "
+            "recorded), so their trials cannot be reused; pass --overwrite to run them again"
+        )
     out = {key: np.asarray(ds[key].values[:, trial]) for key in ARM_VARIABLES}
     out.update({key: np.asarray(ds[key].values[trial]) for key in TRIAL_VARIABLES})
     return out

@@ -10,7 +10,9 @@ arm's result depends on the seed, the trial and its own spec only.
 Per arm, iteration 0: the robots measure at the initial positions, share, and each distinct
 history gets a posterior; for k = 1..K: utilities from the previous posterior (one per distinct
 history), move, measure, share, posterior. After each iteration the error
-W2(clip(E[f | D], 0), f) (not squared, exact `emd2`) is recorded.
+W2(clip(E[f | D], 0), f) (not squared, exact `emd2`) is recorded, with the path each robot
+drove to its new position and its length (`controllers/travel.py`: with a `speed` a robot may
+stop short of its site; with `sample_every` it also reads along the way).
 
 Size: the trial loop and the building of its parts are one algorithm; split, every piece would import the others.
 """
@@ -26,9 +28,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import UserInputError
+from ..geometry.geodesic import geodesic, points_along, polyline_length
 from ..metrics import cost_matrix, w2_squared
 from ..posteriors.base import condition_on_readings
 from .arm import Arm
+from .results import PATH_POINTS  # points kept of each stored path (NaN-padded)
 from .spec import MAX_TRUE_SOURCES, Study, carries
 
 # Dropping nodes below 1e-9 of the largest mass changes W2 by far less than any reported digit
@@ -156,9 +160,27 @@ def build_context(study: Study) -> Context:
                 f"arm {arm.label!r}: batch='joint' maximises the joint information of the "
                 f"batch (BALD's), so it needs acquisition 'bald', got {arm.acquisition!r}"
             )
+        _check_travel(arm, controller, acquisition, domain)
         parts.append(ArmParts(arm, surrogate, posterior, acquisition, controller))
     cost = cost_matrix(domain.points) if domain.n <= MAX_CACHED_COST_NODES else None
     return Context(study, scenario, domain, sigma, cost, parts)
+
+
+def _check_travel(arm: Arm, controller, acquisition, domain) -> None:
+    """Travel options need a connected mesh, and a budget every robot can spend on a site."""
+    config = getattr(controller, "config", None)
+    travels = bool(getattr(config, "travels", False))
+    if not (travels or getattr(acquisition, "needs_travel", False)):
+        return
+    geo = geodesic(domain)
+    geo.check_connected(f"arm {arm.label!r}")
+    budget = getattr(config, "budget", None)
+    if budget is not None and budget < geo.covering_radius:
+        raise UserInputError(
+            f"arm {arm.label!r}: travel budget {budget} is too small to reach any node from "
+            f"some points of the domain (a point can lie {geo.covering_radius:.4g} from its "
+            f"nearest node); give a budget >= {geo.covering_radius:.4g}"
+        )
 
 
 def _check_positions(study: Study, domain) -> None:
@@ -331,7 +353,10 @@ def run_arm(
         "converged": np.ones(K1, dtype=bool),
         "source_estimate": np.full(n, np.nan),
         "utility": np.full(n, np.nan),
+        "travel": np.zeros((K1, R)),
+        "path": np.full((K1, R, PATH_POINTS, 2), np.nan),
     }
+    every = getattr(getattr(ctl, "config", None), "sample_every", None)
     t0 = time.perf_counter()
     state = ctl.init(np.array(x0), domain, rng)
     samples: list = []  # per distinct history group: (robots, PosteriorSamples)
@@ -339,6 +364,7 @@ def run_arm(
         if k == 0:
             x = np.asarray(state.positions, dtype=float)
             d = d0 if np.array_equal(x, x0) else instance.sense(x, rng)
+            paths = [x[r][None] for r in range(R)]
         else:
             utils = [
                 (robots, np.asarray(parts.acquisition(s, rng), dtype=float))
@@ -356,10 +382,21 @@ def run_arm(
                 U = _fantasy_utility(parts, samples[0][1], U, rng)
             elif getattr(ctl, "wants_joint", False) and len(samples) == 1:
                 U = _joint_utility(samples[0][1], study.n_robots, rng)
+            before = np.asarray(state.positions, dtype=float)
             state = ctl.move(state, U, domain, rng)
             x = np.asarray(state.positions, dtype=float)
             d = instance.sense(x, rng)
-        state = ctl.share(state, d, ctx.sigma, rng)
+            paths = getattr(state, "paths", None)
+            if paths is None:  # a controller that does not say how it moved: the shortest way
+                from ..controllers.travel import route_paths
+
+                paths = route_paths(domain, before, x)
+        _record_paths(out, k, paths)
+        along = _along(paths, every, instance, rng) if k and every is not None else None
+        if along is None:
+            state = ctl.share(state, d, ctx.sigma, rng)
+        else:
+            state = ctl.share(state, d, ctx.sigma, rng, along=along)
         samples = []
         errors = np.empty(R)
         estimates = np.empty((R, n))
@@ -395,6 +432,28 @@ def run_arm(
             raise RuntimeError(f"knowledge_fraction returned {kf.shape}, expected {(R, K1)}")
         out["knowledge"] = kf[:, ::-1]
     return out
+
+
+def _record_paths(out: dict, k: int, paths: list) -> None:
+    """Iteration k's paths and their lengths into `out` (NaN where a robot had no path)."""
+    for r, p in enumerate(paths):
+        if p is None:
+            out["travel"][k, r] = np.nan
+            continue
+        out["travel"][k, r] = polyline_length(p)
+        if len(p) > PATH_POINTS:
+            p = np.vstack([p[: PATH_POINTS - 1], p[-1:]])
+        out["path"][k, r, : len(p)] = p
+
+
+def _along(paths: list, every: float, instance, rng: np.random.Generator):
+    """Readings every `every` along each robot's path, `(x, d, robot)`, or None if none."""
+    pts = [points_along(p, every) if p is not None else np.zeros((0, 2)) for p in paths]
+    robot = np.concatenate([np.full(len(q), r, dtype=np.int64) for r, q in enumerate(pts)])
+    if len(robot) == 0:
+        return None
+    x = np.vstack(pts)
+    return x, np.asarray(instance.sense(x, rng), dtype=float), robot
 
 
 def run_trial(ctx: Context, trial: int) -> dict[str, np.ndarray]:
