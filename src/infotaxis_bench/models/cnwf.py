@@ -54,7 +54,16 @@ from torch import nn
 from ..errors import UserInputError
 from .fine import FineMesh
 from .learned import Context, LearnedSurrogate, SurrogateConfig
-from .newton import NewtonOptions, alpha_lipschitz_bound, incidence, lipschitz_bound, solve
+from .newton import (
+    NewtonOptions,
+    alpha_lipschitz_bound,
+    edge_avg,
+    edge_diff,
+    edges,
+    graph_laplacian,
+    lipschitz_bound,
+    solve,
+)
 from .nn import Block, FourierFeatures, mlp
 
 BASIS_HEADS = ("attention", "mlp")
@@ -172,12 +181,12 @@ class CoarseOperator:
     def flux(self, u: torch.Tensor) -> torch.Tensor:
         """All edge fluxes `(B, E)` at interior coarse values `u (B, P)` (boundary value 0)."""
         P = u.shape[1]
-        d0, avg = incidence(P + 1)
-        d0, avg = d0.to(u), avg.to(u)
+        i, j = edges(P + 1, u.device)
         uf = torch.cat([u, torch.zeros_like(u[:, :1])], 1)
-        adv = (torch.einsum("bpq,bq->bp", self.A_adv, uf) @ d0.T) / (P + 1)
-        diff = -self.a_diff * (uf @ d0.T)
-        z = self.alpha * (uf @ avg.T) + self.beta * (uf @ d0.T) + self.c
+        adv = edge_diff(torch.einsum("bpq,bq->bp", self.A_adv, uf), i, j) / (P + 1)
+        du = edge_diff(uf, i, j)
+        diff = -self.a_diff * du
+        z = self.alpha * edge_avg(uf, i, j) + self.beta * du + self.c
         return -adv + diff + self.gamma[:, None] * torch.tanh(z)
 
 
@@ -253,7 +262,7 @@ class CNWF(LearnedSurrogate):
         # coarse cell features: mass and centroid of each coarse function
         mu = torch.einsum("bpn,n->bp", W, mesh.weights).clamp_min(1e-12)
         cen = torch.einsum("bpn,n,nd->bpd", W, mesh.weights, mesh.nodes_normalised) / mu[..., None]
-        i, j = torch.triu_indices(P + 1, P + 1, offset=1)
+        i, j = edges(P + 1, W.device)
         feats = torch.cat(
             [
                 cen[:, i],
@@ -266,9 +275,7 @@ class CNWF(LearnedSurrogate):
         )
         e = self.edge_head(feats)  # (B, E, 4)
         a_diff = 0.01 * nn.functional.softplus(e[..., 0] - 2.0)
-        d0, _ = incidence(P + 1)
-        d0 = d0.to(W)
-        D = torch.einsum("ep,be,eq->bpq", d0, a_diff, d0)
+        D = graph_laplacian(a_diff, i, j, P + 1)
         L = (self.eta * K_hat + A_adv + D)[:, :P, :P]
         alpha, c = torch.tanh(e[..., 1]), e[..., 3]
         sharp = self.flux_bound == "sharp"

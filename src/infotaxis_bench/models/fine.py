@@ -179,7 +179,7 @@ class FineMesh(torch.nn.Module):
 class _BlockSpmm(torch.autograd.Function):
     """`blockdiag(C_1..C_B) X` for values `vals (B, nnz)` on the advection pattern and a dense
     `X (B n, P)`. Backward: dX = blockdiag(C_b^T) dY (same pattern, permuted values) and
-    dvals[b, e] = <dY[b, row_e], X[b, col_e]>."""
+    dvals[b, e] = <dY[b, row_e], X[b, col_e]>, the product dY X^T sampled on the pattern."""
 
     @staticmethod
     def forward(ctx, vals, X, mesh):
@@ -191,12 +191,18 @@ class _BlockSpmm(torch.autograd.Function):
     def backward(ctx, dY):
         vals, X = ctx.saved_tensors
         mesh = ctx.mesh
-        B, n = vals.shape[0], mesh.n
+        B = vals.shape[0]
         d_vals = d_x = None
         if ctx.needs_input_grad[1]:
             d_x = torch.sparse.mm(mesh._block_csr(vals[:, mesh.adv_t]), dY.contiguous())
         if ctx.needs_input_grad[0]:
-            g = dY.reshape(B, n, -1)[:, mesh.adv_row]
-            x = X.reshape(B, n, -1)[:, mesh.adv_col]
-            d_vals = (g * x).sum(-1)
+            # dY X^T sampled on the pattern (SDDMM): 3-4x faster than gathering both factors
+            # at every entry (benchmarks/bench_coarse.py)
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message=".*Sparse CSR tensor support.*")
+                pattern = mesh._block_csr(torch.zeros_like(vals))
+                d_vals = torch.sparse.sampled_addmm(
+                    pattern, dY.contiguous(), X.t().contiguous(), beta=0.0
+                )
+            d_vals = d_vals.values().reshape(B, -1)
         return d_vals, d_x, None

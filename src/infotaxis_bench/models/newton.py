@@ -35,6 +35,51 @@ def incidence(n_nodes: int) -> tuple[torch.Tensor, torch.Tensor]:
     return d0, d0.abs() / 2
 
 
+@lru_cache(maxsize=16)
+def _edges(n_nodes: int, device: str) -> tuple[torch.Tensor, torch.Tensor]:
+    i, j = torch.triu_indices(n_nodes, n_nodes, offset=1)
+    return i.to(device), j.to(device)
+
+
+def edges(n_nodes: int, device=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """End nodes `(i, j)`, i < j, of the complete graph's edges, in `incidence`'s row order.
+
+    The graph operators below act through these indices in O(E) instead of through the dense
+    `(E, n)` incidence matrix, whose products cost O(E n) and dominate a training step from
+    a few dozen coarse functions on (`benchmarks/bench_coarse.py`)."""
+    return _edges(int(n_nodes), str(device or "cpu"))
+
+
+def edge_diff(uf: torch.Tensor, i: torch.Tensor, j: torch.Tensor) -> torch.Tensor:
+    """delta0 u: `u_j - u_i` per edge, `uf (B, n)` -> `(B, E)`."""
+    return uf[:, j] - uf[:, i]
+
+
+def edge_avg(uf: torch.Tensor, i: torch.Tensor, j: torch.Tensor) -> torch.Tensor:
+    """Avg u: `(u_i + u_j) / 2` per edge -> `(B, E)`."""
+    return 0.5 * (uf[:, i] + uf[:, j])
+
+
+def edge_div(t: torch.Tensor, i: torch.Tensor, j: torch.Tensor, n: int) -> torch.Tensor:
+    """delta0^T t: edge values `t (B, E)` -> node sums `(B, n)` (+t at j, -t at i)."""
+    out = t.new_zeros(t.shape[0], n)
+    return out.index_add(1, j, t).index_add(1, i, t, alpha=-1.0)
+
+
+def edge_matrix(x: torch.Tensor, i: torch.Tensor, j: torch.Tensor, n: int) -> torch.Tensor:
+    """The strictly upper-triangular `(B, n, n)` matrix with edge values `x (B, E)` at (i, j)."""
+    out = x.new_zeros(x.shape[0], n * n)
+    out[:, i * n + j] = x
+    return out.reshape(-1, n, n)
+
+
+def graph_laplacian(a: torch.Tensor, i: torch.Tensor, j: torch.Tensor, n: int) -> torch.Tensor:
+    """delta0^T diag(a) delta0 `(B, n, n)` for edge weights `a (B, E)`."""
+    S = edge_matrix(a, i, j, n)
+    S = S + S.transpose(1, 2)
+    return torch.diag_embed(S.sum(-1)) - S
+
+
 def lipschitz_bound(n_nodes: int) -> float:
     """Bound on Lip(u -> delta0^T N(u)) for |alpha|,|beta| <= 1 on the complete graph K_n.
 
@@ -62,26 +107,31 @@ def _full(u: torch.Tensor) -> torch.Tensor:
     return torch.cat([u, torch.zeros_like(u[:, :1])], dim=1)
 
 
+def _z(uf, alpha, beta, c, i, j):
+    return alpha * edge_avg(uf, i, j) + beta * edge_diff(uf, i, j) + c
+
+
 def residual(u, L, alpha, beta, c, gamma, b):
     P = u.shape[1]
-    d0, avg = incidence(P + 1)
-    d0, avg = d0.to(u), avg.to(u)
-    uf = _full(u)
-    z = alpha * (uf @ avg.T) + beta * (uf @ d0.T) + c
-    flux = torch.tanh(z) @ d0  # (B, P+1) = delta0^T N
+    i, j = edges(P + 1, u.device)
+    flux = edge_div(torch.tanh(_z(_full(u), alpha, beta, c, i, j)), i, j, P + 1)  # delta0^T N
     return torch.einsum("bpq,bq->bp", L, u) - gamma[:, None] * flux[:, :P] - b
 
 
 def jacobian(u, L, alpha, beta, c, gamma):
+    """dR/du `(B, P, P)`. The nonlinear part delta0^T diag(sech^2) (diag(alpha) Avg +
+    diag(beta) delta0) is assembled from its edge values: with a = alpha sech^2 and
+    b = beta sech^2, edge (i, j) adds a/2 + b at (j, j), a/2 - b at (j, i), -(a/2 + b) at
+    (i, j) and b - a/2 at (i, i)."""
     P = u.shape[1]
-    d0, avg = incidence(P + 1)
-    d0, avg = d0.to(u), avg.to(u)
-    uf = _full(u)
-    z = alpha * (uf @ avg.T) + beta * (uf @ d0.T) + c
-    sech2 = 1.0 - torch.tanh(z) ** 2  # (B, E)
-    dz = (alpha * sech2)[..., None] * avg + (beta * sech2)[..., None] * d0  # (B, E, P+1)
-    jn = torch.einsum("ep,beq->bpq", d0, dz)[:, :P, :P]
-    return L - gamma[:, None, None] * jn
+    n = P + 1
+    i, j = edges(n, u.device)
+    sech2 = 1.0 - torch.tanh(_z(_full(u), alpha, beta, c, i, j)) ** 2  # (B, E)
+    a, bb = 0.5 * alpha * sech2, beta * sech2
+    up = edge_matrix(a + bb, i, j, n)  # at (i, j): a/2 + b
+    vp = edge_matrix(a - bb, i, j, n)  # at (i, j): a/2 - b, enters at (j, i)
+    jn = vp.transpose(1, 2) - up + torch.diag_embed(up.sum(-2) - vp.sum(-1))
+    return L - gamma[:, None, None] * jn[:, :P, :P]
 
 
 def newton(L, alpha, beta, c, gamma, b, opts: NewtonOptions | None = None):

@@ -436,6 +436,20 @@ class Trainer:
             source_loss=self.cfg.source_loss,
         )
 
+    def objective(self, parts) -> torch.Tensor:
+        """The per-sample training loss `(B,)` from `loss_terms`' parts: field_weight x field
+        error + teacher x forward error + lambda_ot x the source term (OT, or the source's
+        relative M-norm error with source_loss "l2") + velocity_weight x velocity error."""
+        cfg = self.cfg
+        fe, fw, ot, _, vel = parts[:5]
+        src = ot if cfg.source_loss == "ot" else parts[5]
+        return (
+            cfg.field_weight * fe
+            + cfg.teacher * fw
+            + cfg.lambda_ot * src
+            + cfg.velocity_weight * vel
+        )
+
     # ---- loop -------------------------------------------------------------------------------
     @torch.no_grad()
     def evaluate(self) -> dict:
@@ -473,7 +487,9 @@ class Trainer:
         supervision is an auxiliary training signal and is left out on purpose."""
         cfg = self.cfg
         src = m["val_ot"] if cfg.source_loss == "ot" else m["val_source"]
-        return cfg.field_weight * m["val_field"] + cfg.teacher * m["val_forward"] + cfg.lambda_ot * src
+        return (
+            cfg.field_weight * m["val_field"] + cfg.teacher * m["val_forward"] + cfg.lambda_ot * src
+        )
 
     def lr_at(self) -> float:
         """The learning rate at the current step (a schedule in steps, not wall clock)."""
@@ -514,14 +530,9 @@ class Trainer:
             x, d, mask = self.sampler.sample(rng, self.u[idx])
             for g in self.opt.param_groups:
                 g["lr"] = self.lr_at()
-            fe, fw, ot, conv, vel, *l2 = self._loss(x, d, mask, idx, self.f, self.u, self.v)
-            src = ot if cfg.source_loss == "ot" else l2[0]
-            loss = (
-                cfg.field_weight * fe
-                + cfg.teacher * fw
-                + cfg.lambda_ot * src
-                + cfg.velocity_weight * vel
-            ).mean()
+            parts = self._loss(x, d, mask, idx, self.f, self.u, self.v)
+            fe, fw, ot, conv, vel = parts[:5]
+            loss = self.objective(parts).mean()
             if not torch.isfinite(loss):
                 raise SolverError(
                     f"non-finite training loss at step {self.step}; lower --lr or check the data"
