@@ -1,6 +1,7 @@
 """Acquisitions: utilities on the mesh nodes from posterior samples, registered by name.
 
-`bald` (paper eq. 1, Houlsby et al. 2011), `variance` (the paper's baseline), `random`.
+`bald` (paper eq. 1, Houlsby et al. 2011), `variance` (the paper's baseline), `random`;
+`travel_cost` weighs any of them against the distance a robot drives to each site.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from .base import (
     register_acquisition,
 )
 from .random import Random
+from .travel_cost import TravelCost, TravelCostConfig
 from .variance import Variance, VarianceConfig
 
 __all__ = [
@@ -27,6 +29,8 @@ __all__ = [
     "BALDConfig",
     "Predictive",
     "Random",
+    "TravelCost",
+    "TravelCostConfig",
     "Variance",
     "VarianceConfig",
     "available_acquisitions",

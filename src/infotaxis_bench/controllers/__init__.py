@@ -17,6 +17,7 @@ from .base import (
 )
 from .gossip import Gossip, GossipConfig, neighbours
 from .gradient import GradientAscent, GradientConfig, safe_step, utility_gradient
+from .travel import TravelConfig
 from .waypoint import GlobalWaypoint, WaypointConfig, greedy_sites
 
 __all__ = [
@@ -28,6 +29,7 @@ __all__ = [
     "GossipConfig",
     "GradientAscent",
     "GradientConfig",
+    "TravelConfig",
     "WaypointConfig",
     "available_controllers",
     "check_positions",

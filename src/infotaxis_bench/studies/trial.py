@@ -366,10 +366,14 @@ def run_arm(
             d = d0 if np.array_equal(x, x0) else instance.sense(x, rng)
             paths = [x[r][None] for r in range(R)]
         else:
+            acq = parts.acquisition
+            at = getattr(acq, "at", None) if getattr(acq, "needs_positions", False) else None
             utils = [
-                (robots, np.asarray(parts.acquisition(s, rng), dtype=float))
+                (robots, np.asarray((at(state.positions[robots]) if at else acq)(s, rng), float))
                 for robots, s in samples
             ]
+            if at is not None:  # the batch rules' fantasies weigh travel from the whole team
+                at(state.positions)
             if distributed or len(utils) > 1:
                 U = np.empty((R, n))
                 for robots, u in utils:
