@@ -262,3 +262,48 @@ def test_cli_bad_travel_exit_2_nothing_written(capsys, tmp_path, config, needle)
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in err, err
     assert not out.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["study.py"]
+
+
+# ---- reports --------------------------------------------------------------------------------
+def test_distance_to_localise_counts_censored_trials():
+    from infotaxis_bench.reports.active import _median_censored, distance_to_localise
+
+    w2 = np.array([[[1.0, 0.5, 0.2], [1.0, 0.9, 0.8], [1.0, 0.4, 0.1]]])  # (arm, trial, it)
+    travel = np.array([[0.0, 1.0], [2.0, 1.0], [1.0, 3.0]])  # (iteration, robot), every trial
+    ds = xr.Dataset(
+        {
+            "w2": (("arm", "trial", "iteration"), w2),
+            "travel": (
+                ("arm", "trial", "iteration", "robot"),
+                np.broadcast_to(travel, (1, 3, 3, 2)),
+            ),
+        }
+    )
+    d, reached = distance_to_localise(ds, 0, 0.45)
+    # trial 0 reaches 0.45 at iteration 2 (team distance 1 + 3 + 4), trial 1 never, trial 2 at 1
+    np.testing.assert_array_equal(d, [8.0, np.inf, 4.0])
+    assert reached == 2
+    assert _median_censored(d) == 8.0
+    assert not np.isfinite(_median_censored(np.array([1.0, np.inf, np.inf])))
+
+
+def test_report_shows_distance(travelled, tmp_path):
+    from infotaxis_bench.reports.active import arm_table
+    from infotaxis_bench.reports.base import Entry
+    from infotaxis_bench.reports.figures_active import driven_paths, error_curves, trial_map
+
+    _, ds = travelled
+    entry = Entry("travel", ds)
+    table = arm_table([entry])
+    assert "team distance / trial" in table.columns
+    col = table.columns.index("distance to localise (reached)")
+    assert all(row[col].endswith("/2)") for row in table.rows)
+    fig = error_curves([entry])
+    axes = fig.get_axes()
+    assert any("team distance" in ax.get_xlabel() for ax in axes)
+    routes = driven_paths(ds, 0, 0)
+    assert len(routes) == ds.sizes["robot"] and all(len(r) >= ds.sizes["iteration"] for r in routes)
+    trial_map(entry, 0).savefig(tmp_path / "map.png")
+    # a file written before travel: no distance columns, no distance panel
+    old = arm_table([Entry("old", xr.load_dataset(FIXTURES / "travel_jump.nc"))])
+    assert "team distance / trial" not in old.columns

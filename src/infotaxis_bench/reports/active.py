@@ -1,5 +1,6 @@
 """Tables of active-sensing studies: W2 per iteration, iterations to a target, final errors,
-paired differences between arms, and the one-paragraph summary naming the winner."""
+paired differences between arms, the distance driven and the distance to localise, and the
+one-paragraph summary naming the winner."""
 
 from __future__ import annotations
 
@@ -68,6 +69,41 @@ def iterations_to_reach(
     return int(np.asarray(iterations)[hit[0]]) if len(hit) else None
 
 
+def has_travel(ds: xr.Dataset) -> bool:
+    """Whether a results file records the distance driven (files written before it do not)."""
+    return "travel" in ds
+
+
+def team_distance(ds: xr.Dataset, arm: int) -> np.ndarray:
+    """Cumulative team distance `(trial, iteration)`: the sum over robots of the distance each
+    drove up to and including that iteration (0 at iteration 0)."""
+    t = ds["travel"].isel(arm=arm).transpose("trial", "iteration", "robot").values
+    return np.cumsum(np.nansum(t, axis=2), axis=1)
+
+
+def distance_to_localise(ds: xr.Dataset, arm: int, target: float) -> tuple[np.ndarray, int]:
+    """Per trial, the team distance driven until W2 first falls to `target` or below
+    (`(trial,)`, inf for a censored trial: W2 never got there), and how many trials got there."""
+    w = ds["w2"].isel(arm=arm).transpose("trial", "iteration").values
+    dist = team_distance(ds, arm)
+    hit = w <= target * (1 + 1e-12)
+    first = np.argmax(hit, axis=1)
+    reached = hit.any(axis=1)
+    out = np.where(reached, dist[np.arange(len(w)), first], np.inf)
+    return out, int(reached.sum())
+
+
+def _median_censored(d: np.ndarray) -> float:
+    """The median with censored trials (inf) counted as longer than any other: finite when
+    more than half the trials got there."""
+    d = np.sort(np.asarray(d, dtype=float))
+    m = len(d)
+    if m == 0:
+        return np.nan
+    v = d[(m - 1) // 2] if m % 2 else 0.5 * (d[m // 2 - 1] + d[m // 2])
+    return float(v)
+
+
 def final_errors(entries: list[Entry]) -> list[dict]:
     """Per arm: label, final-iteration mean/interval, and the one-iteration mean."""
     out = []
@@ -119,6 +155,7 @@ def _wall_time_per_trial(ds: xr.Dataset, arm: int) -> float:
 def arm_table(entries: list[Entry]) -> Table:
     """Per arm: components, final error, iterations needed to reach the target, time."""
     target = target_error(entries)
+    travel = any(has_travel(e.ds) for e in entries)
     rows = []
     finals = final_errors(entries)
     ranked = sorted((r for r in finals if np.isfinite(r["final"][0])), key=lambda r: r["final"][0])
@@ -138,18 +175,18 @@ def arm_table(entries: list[Entry]) -> Table:
         else:
             k = iterations_to_reach(r["mean"], r["iterations"], target[0])
             reach = NOT_REACHED if k is None else str(k)
-        rows.append(
-            [
-                r["label"],
-                *comp,
-                fmt(r["initial"]),
-                fmt(r["one"]),
-                fmt_interval(*r["final"]),
-                diff,
-                reach,
-                fmt(_wall_time_per_trial(e.ds, a)),
-            ]
-        )
+        row = [
+            r["label"],
+            *comp,
+            fmt(r["initial"]),
+            fmt(r["one"]),
+            fmt_interval(*r["final"]),
+            diff,
+            reach,
+        ]
+        if travel:
+            row += _distance_cells(e.ds, a, target)
+        rows.append([*row, fmt(_wall_time_per_trial(e.ds, a))])
     tgt = (
         "" if target is None else f" ({fmt(target[0])}, reached by {target[1]} after one iteration)"
     )
@@ -166,6 +203,7 @@ def arm_table(entries: list[Entry]) -> Table:
             "final W2 [95 % CI]",
             "minus best, paired [95 % CI]",
             "iterations to reach target",
+            *(["team distance / trial", "distance to localise (reached)"] if travel else []),
             "wall time / trial (s)",
         ],
         rows=rows,
@@ -175,10 +213,32 @@ def arm_table(entries: list[Entry]) -> Table:
             "interval; an interval above 0 means the best arm is better beyond trial noise. "
             "Target: the best arm's mean W2 after one iteration" + tgt + "; 'iterations to "
             "reach target' is the first iteration whose mean W2 is at or below it, "
-            f"'{NOT_REACHED}' when no iteration does."
+            f"'{NOT_REACHED}' when no iteration does." + (TRAVEL_NOTE if travel else "")
         ),
         key="arms",
     )
+
+
+TRAVEL_NOTE = (
+    " 'team distance / trial': the distance all robots drove over a trial, along their paths "
+    "inside the domain, mean with a 95 % t interval. 'distance to localise': the median over "
+    "trials of the team distance driven until W2 first fell to the target or below, with the "
+    "trials that never got there (censored) counted as longer than any other, and in brackets "
+    "how many trials got there; the median is 'not reached' when half or more did not."
+)
+
+
+def _distance_cells(ds: xr.Dataset, arm: int, target) -> list[str]:
+    if not has_travel(ds):
+        return ["n/a", "n/a"]
+    total = team_distance(ds, arm)[:, -1]
+    cells = [fmt_interval(*mean_interval(total, axis=0, nonnegative=True)[:3])]
+    if target is None:
+        return [*cells, "n/a"]
+    d, reached = distance_to_localise(ds, arm, target[0])
+    med = _median_censored(d)
+    text = NOT_REACHED if not np.isfinite(med) else fmt(med)
+    return [*cells, f"{text} ({reached}/{len(d)})"]
 
 
 def convergence_note(entries: list[Entry]) -> str:

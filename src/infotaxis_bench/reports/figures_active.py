@@ -1,5 +1,6 @@
-"""Figures of active-sensing studies: W2 per iteration (with the paired panel), the trial map
-(true source, each arm's final estimate, paths) and the utility map with its gradient."""
+"""Figures of active-sensing studies: W2 per iteration (with W2 against the team's distance
+driven and the paired panel), the trial map (true source, each arm's final estimate, the paths
+driven) and the utility map with its gradient."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import xarray as xr
 from matplotlib.figure import Figure
 
 from ..stats import mean_interval
-from .active import w2_summary
+from .active import has_travel, team_distance, w2_summary
 from .base import Entry, arm_labels
 from .plotting import (
     SOURCE_CMAP,
@@ -51,7 +52,8 @@ def error_curves(entries: list[Entry], log: bool | None = None) -> Figure:
     pal = _palette(list(df["arm"]))
     multi = len(entries) > 1
     paired = not multi and entries[0].ds.sizes["arm"] > 1
-    fig, axes = _figure(1, 2 if paired else 1, size=(5.4, 4.2))
+    travel = any(has_travel(e.ds) for e in entries)
+    fig, axes = _figure(1, 1 + int(travel) + int(paired), size=(5.4, 4.2))
     ax = axes[0, 0]
     sns.lineplot(
         data=df,
@@ -80,13 +82,36 @@ def error_curves(entries: list[Entry], log: bool | None = None) -> Figure:
     ax.set_xticks(sorted(df["iteration"].unique()))
     ntr = "/".join(str(e.ds.sizes["trial"]) for e in entries)
     ax.set_title(f"Mean over {ntr} trials, 95 % band", fontsize=10)
+    if travel:
+        _distance_panel(axes[0, 1], entries, pal, log)
     if paired:
         ax.get_legend().remove()
-        _paired_panel(axes[0, 1], entries[0], pal)
+        _paired_panel(axes[0, 1 + int(travel)], entries[0], pal)
     else:
         sns.move_legend(ax, "upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
-    fig.suptitle("Source error per iteration", fontsize=11)
+    fig.suptitle(
+        "Source error per iteration" + (" and per distance driven" if travel else ""), fontsize=11
+    )
     return fig
+
+
+def _distance_panel(ax, entries: list[Entry], pal: dict, log: bool) -> None:
+    """Mean W2 against the mean cumulative team distance, one line per arm (markers at the
+    iterations; files without travel are left out)."""
+    styles = ["-", "--", ":", "-."]
+    for j, e in enumerate(entries):
+        if not has_travel(e.ds):
+            continue
+        for a, lab in enumerate(arm_labels(e.ds)):
+            m = w2_summary(e.ds, a)[0]
+            with np.errstate(all="ignore"):
+                dist = np.nanmean(team_distance(e.ds, a), axis=0)
+            ax.plot(dist, m, marker="o", ms=3, color=pal[lab], ls=styles[j % 4], label=lab)
+    if log:
+        ax.set_yscale("log")
+    ax.set_xlabel("team distance driven (sum over robots, domain units)")
+    ax.set_ylabel("W2(source estimate, true source)")
+    ax.set_title("Mean W2 against mean team distance", fontsize=10)
 
 
 def _paired_panel(ax, entry: Entry, pal: dict) -> None:
@@ -111,14 +136,32 @@ def _paired_panel(ax, entry: Entry, pal: dict) -> None:
 
 
 # ---- one trial on the mesh -----------------------------------------------------------------------
-def _draw_trajectories(ax, pos: np.ndarray, color="black") -> None:
-    """Robot paths `(iteration, robot, 2)` as lines with start (circle) and end (square) marks."""
+def driven_paths(ds: xr.Dataset, arm: int, trial: int) -> list[np.ndarray] | None:
+    """Each robot's whole route `(P, 2)` over the trial, its stored paths joined (None for a
+    file without paths)."""
+    if "path" not in ds:
+        return None
+    paths = ds["path"].isel(arm=arm, trial=trial).transpose("iteration", "robot", "point", "xy")
+    paths = paths.values
+    out = []
+    for r in range(paths.shape[1]):
+        legs = [q[np.all(np.isfinite(q), axis=1)] for q in paths[:, r]]
+        legs = [q for q in legs if len(q)]
+        out.append(np.vstack(legs) if legs else np.zeros((0, 2)))
+    return out
+
+
+def _draw_trajectories(ax, pos: np.ndarray, color="black", routes=None) -> None:
+    """Robot positions `(iteration, robot, 2)` (dots where they measured) joined by the paths
+    they drove (`routes`, one polyline per robot; straight lines without them), with start
+    (circle) and end (square) marks."""
     for r in range(pos.shape[1]):
         p = pos[:, r]
         p = p[np.all(np.isfinite(p), axis=1)]
         if len(p) == 0:
             continue
-        ax.plot(p[:, 0], p[:, 1], color=color, lw=0.9, alpha=0.75, zorder=3)
+        line = p if routes is None or len(routes[r]) == 0 else routes[r]
+        ax.plot(line[:, 0], line[:, 1], color=color, lw=0.9, alpha=0.75, zorder=3)
         ax.scatter(p[:, 0], p[:, 1], s=6, color=color, zorder=3)
         ax.scatter(
             p[0, 0],
@@ -180,7 +223,7 @@ def trial_map(entry: Entry, trial: int, arms: list[int] | None = None) -> Figure
         _field_contours(ax, tri, ds, trial, "white")
         _outline(ax, ds)
         if a is not None:
-            _draw_trajectories(ax, _positions(ds, a, trial))
+            _draw_trajectories(ax, _positions(ds, a, trial), routes=driven_paths(ds, a, trial))
         if len(centres):
             ax.scatter(
                 centres[:, 0],
@@ -206,7 +249,8 @@ def trial_map(entry: Entry, trial: int, arms: list[int] | None = None) -> Figure
         )
     fig.suptitle(
         f"Trial {int(ds['trial'].values[trial])}: source (colour; arms: final estimate clipped "
-        "at 0), true field (white contours), robot paths (black)",
+        "at 0), true field (white contours), robot paths (black)"
+        + (", as driven inside the domain" if "path" in ds else ""),
         fontsize=10,
     )
     return fig
