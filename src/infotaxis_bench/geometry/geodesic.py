@@ -122,18 +122,29 @@ class Geodesic:
         j = np.concatenate([allpairs[:, 1], allpairs[:, 0]])
         ww = np.maximum(np.concatenate([w, w]), _TINY)
         self.graph = sp.csr_matrix((ww, (i, j)), shape=(n, n))
+        self._coo = (i, j, ww)
         self.n_edges = len(edges)
         self.n_flips = len(flips)
         self.n_parts, self.part = connected_components(self.graph, directed=False)
         be = domain.boundary_edges
         self._wa, self._wb = pts[be[:, 0]], pts[be[:, 1]]
         self._scale = float(domain.diameter)
+        self._last: tuple[bytes, tuple] | None = None
 
     # ---- distances --------------------------------------------------------------------------
     def _solve(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Dijkstra from robots at `x (R, 2)`: distances `(R, n)`, predecessors `(R, n + R)`
-        and each robot's cell `(R,)`."""
+        and each robot's cell `(R,)`. The last solve is kept: a move asks for the distances
+        and then the paths from the same positions."""
         x = np.atleast_2d(np.asarray(x, dtype=float))
+        key = x.tobytes()
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        out = self._dijkstra(x)
+        self._last = (key, out)
+        return out
+
+    def _dijkstra(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         R, n = len(x), self.n
         cells, _ = self.domain.locate(x)
         if np.any(cells < 0):
@@ -141,9 +152,14 @@ class Geodesic:
             raise UserInputError(f"robot position {bad.tolist()} lies outside the domain")
         verts = self.domain.triangles[cells]  # (R, 3)
         w = np.maximum(np.linalg.norm(self.domain.points[verts] - x[:, None], axis=-1), _TINY)
+        # the mesh graph's CSR arrays with R rows appended (robot -> its cell's vertices) and
+        # the reverse links inserted: one CSR built from arrays, no sparse additions
         rows = np.repeat(n + np.arange(R), 3)
-        link = sp.csr_matrix((w.ravel(), (rows, verts.ravel())), shape=(n + R, n + R))
-        g = sp.block_diag([self.graph, sp.csr_matrix((R, R))], format="csr") + link + link.T
+        gi, gj, gw = self._coo
+        i = np.concatenate([gi, rows, verts.ravel()])
+        j = np.concatenate([gj, verts.ravel(), rows])
+        ww = np.concatenate([gw, w.ravel(), w.ravel()])
+        g = sp.csr_matrix((ww, (i, j)), shape=(n + R, n + R))
         dist, pred = dijkstra(g, directed=True, indices=n + np.arange(R), return_predecessors=True)
         return dist[:, :n], pred, cells
 
