@@ -161,7 +161,7 @@ CASES = [
     case(
         "train-model-config-extra",
         'train --model-config {"extra":3} --out r',
-        "'extra' must be a JSON object",
+        "--model-config: extra must be an object",
     ),
     case(
         "train-out-is-a-file",
@@ -170,6 +170,46 @@ CASES = [
         files={"r": "a file"},
     ),
     case("train-model", "train --model mlp --out r", "unknown model 'mlp'; known: cnwf"),
+    # a recipe's values typed exactly as the command line types them, and capped (issue 41)
+    *[
+        case(
+            f"train-recipe-{id}", "train --recipe r.toml --out r", *needles, files={"r.toml": toml}
+        )
+        for id, toml, needles in [
+            ("lr-bool", "[train]\nlr = true\n", ("--recipe r.toml: lr must not be a boolean",)),
+            ("max-steps-float", "[train]\nmax_steps = 2.5\n", ("max_steps must be an integer",)),
+            ("batch-text", '[train]\nbatch = "16"\n', ("batch must be an integer, got '16'",)),
+            ("batch-huge", "[train]\nbatch = 1000000000\n", ("batch must be at most 4,096",)),
+            ("steps-huge", "[train]\nmax_steps = 10000000000\n", ("max_steps must be at most",)),
+            ("n-train-huge", "[train]\nn_train = 100000000\n", ("n_train must be at most",)),
+            ("field-weight-bool", "[train]\nfield_weight = true\n", ("field_weight must not",)),
+            ("source-loss-number", "[train]\nsource_loss = 1\n", ("source_loss must be a string",)),
+            (
+                "source-loss-name",
+                '[train]\nsource_loss = "l1"\n',
+                ("source_loss must be one of ot, l2",),
+            ),
+            ("val-m-text", '[train]\nval_m = ["20"]\n', ("val_m must hold integers",)),
+            ("unknown", "[train]\nbogus = 1\n", ("unknown setting(s) 'bogus'",)),
+            (
+                "arch-bool",
+                "[train.model_config]\narch = true\n",
+                ("[train.model_config] arch must not be a boolean",),
+            ),
+            (
+                "model-config-key",
+                "[train.model_config]\nbogus = 1\n",
+                ("[train.model_config] unknown key(s) bogus; known: arch",),
+            ),
+            (
+                "d-model-huge",
+                "[train.model_config]\nd_model = 1048576\n",
+                ("[train.model_config] d_model must be at most 4,096",),
+            ),
+        ]
+    ],
+    case("train-batch-huge", "train --batch 1000000000 --out r", "--batch must be at most 4,096"),
+    case("train-steps-huge", "train --max-steps 1000000000 --out r", "--max-steps must be at most"),
     case("train-dataset", "train --dataset nope.nc --out r", "--dataset nope.nc: no such file"),
     # builds the run folder, then the scenario fails: the folder it made is removed again
     case("train-scenario", "train --scenario disk --out r", "unknown scenario 'disk'"),
@@ -256,6 +296,56 @@ CASES = [
     case("run-trials", "run s.py --trials 0 --out r.nc", "--trials must be a positive", files=S),
     case("run-workers", "run s.py --workers 0 --out r.nc", "--workers must be a positive", files=S),
     case("run-draws", "run s.py --draws 8 --out r.nc", "--draws expects S,T", files=S),
+    # every size a user can type is capped before any work (issue 41)
+    case(
+        "run-trials-huge",
+        "run s.py --trials 1000000000000 --out r.nc",
+        "--trials must be at most",
+        files=S,
+    ),
+    case(
+        "run-draws-huge",
+        "run s.py --draws 100000000,1 --out r.nc",
+        "--draws expects S,T of at most",
+        files=S,
+    ),
+    case("run-draws-pairs", "run s.py --draws 5000,5000 --out r.nc", "100,000 in all", files=S),
+    case(
+        "run-study-n-source-huge",
+        "run big.py --out r.nc",
+        "n_source (source draws S) must be at most 10,000",
+        files={"big.py": GOOD.replace("n_source=4", "n_source=10**8")},
+    ),
+    case(
+        "run-study-n-trials-huge",
+        "run big.py --out r.nc",
+        "n_trials must be at most 100,000",
+        files={"big.py": GOOD.replace("n_trials=1", "n_trials=10**12")},
+    ),
+    case(
+        "run-smc-n-moves",
+        'run s.py --posterior smc --posterior-config {"n_moves":1000000000} --out r.nc',
+        "smc: n_moves must be at most 1,000",
+        files=S,
+    ),
+    case(
+        "run-arms-twice",
+        "run s.py --arms bald,bald --out r.nc",
+        "--arms names 'bald' twice",
+        files=S,
+    ),
+    case(
+        "run-arms-empty",
+        "run s.py --arms bald,,random --out r.nc",
+        "--arms has an empty label",
+        files=S,
+    ),
+    Case(
+        "run-arms-blank",
+        ["run", "s.py", "--arms", " bald", "--out", "r.nc"],
+        ("--arms: label ' bald' has blanks",),
+        S,
+    ),
     case(
         "run-posterior-config",
         "run s.py --posterior smc --posterior-config [1] --out r.nc",

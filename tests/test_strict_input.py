@@ -235,7 +235,7 @@ CASES = [
     table.case(
         "train-model-config-true-depth",
         'train --model-config {"enc_depth":true} --out r',
-        "--model-config: enc_depth must be an integer >= 0, got True",
+        "--model-config: enc_depth must not be a boolean, got True",
     ),
     table.case(
         "run-scenario-sigma-true",

@@ -42,7 +42,7 @@ def has_bool(value) -> bool:
     return False
 
 
-def _check_type(value, annotation) -> str | None:
+def type_problem(value, annotation) -> str | None:
     """What `value` must do to fit the (string) annotation of a config field, or None if it
     fits. Checked: booleans where no `bool` is declared, null where no `None` is, numbers
     (`int`, `float`) and strings; other types are left to the dataclass' `__post_init__`."""
@@ -71,7 +71,7 @@ class NoConfig:
 def build_config(config_cls: type, options: dict[str, Any], kind: str, name: str):
     """Build `config_cls(**options)`, turning unknown keys into a `UserInputError` that lists
     the known ones and values of the wrong type (a boolean for a number, a string for a
-    number, ...: `_check_type`) into one naming the option; the dataclass' `__post_init__`
+    number, ...: `type_problem`) into one naming the option; the dataclass' `__post_init__`
     validates the values."""
     known = [f.name for f in dataclasses.fields(config_cls)]
     bad = sorted(set(options) - set(known))
@@ -82,7 +82,7 @@ def build_config(config_cls: type, options: dict[str, Any], kind: str, name: str
         )
     for f in dataclasses.fields(config_cls):
         if f.name in options:
-            must = _check_type(options[f.name], f.type)
+            must = type_problem(options[f.name], f.type)
             if must is not None:
                 null = " or null" if "None" in str(f.type) and must.startswith("be") else ""
                 raise UserInputError(

@@ -71,6 +71,10 @@ def positive_ints(opt: str, text: str, n: int | None = None) -> tuple[int, ...]:
     if not vals or min(vals) < 1 or (n is not None and len(vals) != n):
         what = f"{n} positive integers" if n else "a comma list of positive integers"
         raise UserInputError(f"{opt} expects {what}, got {text!r}")
+    if max(vals) > MAX_SENSORS or len(vals) > MAX_LIST:
+        raise UserInputError(
+            f"{opt} expects at most {MAX_LIST} counts of at most {MAX_SENSORS:,} each, got {text!r}"
+        )
     return vals
 
 
@@ -82,7 +86,31 @@ def draws(opt: str, text: str) -> tuple[int, int]:
         vals = ()
     if len(vals) != 2 or min(vals) < 1:
         raise UserInputError(f"{opt} expects S,T with positive integers, got {text!r}")
+    from ..studies.spec import MAX_DRAW_PAIRS, MAX_DRAWS
+
+    if max(vals) > MAX_DRAWS or vals[0] * vals[1] > MAX_DRAW_PAIRS:
+        raise UserInputError(
+            f"{opt} expects S,T of at most {MAX_DRAWS:,} each and {MAX_DRAW_PAIRS:,} in all "
+            f"(S x T fields over the mesh per posterior evaluation), got {text!r}"
+        )
     return vals
+
+
+def labels(opt: str, text: str) -> list[str]:
+    """`"bald,random"` -> `["bald", "random"]`: arm labels, each once, none empty and none with
+    blanks around it (`" bald"` is not the label `bald`: refused, not trimmed)."""
+    items = str(text).split(",")
+    for item in items:
+        if not item:
+            raise UserInputError(f"{opt} has an empty label in {text!r}; expected LABEL,LABEL,...")
+        if item != item.strip():
+            raise UserInputError(
+                f"{opt}: label {item!r} has blanks around it; write labels without spaces"
+            )
+    twice = sorted({item for item in items if items.count(item) > 1})
+    if twice:
+        raise UserInputError(f"{opt} names {', '.join(map(repr, twice))} twice in {text!r}")
+    return items
 
 
 def json_object(opt: str, text: str, known: Iterable[str] | None = None) -> dict:
@@ -123,17 +151,11 @@ def _model_config_keys() -> list[str]:
 
 
 def model_config(opt: str, text: str) -> dict:
-    """`train --model-config`: a JSON object of `SurrogateConfig` fields (`extra` an object)."""
-    from ..models.learned import SurrogateConfig
+    """`train --model-config`: a JSON object of `SurrogateConfig` fields (`extra` an object),
+    checked as a recipe's `[train.model_config]` is (`training.settings.check_model_config`)."""
+    from ..training.settings import check_model_config
 
-    value = json_object(opt, text, _model_config_keys())
-    if "extra" in value and not isinstance(value["extra"], dict):
-        raise UserInputError(f"{opt}: 'extra' must be a JSON object, got {value['extra']!r}")
-    try:  # the values too, before any data is generated
-        SurrogateConfig(**value)
-    except UserInputError as exc:
-        raise UserInputError(f"{opt}: {exc}") from None
-    return value
+    return check_model_config(json_object(opt, text, _model_config_keys()), f"{opt}: ")
 
 
 def _posterior_config(opt: str, value) -> None:
@@ -205,6 +227,21 @@ def check_checkpoint(opt: str, path: str, kind: str, scenario) -> None:
 
 Rule = Callable[[str, object], object]
 
+MAX_SENSORS = 100_000  # a sensor count (--m)
+MAX_LIST = 100  # how many of them
+#: the largest value of each count option (a value beyond it is refused before any work: it
+#: would need more memory or time than a machine gives); train's come from its settings' caps
+MAX_COUNT: dict[str, int] = {
+    "n": 1_000_000,
+    "n_test": 100_000,
+    "n_val": 100_000,
+    "trials": 100_000,
+    "iterations": 100_000,
+    "workers": 1024,
+    "threads": 1024,
+    "heldout": 1_000_000,
+}
+
 # option dest -> rule; None values (an option not given) are not checked
 RULES: dict[str, Rule] = {
     **dict.fromkeys(("seed", "data_seed", "trial", "iterations"), nonneg_int),
@@ -231,6 +268,7 @@ RULES: dict[str, Rule] = {
     "source_coupling": unit_interval,
     "m": positive_ints,
     "draws": draws,
+    "arms": labels,
     "model_config": model_config,
     "posterior_config": _posterior_config,
     "out": writable_output,
@@ -254,8 +292,16 @@ def scenario_option(args) -> None:
 def check_options(args) -> None:
     """Check every option of the parsed `args` that has a rule (see `RULES`), and a scenario
     file given as `--scenario`."""
+    from ..training.settings import CAPS
+
+    caps = {**MAX_COUNT, **CAPS} if getattr(args, "command", None) == "train" else MAX_COUNT
     for dest, rule in RULES.items():
         value = getattr(args, dest, None)
         if value is not None:
             rule(option_name(dest), value)
+            if dest in caps and _is_int(value) and value > caps[dest]:
+                raise UserInputError(
+                    f"{option_name(dest)} must be at most {caps[dest]:,}, got {value:,} "
+                    "(beyond it the work needs more memory or time than a machine gives)"
+                )
     scenario_option(args)

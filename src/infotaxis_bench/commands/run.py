@@ -92,7 +92,7 @@ def run(args) -> int:
 
     from ..studies import load_study
     from .options import draws as parse_draws
-    from .options import json_object
+    from .options import json_object, labels
 
     # values were checked by `options.check_options` (--trials, --seed, --workers, ...)
     draws = None if args.draws is None else parse_draws("--draws", args.draws)
@@ -107,7 +107,7 @@ def run(args) -> int:
         draws=draws,
         posterior=args.posterior,
         posterior_config=pcfg,
-        arms=None if args.arms is None else [a.strip() for a in args.arms.split(",") if a.strip()],
+        arms=None if args.arms is None else labels("--arms", args.arms),
     )
     ds = study.run(
         executor=args.executor,

@@ -206,13 +206,12 @@ def _counts(text: str) -> tuple[int, ...]:
 
 def read_recipe(path) -> dict:
     """A recipe file's `TrainConfig` fields (paths made relative to the file's folder)."""
-    import dataclasses
     from pathlib import Path
 
     import tomllib
 
     from ..errors import UserInputError
-    from ..training import TrainConfig
+    from ..training.settings import check_train_settings
 
     path = Path(path)
     if not path.is_file():
@@ -222,13 +221,10 @@ def read_recipe(path) -> dict:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise UserInputError(f"--recipe {path}: not a TOML file ({exc})") from None
     train = data.get("train", data)
-    known = {f.name for f in dataclasses.fields(TrainConfig)}
-    bad = sorted(set(train) - known)
-    if bad:
-        raise UserInputError(
-            f"--recipe {path}: unknown setting(s) {', '.join(map(repr, bad))}; known: "
-            f"{', '.join(sorted(known))}"
-        )
+    if not isinstance(train, dict):
+        raise UserInputError(f"--recipe {path}: [train] must be a table, got {train!r}")
+    # typed exactly as the command line types them (the same check as TrainConfig's)
+    check_train_settings(train, f"--recipe {path}: ")
     for key in ("dataset", "init_from"):
         if train.get(key):
             train[key] = str((path.parent / train[key]).resolve())
@@ -247,14 +243,14 @@ def run(args) -> int:
     from ..errors import UserInputError
     from ..scenarios import scenario_label
     from ..training import TrainConfig, Trainer, export_default
+    from ..training.settings import check_train_settings
     from .options import model_config
 
     # values were checked by `options.check_options` (seeds, rates, sizes, --model-config)
     settings = read_recipe(args.recipe) if args.recipe else {}
-    for name in FIELDS:
-        value = getattr(args, name, None)
-        if value is not None:
-            settings[name] = value
+    given = {n: getattr(args, n) for n in FIELDS if getattr(args, n, None) is not None}
+    check_train_settings(given, as_options=True)  # the caps (--batch, --max-steps, ...)
+    settings.update(given)
     if args.model_config is not None:
         settings["model_config"] = model_config("--model-config", args.model_config)
     settings.setdefault("model", "cnwf")

@@ -45,6 +45,8 @@ from .base import POSTERIORS
 from .calibration import resolve
 from .mc_dropout import MCDropoutConfig, MCDropoutPosterior
 
+MAX_STEPS = 100_000  # MAP refinement steps per evaluation (the default is 50)
+
 
 @dataclass(frozen=True)
 class RefinedConfig(MCDropoutConfig):
@@ -62,6 +64,11 @@ class RefinedConfig(MCDropoutConfig):
             raise UserInputError(
                 f"refined needs strength > 0, steps >= 0, lr > 0; got {self.strength}, "
                 f"{self.steps}, {self.lr}"
+            )
+        if self.steps > MAX_STEPS:
+            raise UserInputError(
+                f"refined steps must be at most {MAX_STEPS:,}, got {self.steps:,} (each is a "
+                "pass of the refinement, per posterior evaluation)"
             )
 
 

@@ -41,6 +41,11 @@ def check_tau(tau) -> None:
         )
 
 
+#: the most MCMC work an update may ask for: `n_moves` sweeps per stage, `max_bridge_stages`
+#: stages (the defaults are 4 and 60; beyond these an update takes hours)
+MAX_SWEEPS = {"n_moves": 1000, "max_bridge_stages": 10_000}
+
+
 @dataclass(frozen=True)
 class SMCConfig:
     """`n_particles` per source count; `ess` the tempering target (fraction of N); `n_moves`
@@ -143,6 +148,13 @@ class SMCConfig:
             v = getattr(self, name)
             if not (isinstance(v, int | np.integer) and v >= 1):
                 raise UserInputError(f"smc: {name} must be a positive integer, got {v!r}")
+        for name, most in MAX_SWEEPS.items():  # time, not memory: checked here, not estimated
+            v = getattr(self, name)
+            if v > most:
+                raise UserInputError(
+                    f"smc: {name} must be at most {most:,}, got {v:,} (each is a pass of MCMC "
+                    "sweeps over every particle, per update)"
+                )
         f = self.freeze
         if isinstance(f, bool) or not isinstance(f, int | float) or not 0 <= f < 0.5:
             raise UserInputError(

@@ -35,6 +35,9 @@ from .mc_dropout import _check
 ELBOS = {"trace": Trace_ELBO, "mean_field": TraceMeanField_ELBO}
 
 
+MAX_STEPS = 100_000  # SVI steps of one fit (the default is 50)
+
+
 @dataclass(frozen=True)
 class VariationalConfig:
     """`steps` and `lr` of the SVI fit, `prior_scale` of the head-weight priors, `elbo`
@@ -52,6 +55,11 @@ class VariationalConfig:
             raise UserInputError(
                 f"need steps >= 0, lr > 0, prior_scale > 0; got {self.steps}, {self.lr}, "
                 f"{self.prior_scale}"
+            )
+        if self.steps > MAX_STEPS:
+            raise UserInputError(
+                f"variational steps must be at most {MAX_STEPS:,}, got {self.steps:,} (each "
+                "is a pass of the fit, per posterior evaluation)"
             )
         if self.elbo not in ELBOS:
             raise UserInputError(

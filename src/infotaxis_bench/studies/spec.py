@@ -29,6 +29,12 @@ MAX_TRUE_SOURCES = 5
 # A team of R robots costs R x R (the waypoint assignment, gossip's links) and R x n (one
 # utility field per robot) per iteration: 10^6 robots asked for about 1 TB.
 MAX_ROBOTS = 1000
+#: the most trials and posterior draws a study may ask for: beyond them the trials take years,
+#: or the draws (S x T fields over the mesh per posterior evaluation) the memory of a cluster
+MAX_TRIALS = 100_000
+MAX_ITERATIONS = 100_000
+MAX_DRAWS = 10_000  # S, and T, each
+MAX_DRAW_PAIRS = 100_000  # S x T
 
 SCHEMA_VERSION = 1  # bump when a trial's stored arrays change meaning
 
@@ -186,10 +192,21 @@ class Study:
                 "of sites and the links between robots)"
             )
         _int_at_least("n_iterations", self.n_iterations, 0)
-        _positive_int("n_trials", self.n_trials)
+        if self.n_iterations > MAX_ITERATIONS:
+            raise UserInputError(
+                f"n_iterations must be at most {MAX_ITERATIONS:,}, got {self.n_iterations:,}"
+            )
+        _positive_int("n_trials", self.n_trials, MAX_TRIALS)
         _int_at_least("seed", self.seed, 0)
-        _positive_int("n_source (source draws S)", self.n_source)
-        _positive_int("n_field (field draws T)", self.n_field)
+        draws = " (each posterior evaluation draws S x T fields over the mesh)"
+        _positive_int("n_source (source draws S)", self.n_source, MAX_DRAWS, draws)
+        _positive_int("n_field (field draws T)", self.n_field, MAX_DRAWS, draws)
+        if self.n_source * self.n_field > MAX_DRAW_PAIRS:
+            raise UserInputError(
+                f"n_source x n_field (S x T posterior draws) must be at most "
+                f"{MAX_DRAW_PAIRS:,}, got {self.n_source} x {self.n_field} = "
+                f"{self.n_source * self.n_field:,}{draws}"
+            )
         if self.n_sources is not None:
             _positive_int("n_sources", self.n_sources)
             if self.n_sources > MAX_TRUE_SOURCES:
@@ -324,9 +341,11 @@ def _is_int(v) -> bool:
     return isinstance(v, int | np.integer) and not isinstance(v, bool)
 
 
-def _positive_int(what: str, v) -> None:
+def _positive_int(what: str, v, most: int | None = None, why: str = "") -> None:
     if not _is_int(v) or v < 1:
         raise UserInputError(f"{what} must be a positive integer, got {v!r}")
+    if most is not None and v > most:
+        raise UserInputError(f"{what} must be at most {most:,}, got {v:,}{why}")
 
 
 def _int_at_least(what: str, v, lo: int) -> None:
