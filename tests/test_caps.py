@@ -26,6 +26,7 @@ import test_bad_input as table
 from test_own_geometry import GEO, GEO_OK
 
 from infotaxis_bench import cli
+from infotaxis_bench.scenarios import get_scenario
 from infotaxis_bench.studies.storage import OutputLock
 
 SQ = "[geometry]\nouter = [[0, 0], [1, 0], [1, 1], [0, 1]]\nh = 0.2\n"
@@ -90,6 +91,31 @@ CASES = [
         "choose a larger h",
         argv="scenario check m.geo --h 1e-4",
     ),
+    # ---- what bypasses the size callback (issue 41): refused before gmsh meshes
+    geo(
+        "geo-transfinite",
+        GEO_OK + "Transfinite Curve{1:4} = 1500; Transfinite Surface{1};\n",
+        "m.geo: line 10: `Transfinite` sets explicit node counts, which the node cap cannot bound",
+    ),
+    geo("geo-recombine", GEO_OK + "Recombine Surface{1};\n", "`Recombine` recombines triangles"),
+    geo(
+        "geo-layers",
+        GEO_OK + "Extrude {0, 0, 1} { Curve{1}; Layers{100000}; }\n",
+        "`Layers` extrudes with explicit layer counts",
+    ),
+    geo("geo-smoothing-command", GEO_OK + "Smoothing Surface{1} = 100000000;\n", "`Smoothing`"),
+    geo(
+        "geo-mesh-smoothing",
+        GEO_OK + "Mesh.Smoothing = 100000000;\n",
+        "m.geo: Mesh.Smoothing = 1e+08 (smoothing passes); at most 100 is allowed",
+    ),
+    geo(
+        "geo-mesh-smoothing-computed",
+        GEO_OK + "n = 10^8;\nMesh.Smoothing = n;\n",
+        "Mesh.Smoothing = 1e+08",
+    ),
+    geo("geo-element-order", GEO_OK + "Mesh.ElementOrder = 9;\n", "Mesh.ElementOrder = 9"),
+    geo("geo-recombine-all", GEO_OK + "Mesh.RecombineAll = 1;\n", "Mesh.RecombineAll = 1"),
     # ---- item 11: robots
     study(
         "run-a-million-robots",
@@ -180,6 +206,30 @@ def _lock(out: Path, pid: int, since: float) -> None:
     Path(f"{out}.lock").write_text(f"{os.uname().nodename} {pid} {since:.0f}\n")
 
 
+def test_a_geo_with_a_few_smoothing_passes_still_meshes(tmp_path, monkeypatch):
+    monkeypatch.setenv("INFOTAXIS_BENCH_CACHE", str(tmp_path / "cache"))
+    geo = tmp_path / "m.geo"
+    geo.write_text(GEO_OK + "Mesh.Smoothing = 5;\n")
+    assert get_scenario(str(geo)).domain.n > 10
+
+
+def test_meshing_past_the_time_limit_ends_gmsh_with_one_line(tmp_path, monkeypatch, capsys):
+    from infotaxis_bench.geometry import gmsh_sizes
+
+    monkeypatch.setenv("INFOTAXIS_BENCH_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(gmsh_sizes, "MAX_MESH_SECONDS", 0.0)
+    (tmp_path / "m.geo").write_text(GEO_OK)
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["scenario", "check", "m.geo"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "m.geo: meshing took more than 0 s and was stopped" in err
+    import gmsh
+
+    assert not gmsh.isInitialized()  # finalized: the next mesh starts clean
+    monkeypatch.setattr(gmsh_sizes, "MAX_MESH_SECONDS", 60.0)
+    assert get_scenario(str(tmp_path / "m.geo")).domain.n > 10
+
+
 def test_a_lock_naming_a_pid_that_cannot_exist_is_taken_over(tmp_path):
     out = tmp_path / "x.nc"
     _lock(out, 99999999999, time.time())
@@ -240,6 +290,7 @@ def test_a_multi_line_warning_of_another_library_is_one_line(tmp_path, monkeypat
 CTRL_C = """
 import os, signal, sys
 from infotaxis_bench import cli
+from infotaxis_bench.scenarios import get_scenario
 from infotaxis_bench.geometry import gmsh_sizes
 
 # as at a terminal: a process started in the background of a non-interactive shell (nohup,

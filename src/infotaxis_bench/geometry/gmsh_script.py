@@ -51,6 +51,16 @@ FORBIDDEN = {
     "Sleep": "pauses gmsh",
     "Exit": "ends the process",
 }
+#: names that set the mesh's node counts or element kind directly, around the size callback
+#: that keeps a mesh within the node cap (`gmsh_sizes.py`): refused, as the others are (the
+#: `Mesh.Smoothing` option is allowed, and capped once gmsh has read the file)
+STRUCTURED = {
+    "Transfinite": "sets explicit node counts, which the node cap cannot bound",
+    "TransfQuadTri": "sets explicit node counts, which the node cap cannot bound",
+    "Layers": "extrudes with explicit layer counts, which the node cap cannot bound",
+    "Recombine": "recombines triangles into quadrangles (a scenario needs triangles)",
+    "Smoothing": "sets a number of smoothing passes (use the capped Mesh.Smoothing option)",
+}
 #: names that read a file: a literal path inside the file's folder only
 READS = {
     "Include": "includes",
@@ -111,6 +121,11 @@ def _check(path: Path, root: Path, files: list[Path], stack: list[Path]) -> None
             raise UserInputError(
                 f"{where}: `{word}` {FORBIDDEN[word]}; a scenario's gmsh file may only "
                 "describe a geometry and its mesh, so this is refused (docs/own-geometry.md)"
+            )
+        if kind == "structured":
+            raise UserInputError(
+                f"{where}: `{word}` {STRUCTURED[word]}; give mesh sizes instead (a point's lc, "
+                "Mesh.MeshSizeMax or --h), so this is refused (docs/own-geometry.md)"
             )
         if kind == "long":
             raise UserInputError(
@@ -186,10 +201,17 @@ def _uses(tokens):
         word = m.group()
         if word in FORBIDDEN:
             yield "forbidden", word, m.start(), None
+        elif word in STRUCTURED and not _option_of(code, i, "Mesh"):
+            yield "structured", word, m.start(), None
         elif word in READS:
             yield "read", word, m.start(), _literal_path(code, i, word)
         elif word == "Printf" and _redirected(code, i):
             yield "printf", word, m.start(), None
+
+
+def _option_of(code, i: int, group: str) -> bool:
+    """Whether the name at `code[i]` is an option of `group` (`Mesh.Smoothing`)."""
+    return i >= 2 and code[i - 1].group() == "." and code[i - 2].group() == group
 
 
 def _literal_path(code, i: int, word: str) -> str | None:

@@ -1,12 +1,16 @@
 """A gmsh `.geo` meshed within the node cap (`_mesh_geo`): a coarse trial mesh estimates the
 node count of the sizes the file asks for, refused over `user_mesh.MAX_NODES`; the mesh itself
 is made with a size floor (`_Sizes`, gmsh's mesh-size callback, which also notes Ctrl-C while
-gmsh runs), so no file can make gmsh run for hours."""
+gmsh runs and ends the meshing after `MAX_MESH_SECONDS`), so no file can make gmsh run for
+hours. What the size callback cannot bound is refused: explicit node counts (`Transfinite`,
+`Layers`, `Recombine`: `gmsh_script.py`), and mesh options beyond `MESH_OPTION_LIMITS`
+(checked once gmsh has read the file, so a value computed in the file counts too)."""
 
 from __future__ import annotations
 
 import signal
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +22,28 @@ from .user_mesh import MAX_NODES
 TRIAL_NODES = 4000  # the coarse trial mesh a .geo's node count is estimated from
 NODES_PER_AREA = 1.2  # nodes per h^2 of area (gmsh's Frontal-Delaunay, measured: 1.18)
 _NO_SIZE = 1e22  # gmsh's "no size given"
+MAX_MESH_SECONDS = 60.0  # one meshing (the trial, then the mesh) ends after this
+#: mesh options a `.geo` may set -> (the largest value allowed, what it does): the others that
+#: add work or change the element kind are held to their defaults
+MESH_OPTION_LIMITS = {
+    "Mesh.Smoothing": (100, "smoothing passes"),
+    "Mesh.RecombineAll": (0, "recombination into quadrangles (a scenario needs triangles)"),
+    "Mesh.ElementOrder": (1, "element order (a scenario needs 3-node triangles)"),
+    "Mesh.SubdivisionAlgorithm": (0, "subdivision (quadrangles, or 4x the nodes per pass)"),
+    "Mesh.RefineSteps": (10, "refinement steps"),
+    "Mesh.MeshSizeFromCurvature": (1000, "mesh points per 2 pi of curvature"),
+}
+
+
+def check_mesh_options(gmsh, path: Path) -> None:
+    """Refuse (one line) a `.geo` that set a mesh option beyond `MESH_OPTION_LIMITS`."""
+    for name, (most, what) in MESH_OPTION_LIMITS.items():
+        value = gmsh.option.getNumber(name)
+        if not value <= most:  # NaN too
+            raise UserInputError(
+                f"{path.name}: {name} = {value:g} ({what}); at most {most:g} is allowed, "
+                "since the node cap cannot bound it"
+            )
 
 
 class _Sizes:
@@ -27,8 +53,10 @@ class _Sizes:
     would be swallowed by ctypes, which then hands gmsh a size of 0): the callback answers
     with the largest size so gmsh ends at once, and `raise_if_interrupted()` raises it after."""
 
-    def __init__(self, floor: float, requested) -> None:
+    def __init__(self, floor: float, requested, seconds: float | None = None) -> None:
         self.floor, self.requested = floor, requested
+        self.deadline = time.monotonic() + (MAX_MESH_SECONDS if seconds is None else seconds)
+        self.timed_out = False
         self.xy: list[tuple[float, float]] = []
         self.size: list[float] = []
         self.dim: list[int] = []
@@ -37,8 +65,11 @@ class _Sizes:
 
     def __call__(self, dim, tag, x, y, z, lc):
         try:
-            if self.interrupted:
+            if self.interrupted or self.timed_out:
                 return _NO_SIZE  # finish as fast as possible: the mesh is thrown away
+            if time.monotonic() > self.deadline:
+                self.timed_out = True
+                return _NO_SIZE
             want = self.requested(lc)
             self.xy.append((x, y))
             self.size.append(want)
@@ -54,9 +85,15 @@ class _Sizes:
     def on_sigint(self, signum, frame) -> None:
         self.interrupted = True
 
-    def raise_if_interrupted(self) -> None:
+    def raise_if_interrupted(self, path: Path | None = None) -> None:
         if self.interrupted:
             raise KeyboardInterrupt
+        if self.timed_out:
+            name = path.name if path is not None else "the file"
+            raise UserInputError(
+                f"{name}: meshing took more than {MAX_MESH_SECONDS:g} s and was stopped; give "
+                "larger mesh sizes (a point's lc, Mesh.MeshSizeMax or --h)"
+            )
 
 
 def _generate(gmsh, path: Path, sizes: _Sizes) -> None:
@@ -71,7 +108,7 @@ def _generate(gmsh, path: Path, sizes: _Sizes) -> None:
     try:
         gmsh.model.mesh.generate(2)
     except Exception as exc:  # noqa: BLE001 - e.g. an unclosed curve loop
-        sizes.raise_if_interrupted()
+        sizes.raise_if_interrupted(path)
         raise UserInputError(
             f"{path.name}: gmsh cannot mesh it ({' '.join(str(exc).split())[:200]}); "
             "check that every curve loop is closed"
@@ -80,7 +117,7 @@ def _generate(gmsh, path: Path, sizes: _Sizes) -> None:
         gmsh.model.mesh.removeSizeCallback()
         if noted:
             signal.signal(signal.SIGINT, signal.default_int_handler)
-    sizes.raise_if_interrupted()
+    sizes.raise_if_interrupted(path)
 
 
 def _too_many(path: Path, h: float | None, nodes: float, smallest: float) -> UserInputError:
@@ -102,6 +139,7 @@ def _mesh_geo(gmsh, path: Path, h: float | None, box: tuple[float, float]) -> No
     integrated; refused when that is over the cap. The mesh itself is then made with a floor
     at a quarter of the cap's size, so no file can make gmsh run for hours."""
     opt = gmsh.option
+    check_mesh_options(gmsh, path)
     if h is not None:
         opt.setNumber("Mesh.MeshSizeMax", float(h))
     factor = opt.getNumber("Mesh.MeshSizeFactor")
