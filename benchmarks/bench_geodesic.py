@@ -37,7 +37,10 @@ def wall_accuracy() -> list[str]:
 
     from infotaxis_bench.geometry.geodesic import Geodesic, polyline_length
 
-    lines = ["| mesh nodes | edges only | edges + flip diagonals | pulled path |", "|---|---|---|---|"]
+    lines = [
+        "| mesh nodes | edges only | edges + flip diagonals | pulled path |",
+        "|---|---|---|---|",
+    ]
     rng = np.random.default_rng(0)
     for n in (20, 40, 80):
         dom = grid(2 * n, n, holes=[WALL])
@@ -50,8 +53,13 @@ def wall_accuracy() -> list[str]:
         exact = np.array([around_wall(x[i], dom.points[b[i]]) for i in range(50)])
         e = geo.graph.tocoo()
         is_edge = np.zeros(e.nnz, dtype=bool)
-        edges = {tuple(v) for v in np.sort(dom.triangles[:, [[0, 1], [1, 2], [2, 0]]], -1).reshape(-1, 2).tolist()}
-        is_edge = np.array([(min(i, j), max(i, j)) in edges for i, j in zip(e.row, e.col, strict=True)])
+        edges = {
+            tuple(v)
+            for v in np.sort(dom.triangles[:, [[0, 1], [1, 2], [2, 0]]], -1).reshape(-1, 2).tolist()
+        }
+        is_edge = np.array(
+            [(min(i, j), max(i, j)) in edges for i, j in zip(e.row, e.col, strict=True)]
+        )
         plain = sp.csr_matrix((e.data[is_edge], (e.row[is_edge], e.col[is_edge])), shape=e.shape)
         d_plain = dijkstra(plain, indices=a)[np.arange(50), b]
         d_flip = dijkstra(geo.graph, indices=a)[np.arange(50), b]
