@@ -412,3 +412,88 @@ def test_a_written_file_carries_the_checksum_of_its_data(tmp_path):
         verify_checksum(back, out)
     # timings differ between identical runs; they are not part of the checksum
     assert data_checksum(ds.assign(wall_time=ds["wall_time"] * 2)) == ds.attrs["data_checksum"]
+
+
+# ---- a full disk: one line, exit 1, nothing stored lost (issue 41) ---------------------------
+def _full_disk_at(monkeypatch, module, name_part: str) -> None:
+    """Make `module.atomic_write` fail as a full disk does for a path containing `name_part`
+    (before anything of the write is in place)."""
+    import errno
+
+    real = module.atomic_write
+
+    def atomic_write(path, write):
+        if name_part in str(path):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+        return real(path, write)
+
+    monkeypatch.setattr(module, "atomic_write", atomic_write)
+
+
+def test_a_full_disk_during_run_is_one_line_exit_1_and_the_rerun_resumes(
+    tmp_path, monkeypatch, capsys, three
+):
+    from infotaxis_bench import cli
+    from infotaxis_bench.studies import storage
+
+    study = tmp_path / "s.py"
+    study.write_text(
+        "from infotaxis_bench.studies import Arm, Study\n"
+        "study = Study(name='tiny', arms=[Arm('bald', posterior='gaussian')], scenario='circle', "
+        "scenario_kwargs={'h': 0.2}, n_robots=2, n_iterations=1, n_trials=3, n_source=4, "
+        "n_field=2, seed=3)\n"
+    )
+    out = tmp_path / "x.nc"
+    _full_disk_at(monkeypatch, storage, "trial-00001")
+    assert cli.main(["run", str(study), "--quiet", "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert "No space left on device" in err and "run the same command again" in err
+    assert sorted(p.name for p in parts_of(out).iterdir()) == ["study.json", "trial-00000.npz"]
+    assert not Path(f"{out}.lock").exists() and not out.exists()
+    monkeypatch.undo()
+    assert cli.main(["run", str(study), "--quiet", "--out", str(out)]) == 0
+    same(xr.load_dataset(out), three)
+
+
+def test_a_writer_that_hides_a_full_disk_is_reported_as_one_and_keeps_the_old_file(
+    tmp_path, monkeypatch
+):
+    import errno
+    import shutil
+    from collections import namedtuple
+
+    from infotaxis_bench.paths import atomic_write
+
+    target = tmp_path / "last.pt"
+    target.write_bytes(b"the previous checkpoint")
+
+    def torch_like(tmp):  # torch and netCDF raise their own errors on a full device
+        Path(tmp).write_bytes(b"half")
+        raise RuntimeError("PytorchStreamWriter failed writing file data/0: file write failed")
+
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: usage(10, 10, 0))
+    with pytest.raises(OSError) as info:
+        atomic_write(target, torch_like)
+    assert info.value.errno == errno.ENOSPC and info.value.filename == str(target)
+    assert target.read_bytes() == b"the previous checkpoint"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["last.pt"]  # no .tmp left
+
+
+def test_a_full_disk_during_train_is_one_line_and_leaves_last_pt(tmp_path, monkeypatch, capsys):
+    from infotaxis_bench import cli
+    from infotaxis_bench.models import checkpoint
+
+    _full_disk_at(monkeypatch, checkpoint, "best.pt")  # the first eval's best.pt fails
+    out = tmp_path / "r"
+    argv = [
+        "train", "--h", "0.3", "--n-train", "8", "--batch", "2", "--max-steps", "2",
+        "--eval-every", "2", "--workers", "1", "--quiet", "--out", str(out),
+        "--model-config", '{"d_model": 8, "heads": 2, "enc_depth": 1, "extra": {"n_coarse": 6}}',
+    ]  # fmt: skip
+    assert cli.main(argv) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "No space left on device" in err, err
+    assert (out / "last.pt").is_file()  # written before best.pt: the run can resume
+    assert not Path(f"{out}.lock").exists()

@@ -73,6 +73,15 @@ def main(argv: list[str] | None = None) -> int:
     except SolverError as exc:
         _error(args.command, f"numerical failure: {exc}")
         return 1
+    except OSError as exc:  # a full disk, a read-only or vanished device while writing
+        where = f" ({exc.filename})" if exc.filename else ""
+        _error(
+            args.command,
+            f"{exc.strerror or exc}{where}; what was stored before is kept (finished trials, "
+            "the last checkpoint): free space or choose another --out, then run the same "
+            "command again to resume",
+        )
+        return 1
     except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM during a pool run (`Terminated`)
         code = getattr(exc, "exit_code", 130)
         what = "interrupted" if code == 130 else "terminated"

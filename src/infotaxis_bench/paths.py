@@ -9,9 +9,11 @@ owned by someone else or writable by group or others (`CacheError`; docs/faults.
 
 from __future__ import annotations
 
+import errno
 import functools
 import hashlib
 import os
+import shutil
 import stat
 import tempfile
 from pathlib import Path
@@ -108,7 +110,10 @@ def cache_dir(*parts: str) -> Path:
 
 
 def atomic_write(path: str | os.PathLike, write) -> None:
-    """Call `write(tmp_path)` then move the file into place; nothing partial is left at `path`."""
+    """Call `write(tmp_path)` then move the file into place; nothing partial is left at `path`,
+    and what was at `path` before stays there if the write fails. A write that fails on a full
+    device (some writers, torch's and netCDF's, raise their own errors for it) raises
+    `OSError(ENOSPC)` naming `path`."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -119,10 +124,25 @@ def atomic_write(path: str | os.PathLike, write) -> None:
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would otherwise survive the rename
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         if os.path.exists(tmp):
             os.remove(tmp)
+        if isinstance(exc, Exception) and _is_full(exc, path.parent):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path)) from None
         raise
+
+
+def _is_full(exc: Exception, folder: Path) -> bool:
+    """Whether a failed write failed for want of space (its errno, or a device left with
+    less than 1 MiB when a writer hides the errno in its own exception)."""
+    if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return True
+    if isinstance(exc, OSError) and exc.errno is not None:
+        return False
+    try:
+        return shutil.disk_usage(folder).free < 1 << 20
+    except OSError:
+        return False
 
 
 @functools.lru_cache(maxsize=64)

@@ -574,6 +574,10 @@ class Trainer:
                 )
                 if sc < self.best:
                     self.best, self.bad_evals = sc, 0
+                    if not (self.out / "last.pt").exists():
+                        # last.pt first: a disk that fills while best.pt is written still
+                        # leaves a checkpoint to resume from
+                        self._save("last.pt")
                     self._save("best.pt")
                 else:
                     self.bad_evals += 1
