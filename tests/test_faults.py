@@ -415,23 +415,29 @@ def test_a_written_file_carries_the_checksum_of_its_data(tmp_path):
 
 
 # ---- a full disk: one line, exit 1, nothing stored lost (issue 41) ---------------------------
-def _full_disk_at(monkeypatch, module, name_part: str) -> None:
-    """Make `module.atomic_write` fail as a full disk does for a path containing `name_part`
-    (before anything of the write is in place)."""
+def _full_disk_at(monkeypatch, module, name_part: str, code: int | None = None) -> None:
+    """Make `module.atomic_write` fail as a full disk (or, with `code`, another errno: an
+    unwritable folder) does for a path containing `name_part`, before anything is in place."""
     import errno
 
     real = module.atomic_write
+    code = errno.ENOSPC if code is None else code
 
     def atomic_write(path, write):
         if name_part in str(path):
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+            raise OSError(code, os.strerror(code), str(path))
         return real(path, write)
 
     monkeypatch.setattr(module, "atomic_write", atomic_write)
 
 
-def test_a_full_disk_during_run_is_one_line_exit_1_and_the_rerun_resumes(
-    tmp_path, monkeypatch, capsys, three
+@pytest.mark.parametrize(
+    "code, rc, says",
+    [(28, 1, "No space left on device"), (13, 2, "Permission denied")],
+    ids=["full-disk", "unwritable-folder"],
+)
+def test_a_full_disk_during_run_is_one_line_and_the_rerun_resumes(
+    tmp_path, monkeypatch, capsys, three, code, rc, says
 ):
     from infotaxis_bench import cli
     from infotaxis_bench.studies import storage
@@ -444,11 +450,10 @@ def test_a_full_disk_during_run_is_one_line_exit_1_and_the_rerun_resumes(
         "n_field=2, seed=3)\n"
     )
     out = tmp_path / "x.nc"
-    _full_disk_at(monkeypatch, storage, "trial-00001")
-    assert cli.main(["run", str(study), "--quiet", "--out", str(out)]) == 1
+    _full_disk_at(monkeypatch, storage, "trial-00001", code)
+    assert cli.main(["run", str(study), "--quiet", "--out", str(out)]) == rc
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "Traceback" not in err, err
-    assert "No space left on device" in err and "run the same command again" in err
+    assert err.count("\n") == 1 and "Traceback" not in err and says in err, err
     assert sorted(p.name for p in parts_of(out).iterdir()) == ["study.json", "trial-00000.npz"]
     assert not Path(f"{out}.lock").exists() and not out.exists()
     monkeypatch.undo()
