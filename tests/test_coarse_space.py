@@ -171,8 +171,14 @@ def _grads(tr, parts_fn=None):
     t = tr._tensors(x, d, mask, idx, tr.f, tr.u)
     tr.model.eval()  # no dropout: the parts can be recomputed
     tr.model.zero_grad(set_to_none=True)
-    parts = loss_terms(tr.model, tr.ot, *t, tr.cfg.teacher, source_loss=tr.cfg.source_loss)
+    kw = {"source_loss": tr.cfg.source_loss}
+    parts = loss_terms(tr.model, tr.ot, *t, tr.cfg.teacher, field=tr.cfg.field_weight > 0, **kw)
     tr.objective(parts).mean().backward()
+    if tr.cfg.field_weight == 0:  # the step skipped the field: the same source part, field 0
+        with torch.no_grad():
+            full = loss_terms(tr.model, tr.ot, *t, tr.cfg.teacher, **kw)
+        assert float(parts[0].abs().max()) == 0.0 and float(full[0].min()) > 0.0
+        torch.testing.assert_close(parts[2], full[2])
     return parts, t
 
 

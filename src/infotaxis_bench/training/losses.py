@@ -62,11 +62,13 @@ def loss_terms(
     v_true=None,
     coupling=1.0,
     source_loss: str = "ot",
+    field: bool = True,
 ):
     """Loss parts `(B,)` each: field error, forward (teacher) error, OT, convergence flags and
     the velocity error (CNWF with `v_true (B, n, 2)` given; zeros otherwise). `coupling` scales
     the field error's gradient into the source head (`TrainConfig.source_coupling`). With
-    `source_loss="l2"` a sixth part follows: the source's relative M-norm error."""
+    `source_loss="l2"` a sixth part follows: the source's relative M-norm error. `field=False`
+    skips the field prediction (its error part is then 0): a source-only training step."""
     mesh = model.mesh
     ctx = model.context(x, d, mask)
     f_hat = model.source(ctx)
@@ -75,17 +77,20 @@ def loss_terms(
         op = model.operator(ctx)
         if v_true is not None and op.stream is not None:
             vel = velocity_error(mesh, op.stream, v_true)
-        u_hat, conv = model.field_with_operator(op, scale_grad(f_hat, coupling))
-        if teacher > 0:
-            u_tf, conv_tf = model.field_with_operator(op, f_true)
-            fwd = rel_m_error(mesh, u_tf, u_true)
-            conv = conv & conv_tf
-        else:
-            fwd = torch.zeros_like(f_hat[:, 0])
+        predict = lambda: model.field_with_operator(op, scale_grad(f_hat, coupling))  # noqa: E731
     else:
-        u_hat, conv = model.field_from_context(ctx, f_hat)
-        fwd = torch.zeros_like(f_hat[:, 0])
-    field_err = rel_m_error(mesh, u_hat, u_true)
+        predict = lambda: model.field_from_context(ctx, f_hat)  # noqa: E731
+    zero = torch.zeros_like(f_hat[:, 0])
+    if field:
+        u_hat, conv = predict()
+        field_err = rel_m_error(mesh, u_hat, u_true)
+    else:
+        field_err, conv = zero, torch.ones_like(zero, dtype=torch.bool)
+    fwd = zero
+    if model.has_forward_model and teacher > 0:
+        u_tf, conv_tf = model.field_with_operator(op, f_true)
+        fwd = rel_m_error(mesh, u_tf, u_true)
+        conv = conv & conv_tf
     w = mesh.weights
     ot = ot_loss(f_hat * w, f_true * w)
     if source_loss == "l2":

@@ -425,7 +425,7 @@ class Trainer:
             torch.as_tensor(u[idx], dtype=dt, device=dev),
         )
 
-    def _loss(self, x, d, mask, idx, f, u, v):
+    def _loss(self, x, d, mask, idx, f, u, v, field: bool = True):
         t = self._tensors(x, d, mask, idx, f, u)
         v_true = (
             torch.as_tensor(v[idx], device=self.device) if self.cfg.velocity_weight > 0 else None
@@ -438,6 +438,7 @@ class Trainer:
             v_true=v_true,
             coupling=self.cfg.source_coupling,
             source_loss=self.cfg.source_loss,
+            field=field,
         )
 
     def objective(self, parts) -> torch.Tensor:
@@ -534,7 +535,8 @@ class Trainer:
             x, d, mask = self.sampler.sample(rng, self.u[idx])
             for g in self.opt.param_groups:
                 g["lr"] = self.lr_at()
-            parts = self._loss(x, d, mask, idx, self.f, self.u, self.v)
+            # a source-only run (field_weight 0) skips the field prediction; validation keeps it
+            parts = self._loss(x, d, mask, idx, self.f, self.u, self.v, cfg.field_weight > 0)
             fe, fw, ot, conv, vel = parts[:5]
             loss = self.objective(parts).mean()
             if not torch.isfinite(loss):
