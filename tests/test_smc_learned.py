@@ -75,20 +75,39 @@ def test_the_table_reads_unit_bumps_through_the_learned_map(linear_cnwf, reading
     assert np.abs(r - want).max() < 2e-2 * scale, (np.abs(r - want).max(), scale)
 
 
+def _own_fields(model, obs, sources: np.ndarray) -> np.ndarray:
+    """The CNWF's own fields `G(f)` `(S, n)` of `sources (S, n)` for the readings `obs`: its
+    Newton solve through `field_from_context`, dropout off (the reference the learned
+    posterior's linear algebra must reproduce, computed without it)."""
+    with torch.no_grad():
+        model.eval()
+        ctx = model.context(*model.tensors([obs]))
+        f_t = torch.as_tensor(sources, dtype=model.mesh.points.dtype)
+        u, conv = model.field_from_context(ctx.repeat(len(sources)), f_t)
+        model.train()
+    assert bool(conv.all())
+    return u.double().numpy()
+
+
 def test_cnwf_at_smc_draws_from_the_scenarios_prior_through_the_learned_map(
     linear_cnwf, readings, tiny_circle
 ):
     """The draws are sources of the scenario's prior (unit mass), their fields are the learned
-    map's, the noise is sqrt(sigma^2 + tau^2) with the tau given, the posterior's `forward`
-    is the learned field, and it is deterministic for a seed."""
+    map's (checked against the model's own solve, not against the posterior's `forward`:
+    fails with the mass matrix dropped from the map), the noise is sqrt(sigma^2 + tau^2) with
+    the tau given, and it is deterministic for a seed."""
     model = linear_cnwf
     _, obs = readings
     post = get_posterior("smc", n_particles=64, n_moves=1, tau=0.03)
     ps = post.sample(model, obs, 6, 1, np.random.default_rng(0))
     w = tiny_circle.domain.weights
     np.testing.assert_allclose(ps.source @ w, 1.0, rtol=1e-6)
+    want = _own_fields(model, obs, ps.source)
+    scale = np.abs(want).max()
+    assert scale > 0
+    np.testing.assert_allclose(ps.field[:, 0], want, rtol=1e-4, atol=1e-5 * scale)
     state = ps.info["posterior"]
-    np.testing.assert_allclose(ps.field[:, 0], state.forward(ps.source), rtol=1e-10)
+    np.testing.assert_allclose(state.forward(ps.source), want, rtol=1e-4, atol=1e-5 * scale)
     assert ps.sigma == pytest.approx(np.hypot(obs.sigma, 0.03))
     assert ps.info["tau"] == pytest.approx(0.03)
     again = get_posterior("smc", n_particles=64, n_moves=1, tau=0.03).sample(
@@ -98,11 +117,29 @@ def test_cnwf_at_smc_draws_from_the_scenarios_prior_through_the_learned_map(
 
 
 def test_tau_fit_is_the_rms_discrepancy_and_bad_tau_is_refused(linear_cnwf, tiny_circle):
-    """`tau="fit"` is positive for an untrained model (its map is wrong) and cached per m; a
-    negative or non-numeric tau is refused with what is expected."""
-    model = linear_cnwf
-    tau = fit_tau(model, tiny_circle, 8)
-    assert tau > 0 and fit_tau(model, tiny_circle, 8) == tau
+    """`tau="fit"` is the root mean square of the learned readings' errors (learned minus
+    exact, noise-free) on the validation instances, recomputed here with the model's own
+    solve (fails with any other statistic of the errors, e.g. a multiple of the mean |e|),
+    cached per m; a negative or non-numeric tau is refused with what is expected."""
+    from infotaxis_bench.posteriors.smc_learned import TAU_INSTANCES
+    from infotaxis_bench.training.sampler import ObservationSampler
+    from infotaxis_bench.validation import sensor_set
+
+    model, m = linear_cnwf, 8
+    tau = fit_tau(model, tiny_circle, m)
+    sampler = ObservationSampler(tiny_circle.domain, sigma=tiny_circle.sigma)
+    rng = np.random.default_rng([1, m, 7])  # the validation instances the fit reads
+    errors = []
+    for i in range(TAU_INSTANCES):
+        inst = tiny_circle.sample(rng)
+        obs = sensor_set(sampler, inst.u, m, (1, i, m, 7))
+        H = tiny_circle.domain.interpolation_matrix(obs.x)
+        learned = H @ _own_fields(model, obs, inst.f[None])[0]
+        errors.append(learned - tiny_circle.domain.interpolate(inst.u, obs.x))
+    e = np.concatenate(errors)
+    assert tau == pytest.approx(np.sqrt(np.mean(e**2)), rel=1e-4)
+    assert abs(tau - np.mean(np.abs(e))) > 1e-3 * tau  # the RMS, not the mean error
+    assert fit_tau(model, tiny_circle, m) == tau
     for bad in (-0.1, "auto", None, True):
         with pytest.raises(UserInputError, match="tau must be"):
             get_posterior("smc", tau=bad)
@@ -110,27 +147,52 @@ def test_tau_fit_is_the_rms_discrepancy_and_bad_tau_is_refused(linear_cnwf, tiny
 
 def test_evaluate_scores_cnwf_at_smc_by_its_posterior_mean(linear_cnwf, tiny_circle, tmp_path):
     """`evaluate` accepts `cnwf@smc` without draws (like `exact@smc`) and scores the posterior
-    mean, not the CNWF's own estimate (the two rows differ), with the forward error of the
-    learned map (finite, where the plain exact-physics entries use the FEM)."""
-    from infotaxis_bench.evaluation import evaluate
+    mean, not the CNWF's own estimate: each instance's W2^2 is recomputed here from the
+    posterior drawn with the same seed, and its forward error from the model's own solve of
+    the true source (fails with the learned map's fields zeroed or the mean replaced)."""
+    from infotaxis_bench.data import generate
+    from infotaxis_bench.evaluation import TEST_SEED, W2_SUPPORT_TOL, evaluate
+    from infotaxis_bench.metrics import cost_matrix, w2_squared
+    from infotaxis_bench.models import load_surrogate
     from infotaxis_bench.models.checkpoint import save_checkpoint
+    from infotaxis_bench.studies.trial import posterior_mean
+    from infotaxis_bench.training.sampler import ObservationSampler
+    from infotaxis_bench.validation import sensor_set
 
     path = tmp_path / "tiny.pt"
     save_checkpoint(path, linear_cnwf, tiny_circle)
     opts = {"n_particles": 32, "n_moves": 1, "tau": 0.02}
+    h, m = tiny_circle.domain.mesh.params["h"], 8
     ds = evaluate(
         "circle",
         ("own=cnwf", "mc=cnwf@smc"),
         n_test=2,
-        m_values=(8,),
+        m_values=(m,),
         checkpoints={"own": str(path), "mc": str(path)},
         posterior_configs={"mc": opts},
-        h=tiny_circle.domain.mesh.params["h"],
+        h=h,
     )
-    w = ds["w2_sq"].sel(m=8)
+    w = ds["w2_sq"].sel(m=m)
     assert np.all(np.isfinite(w.values))
     assert not np.allclose(w.sel(model="own").values, w.sel(model="mc").values)
-    assert np.all(np.isfinite(ds["forward_error"].sel(model="mc").values))
+    # the same instances, sensors and posterior seeds as evaluate's, scored by hand
+    dom = tiny_circle.domain
+    model = load_surrogate("cnwf", tiny_circle, checkpoint=str(path))
+    test = generate("circle", 2, TEST_SEED, 1, False, h=h)
+    F, U = test["f"].values, test["u"].values
+    sampler = ObservationSampler(dom, sigma=tiny_circle.sigma)
+    M, C = dom.space.M, cost_matrix(dom.points)
+    for i in range(2):
+        obs = sensor_set(sampler, U[i], m, (TEST_SEED, i, m))
+        rng = np.random.default_rng([TEST_SEED, i, m, 2])
+        ps = get_posterior("smc", **opts).sample(model, obs, 16, 1, rng)
+        f = np.clip(posterior_mean(ps), 0.0, None)
+        want = w2_squared(f, F[i], dom.points, dom.weights, C, W2_SUPPORT_TOL)
+        assert float(w.sel(model="mc").values[i]) == pytest.approx(want, rel=1e-6)
+        e = _own_fields(model, obs, F[i][None])[0] - U[i]
+        fwd = np.sqrt(e @ (M @ e) / (U[i] @ (M @ U[i])))
+        got = float(ds["forward_error"].sel(model="mc", m=m).values[i])
+        assert got == pytest.approx(fwd, rel=1e-3)
 
 
 def test_whitened_likelihood_is_the_full_gaussian_with_correlated_discrepancy(
@@ -287,28 +349,31 @@ def test_temper_bisection_finds_the_smallest_kappa_that_covers():
 def test_temper_fit_covers_on_its_validation_instances_and_is_cached_on_disk(
     linear_cnwf, readings, tiny_circle, tmp_path, monkeypatch
 ):
-    """The fitted kappa is the smallest tried whose validation coverage reaches the level
-    (or 1 when the untempered posterior does); the fit is kept in memory and in a file keyed
-    by the weights, which a fresh process reads instead of fitting again, and a damaged file is
-    fitted again rather than trusted. `sample` reports the kappa it used."""
+    """The fitted kappa is the smallest tried whose validation coverage reaches the level, in
+    settings where the untempered posterior does not cover (tau = 0: the untrained map's
+    error is not in the noise) and the bracket's top does, so the bisection runs and its
+    check is not skipped (fails with the coverage forced to 0, or kappa left at 1); the fit
+    is kept in memory and in a file keyed by the weights, which a fresh process reads instead
+    of fitting again, and a damaged file is fitted again rather than trusted. `sample`
+    reports the kappa it used."""
     import infotaxis_bench.posteriors.smc_learned as sl
     from infotaxis_bench.models import load_surrogate
     from infotaxis_bench.models.checkpoint import save_checkpoint
 
     monkeypatch.setenv("INFOTAXIS_BENCH_CACHE", str(tmp_path / "cache"))
     for name, v in {"TEMPER_INSTANCES": 4, "TEMPER_DRAWS": 40, "TEMPER_STEPS": 2,
-                    "TEMPER_LOG2_MAX": 6.0, "TEMPER_ANCHORS": (6,), "TAU_INSTANCES": 4}.items():  # fmt: skip
+                    "TEMPER_LOG2_MAX": 10.0, "TEMPER_ANCHORS": (6,), "TAU_INSTANCES": 4}.items():  # fmt: skip
         monkeypatch.setattr(sl, name, v)
     path = tmp_path / "tiny.pt"
     save_checkpoint(path, linear_cnwf, tiny_circle)
     model = load_surrogate("cnwf", tiny_circle, checkpoint=str(path))
-    post = get_posterior("smc", temper="fit", n_particles=32, n_moves=1)
+    post = get_posterior("smc", temper="fit", n_particles=32, n_moves=1, tau=0.0)
     fit = sl.temper_at(post, model, tiny_circle, 6)
     tried = dict((k, c) for k, c in fit["coverage"])
-    assert 1.0 <= fit["kappa"] <= 2.0**6 and fit["kappa"] in tried
-    if not fit["capped"]:
-        assert tried[fit["kappa"]] >= sl.TEMPER_LEVEL
-        assert all(c < sl.TEMPER_LEVEL for k, c in tried.items() if k < fit["kappa"])
+    assert not fit["capped"] and 1.0 < fit["kappa"] <= 2.0**10 and fit["kappa"] in tried
+    assert tried[1.0] < sl.TEMPER_LEVEL and len(tried) >= 3  # kappa 1 fails: it bisected
+    assert tried[fit["kappa"]] >= sl.TEMPER_LEVEL
+    assert all(c < sl.TEMPER_LEVEL for k, c in tried.items() if k < fit["kappa"])
     files = list((tmp_path / "cache" / "temper").glob("*.json"))
     assert len(files) == 1
     # a fresh process: nothing in memory, the file answers
