@@ -260,13 +260,18 @@ def test_a_checkpoint_that_read_generated_data_from_a_file_resumes_where_it_is_r
 ):
     """A first sitting trained on another run's generated file (`dataset` = its path); the
     committed checkpoint continues on a machine without that file, where the recipe regenerates
-    the same instances from the seed. Data of another seed is refused."""
+    the same instances from the seed (compared with the file's, array by array: fails when the
+    resume regenerates another seed's). Data of another seed is refused."""
     import shutil
+
+    import xarray as xr
 
     from infotaxis_bench.training import Trainer
 
     Trainer(_cfg(tmp_path / "a", max_steps=4), progress=False)  # generates its data file
     data = next((tmp_path / "a").glob("train-*.nc"))
+    with xr.open_dataset(data) as ds:
+        read = {k: ds[k].values.copy() for k in ("f", "u", "velocity")}
     b = Trainer(_cfg(tmp_path / "b", max_steps=8, dataset=str(data)), progress=False)
     b.run(until=4)
     shutil.copy(tmp_path / "b" / "last.pt", tmp_path / "resume.pt")
@@ -275,6 +280,9 @@ def test_a_checkpoint_that_read_generated_data_from_a_file_resumes_where_it_is_r
         _cfg(tmp_path / "c", max_steps=8, init_from=str(tmp_path / "resume.pt")), progress=False
     )
     assert c.step == 4
+    np.testing.assert_array_equal(c.f, read["f"])  # what the first sitting read from the file
+    np.testing.assert_array_equal(c.u, read["u"])
+    np.testing.assert_array_equal(c.v, read["velocity"].astype(np.float32))
     # the file exists again (the first machine): same instances, same run
     other = Trainer(_cfg(tmp_path / "a", max_steps=4), progress=False)
     assert other.step == 0 and next((tmp_path / "a").glob("train-*.nc")) == data
