@@ -60,10 +60,74 @@ def test_every_command_has_help(capsys, command):
     assert out.startswith("usage: infotaxis-bench " + command)
 
 
-@pytest.mark.parametrize("command", ["report", "demo"])
-def test_quiet_flag(capsys, command):
-    _, out, _ = run_cli(capsys, command, "--help")
-    assert "--quiet" in out
+TINY_NET = '{"d_model":8,"heads":2,"enc_depth":1,"extra":{"n_coarse":6}}'  # one argv word
+TINY_STUDY = (
+    "from infotaxis_bench.studies import Arm, Study\n"
+    "study = Study(name='q', arms=[Arm('bald', posterior='gaussian')], scenario='circle', "
+    "scenario_kwargs={'h': 0.2}, n_robots=2, n_iterations=1, n_trials=1, n_source=4, "
+    "n_field=2, seed=3)\n"
+)
+# each command that has --quiet, run on tiny inputs in a folder holding what it reads
+QUIET = {
+    "generate": "generate --n 1 --h 0.3 --out d.nc",
+    "train": "train --h 0.3 --n-train 8 --batch 2 --max-steps 2 --eval-every 2 --workers 1 "
+    "--out r2 --model-config " + TINY_NET,
+    "calibrate": "calibrate --model cnwf --checkpoint r/best.pt --h 0.3 --n-val 1 --m 5 "
+    "--draws 2,1 --heldout 4 --out cal.json",
+    "evaluate": "evaluate --models cnwf --checkpoint cnwf=r/best.pt --h 0.3 --n-test 1 --m 5 "
+    "--out e.nc",
+    "run": "run s.py --out x.nc",
+    "scenario": "scenario check sq.toml",
+}
+# silenced where they are tested at length (the report's and the demo's own tests)
+QUIET_ELSEWHERE = {"report": "test_report_ok_and_quiet", "demo": "test_demo_quiet_prints_nothing"}
+
+
+@pytest.fixture(scope="module")
+def quiet_folder(tmp_path_factory):
+    """A folder with a tiny trained CNWF (`r/best.pt`), a study file and a scenario file."""
+    work = tmp_path_factory.mktemp("quiet")
+    (work / "s.py").write_text(TINY_STUDY)
+    (work / "sq.toml").write_text("[geometry]\nouter = [[0, 0], [1, 0], [1, 1], [0, 1]]\nh = 0.2\n")
+    argv = QUIET["train"].replace("--out r2", f"--out {work / 'r'}").split() + ["--quiet"]
+    assert cli.main(argv) == 0
+    return work
+
+
+def _has_quiet(parser) -> bool:
+    sub = [a for a in parser._actions if a.dest == "command" or a.dest == "action"]
+    if sub:  # `scenario check`: the option is the sub-command's
+        return any(_has_quiet(p) for p in sub[0].choices.values())
+    return any("--quiet" in a.option_strings for a in parser._actions)
+
+
+def test_every_command_with_quiet_is_checked_for_silence():
+    parser = cli.build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    have = {name for name, p in sub.choices.items() if _has_quiet(p)}
+    assert have == set(QUIET) | set(QUIET_ELSEWHERE)
+    assert all(any(k.startswith(t) for k in globals()) for t in QUIET_ELSEWHERE.values())
+
+
+@pytest.mark.parametrize("command", sorted(QUIET))
+def test_quiet_flag(capsys, monkeypatch, quiet_folder, command):
+    """--quiet prints nothing, on stdout or stderr (no progress bar, no summary), and the
+    command still does its work."""
+    monkeypatch.chdir(quiet_folder)
+    monkeypatch.setenv("INFOTAXIS_BENCH_CACHE", str(quiet_folder / "cache"))
+    capsys.readouterr()
+    rc, out, err = run_cli(capsys, *QUIET[command].split(), "--quiet")
+    assert rc == 0, err
+    assert out == "" and err == "", (out, err)
+    # and without --quiet it says something (the check above is not vacuous)
+    loud = QUIET[command].replace("--out ", "--out loud-")
+    if command == "run":
+        loud = loud.replace("loud-x.nc", "loud.nc")
+    rc, out, err = run_cli(
+        capsys, *loud.split(), *(["--overwrite"] if command == "generate" else [])
+    )
+    assert rc == 0, err
+    assert out or err
 
 
 def test_no_command_is_bad_usage(capsys):

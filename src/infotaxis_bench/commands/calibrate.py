@@ -24,7 +24,11 @@ def add_parser(sub):
         "--out", default=None, help="default: <checkpoint>.calibration.json next to the checkpoint"
     )
     p.add_argument("--overwrite", action="store_true")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument(
+        "--quiet",
+        action="store_true",
+        help="no progress bar and no summary: nothing but errors and warnings (on stderr)",
+    )
     return p
 
 
@@ -59,6 +63,8 @@ def run(args) -> int:
         progress=not args.quiet,
     )
     path = write_calibration(record, target)
+    if args.quiet:
+        return 0
     print(
         f"{args.model}/{args.scenario}: pooled inflation {record['inflation']:.3g}, discrepancy "
         f"{record['discrepancy']:.3g} (sigma {record['sigma']:.3g}); {record['seconds']} s"

@@ -46,7 +46,12 @@ def add_parser(sub):
     p.add_argument("--heldout", type=int, default=50, help="held-out readings per set (--draws)")
     p.add_argument("--out", default=None, help="write the numbers to this .nc file")
     p.add_argument("--overwrite", action="store_true")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument(
+        "--quiet",
+        action="store_true",
+        help="no progress bar and no summary table: nothing but errors and warnings (give "
+        "--out to keep the results)",
+    )
     return p
 
 
@@ -103,8 +108,10 @@ def run(args) -> int:
         n_heldout=args.heldout,
         posterior_configs=pcfg,
     )
-    print(summary_table(ds))
+    if not args.quiet:
+        print(summary_table(ds))
     if args.out:
         atomic_write(args.out, lambda tmp: ds.to_netcdf(tmp))
-        print(f"wrote {args.out}")
+        if not args.quiet:
+            print(f"wrote {args.out}")
     return 0

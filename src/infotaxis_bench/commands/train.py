@@ -179,7 +179,11 @@ def add_parser(sub):
     p.add_argument(
         "--export", default=None, help="after training, write the stripped best model here (.pt)"
     )
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument(
+        "--quiet",
+        action="store_true",
+        help="no progress bar and no summary: nothing but errors and warnings (on stderr)",
+    )
     return p
 
 
@@ -286,6 +290,10 @@ def run(args) -> int:
             raise
         result = trainer.run()
     last = result["last"]
+    if args.export:
+        export_default(f"{cfg.out}/best.pt", args.export)
+    if args.quiet:
+        return 0
     print(
         f"{cfg.model}/{cfg.scenario}: {result['steps']} steps, {result['elapsed_s'] / 60:.1f} min in all "
         f"({result['stop_reason']}); validation: field {last.get('val_field', float('nan')):.3f}, "
@@ -293,6 +301,5 @@ def run(args) -> int:
         f"checkpoints in {cfg.out}"
     )
     if args.export:
-        export_default(f"{cfg.out}/best.pt", args.export)
         print(f"exported the best checkpoint to {args.export}")
     return 0
