@@ -41,7 +41,6 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import torch
 import xarray as xr
 
 from . import __version__
@@ -71,22 +70,24 @@ def _rel(M, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("bn,bn->b", e, (M @ e.T).T) / np.einsum("bn,bn->b", b, (M @ b.T).T))
 
 
-@torch.no_grad()
 def _learned(model, obs_list, f_true):
-    model.eval()
-    x, d, m = model.tensors(obs_list)
-    ctx = model.context(x, d, m)
-    f = model.source(ctx)
-    ft = torch.as_tensor(f_true, dtype=f.dtype)
-    if model.has_forward_model:
-        op = model.operator(ctx)
-        u, conv = model.field_with_operator(op, f)
-        ut, conv_t = model.field_with_operator(op, ft)
-        fwd, conv = ut.double().numpy(), (conv & conv_t).numpy()
-    else:
-        u, conv = model.field_from_context(ctx, f)
-        fwd, conv = None, conv.numpy()
-    return f.double().numpy(), u.double().numpy(), fwd, conv
+    import torch  # here: an evaluation of exact entries only never imports torch
+
+    with torch.no_grad():
+        model.eval()
+        x, d, m = model.tensors(obs_list)
+        ctx = model.context(x, d, m)
+        f = model.source(ctx)
+        ft = torch.as_tensor(f_true, dtype=f.dtype)
+        if model.has_forward_model:
+            op = model.operator(ctx)
+            u, conv = model.field_with_operator(op, f)
+            ut, conv_t = model.field_with_operator(op, ft)
+            fwd, conv = ut.double().numpy(), (conv & conv_t).numpy()
+        else:
+            u, conv = model.field_from_context(ctx, f)
+            fwd, conv = None, conv.numpy()
+        return f.double().numpy(), u.double().numpy(), fwd, conv
 
 
 def _exact(model, scenario, obs_list, f_true):

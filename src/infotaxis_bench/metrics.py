@@ -4,14 +4,39 @@ Exact Wasserstein-2 between two source densities on the same mesh, via POT's net
 `emd2` with the squared Euclidean cost between node coordinates. Node weights are lumped
 mass x density, normalised to probability vectors. `w2_squared` returns W2^2 (the unit of
 the paper's Table I is ambiguous; every table here states which it shows).
+
+POT is imported on first use (`_pot`). When installed, torch is one of POT's backends, which
+this module never uses (numpy arrays only); if torch is not imported yet, POT is imported with
+its torch backend off (`POT_BACKEND_DISABLE_PYTORCH`, for that import only), so scoring an
+`exact` run never loads torch. A process that wants POT's torch backend imports torch first.
 """
 
 from __future__ import annotations
 
+import os
+import sys
+
 import numpy as np
-import ot
 
 MAX_ITER = 10_000_000  # network-simplex iterations; POT returns a suboptimal cost past it
+
+
+def _pot():
+    """The `ot` module (see the module docstring for its torch backend)."""
+    if "ot" in sys.modules or "torch" in sys.modules:
+        import ot
+
+        return ot
+    key, was = "POT_BACKEND_DISABLE_PYTORCH", os.environ.get("POT_BACKEND_DISABLE_PYTORCH")
+    os.environ[key] = "1"
+    try:
+        import ot
+    finally:
+        if was is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = was
+    return ot
 
 
 def node_measure(f: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -24,7 +49,7 @@ def node_measure(f: np.ndarray, weights: np.ndarray) -> np.ndarray:
 
 
 def cost_matrix(points: np.ndarray) -> np.ndarray:
-    return ot.dist(points, points, metric="sqeuclidean")
+    return _pot().dist(points, points, metric="sqeuclidean")
 
 
 def w2_squared(
@@ -48,8 +73,8 @@ def w2_squared(
     if cost is not None:
         M = cost[np.ix_(ia, ib)]
     else:
-        M = ot.dist(points[ia], points[ib], metric="sqeuclidean")
-    cost, log = ot.emd2(a, b, M, numItermax=MAX_ITER, log=True)
+        M = _pot().dist(points[ia], points[ib], metric="sqeuclidean")
+    cost, log = _pot().emd2(a, b, M, numItermax=MAX_ITER, log=True)
     if log.get("warning"):
         from .errors import SolverError
 
@@ -119,7 +144,7 @@ def w2_barycenter(
     pw = np.concatenate(ws) / len(ws)
     X0 = pool[rng.choice(len(pool), size=k, p=pw / pw.sum())]
     X0 = X0 + 1e-9 * rng.standard_normal(X0.shape)  # distinct support points
-    X = ot.lp.free_support_barycenter(locs, ws, X0, numItermax=max_iter)
+    X = _pot().lp.free_support_barycenter(locs, ws, X0, numItermax=max_iter)
     return X, np.full(k, 1.0 / k)
 
 
@@ -135,5 +160,5 @@ def w2_barycenter_to(
     X, b = w2_barycenter(sources, points, weights, rng)
     a = node_measure(f_true, weights)
     keep = np.flatnonzero(a > support_tol * a.max())
-    M = ot.dist(X, points[keep], metric="sqeuclidean")
-    return float(ot.emd2(b, a[keep] / a[keep].sum(), M, numItermax=MAX_ITER))
+    M = _pot().dist(X, points[keep], metric="sqeuclidean")
+    return float(_pot().emd2(b, a[keep] / a[keep].sum(), M, numItermax=MAX_ITER))

@@ -6,12 +6,18 @@ can ship plug-ins to worker processes. Registering the same definition again (th
 qualified name from a file with the same text: a study file imported a second time in one
 process) keeps the first object and is otherwise a no-op; a different object under a taken
 name is refused.
+
+A name can also be promised by a module (`register_lazy`): it is listed at once, and the
+module is imported, registering the object, only when the name is first looked up. The
+learned surrogates and posteriors are promised so, and a run that never names them never
+imports torch or pyro.
 """
 
 from __future__ import annotations
 
 import contextlib
 import hashlib
+import importlib
 import sys
 import threading
 from collections.abc import Callable, Iterator
@@ -99,10 +105,39 @@ class Registry(Generic[T]):
         self.kind = kind
         self._items: dict[str, T] = {}
         self._origins: dict[str, Origin] = {}
+        self._lazy: dict[str, str] = {}  # name -> the module that registers it when imported
+
+    def register_lazy(self, name: str, module: str) -> None:
+        """List `name` now; import `module` (which registers it) on its first lookup."""
+        if name in self._items or name in self._lazy:
+            raise UserInputError(f"{self.kind} {name!r} is already registered")
+        self._lazy[name] = module
+
+    def _resolve(self, name: str, module: str) -> None:
+        try:
+            importlib.import_module(module)
+        except ImportError as exc:
+            raise UserInputError(
+                f"{self.kind} {name!r} needs module {module}, which failed to import "
+                f"({exc}); install its dependencies (torch, pyro) or use another {self.kind}"
+            ) from None
+        if name not in self._items:
+            raise UserInputError(
+                f"{self.kind} {name!r}: importing {module} did not register it "
+                "(a promise in the registry without its registration)"
+            )
 
     def register(self, name: str) -> Callable[[T], T]:
         def deco(obj: T) -> T:
             origin = Origin.of(obj)
+            if self._lazy.get(name) == origin.module:
+                del self._lazy[name]  # the promised module registering it
+            elif name in self._lazy:
+                raise UserInputError(
+                    f"{self.kind} {name!r} is already registered (promised by "
+                    f"{self._lazy[name]}); {origin.describe()} is a different object under the "
+                    "same name: give it another name"
+                )
             if name in self._items:
                 old, was = self._items[name], self._origins[name]
                 if old is obj or was.same_definition(origin):
@@ -129,14 +164,19 @@ class Registry(Generic[T]):
 
     def unregister(self, name: str) -> None:
         """Remove `name` (fails listing the known names if it is not registered)."""
+        if self._lazy.pop(name, None) is not None:
+            return
         self.get(name)
         del self._items[name], self._origins[name]
 
     def get(self, name: str) -> T:
-        try:
-            return self._items[name]
-        except KeyError:
-            raise unknown_name(self.kind, name, list(self._items)) from None
+        if name not in self._items:
+            module = self._lazy.get(name)
+            if module is not None:
+                self._resolve(name, module)
+            elif name not in self._items:  # (another thread may have just resolved it)
+                raise unknown_name(self.kind, name, self.names())
+        return self._items[name]
 
     def origin(self, name: str) -> Origin:
         """Where the object registered under `name` was defined."""
@@ -144,7 +184,8 @@ class Registry(Generic[T]):
         return self._origins[name]
 
     def names(self) -> list[str]:
-        return sorted(self._items)
+        """Every name, the promised ones included (listing imports nothing)."""
+        return sorted({*self._items, *self._lazy})
 
     def __contains__(self, name: object) -> bool:
-        return name in self._items
+        return name in self._items or name in self._lazy

@@ -17,12 +17,12 @@ import torch
 from ..errors import UserInputError
 from ..paths import atomic_write
 from .cnwf import CNWF
+from .defaults import DEFAULT_DIR, default_checkpoint  # noqa: F401  (importable from here)
 from .fine import FineMesh
 from .learned import LEGACY_CONFIG, LEGACY_EXTRA, LearnedSurrogate, SurrogateConfig
 from .transformer import TransformerBaseline
 
 MODEL_CLASSES = {"cnwf": CNWF, "transformer": TransformerBaseline}
-DEFAULT_DIR = Path(__file__).parent / "default"
 
 
 def build_model(
@@ -112,11 +112,3 @@ def load_checkpoint(
     model.eval()
     model.checkpoint_path = Path(path)
     return model, blob
-
-
-def default_checkpoint(model: str, scenario_name: str) -> Path:
-    """Where the shipped `model` for a scenario lives (built-ins only ship models; a scenario
-    file's label names a path that does not exist, and the error says how to train one)."""
-    from ..scenarios import scenario_label
-
-    return DEFAULT_DIR / f"{model}-{scenario_label(scenario_name)}.pt"

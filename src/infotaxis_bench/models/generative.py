@@ -12,9 +12,13 @@
 exactly as `Scenario.sample` draws an instance (`scenarios/sources.py`; the amplitudes are
 uniform, so the simplex weights `beta_k = a_k Z(c_k) / sum_j a_j Z(c_j)` have the law they
 induce, not a Dirichlet). `prior_particles` runs the same program vectorised over a plate of
-particles with the count fixed and no solve: the SMC sampler's initial population and its
-prior support checks come from here. Randomness comes from a numpy generator (torch's RNG is
-forked and seeded from it), so draws are reproducible per seed in any process.
+particles with the count fixed and no solve. Randomness comes from a numpy generator (torch's
+RNG is forked and seeded from it), so draws are reproducible per seed in any process.
+
+This program is the specification of the prior. The SMC sampler samples and scores it through
+`models.prior.ScenarioPrior`, the same law in numpy (the same draws for the same generator),
+so `exact@smc` imports neither torch nor pyro; `tests/test_lean_prior.py` holds the two
+together.
 
 A scenario may narrow this prior: `min_sources` (default 1) and `admissible_region` (an
 `AdmissibleRegion`, default the one-width rule above; a user's floor plan sets its own margin
@@ -22,8 +26,6 @@ and leak region there) are read from it when present.
 """
 
 from __future__ import annotations
-
-from functools import cached_property
 
 import numpy as np
 import pyro
@@ -33,6 +35,7 @@ from torch.distributions import constraints
 
 from ..errors import UserInputError
 from ..scenarios.sources import gaussian_sources
+from .prior import AdmissibleRegion  # noqa: F401  (the region type, defined without torch)
 
 FLOW_SITE = "flow"
 COUNT_SITE = "n_minus_1"
@@ -41,80 +44,6 @@ AMPLITUDE_SITE = "amplitude"
 SOURCE_SITE = "source"
 FIELD_SITE = "field"
 OBS_SITE = "d"
-
-
-class AdmissibleRegion:
-    """The set A of admissible source centres of a scenario, with a fast membership test.
-
-    The scenario's rule is: inside Omega and at least one width `w` from the walls
-    (`exact`). `contains` applies it to the bilinear interpolant of the signed distance to the
-    boundary on a raster of step `w / 8`, computed once: a few hundred times faster, and it
-    differs from the exact rule only within the interpolation error of a distance function
-    near its level set `w` (of order step^2 / (8 w) = w / 512 at corners, far less along
-    straight or gently curved walls), which `tests/test_smc.py` bounds.
-    """
-
-    def __init__(self, domain, width: float, raster: float | None = None) -> None:
-        self.domain = domain
-        self.width = float(width)
-        self.step = self.width / 8 if raster is None else float(raster)
-        self.lo = domain.points.min(0)
-        self.hi = domain.points.max(0)
-
-    def exact(self, c: np.ndarray) -> np.ndarray:
-        c = np.asarray(c, dtype=float).reshape(-1, 2)
-        ok = self.domain.contains(c)
-        if ok.any():
-            ok[ok] = self.domain.distance_to_boundary(c[ok]) >= self.width
-        return ok
-
-    @cached_property
-    def _raster(self) -> np.ndarray:
-        nx, ny = (np.ceil((self.hi - self.lo) / self.step).astype(int) + 1).tolist()
-        gx = self.lo[0] + self.step * np.arange(nx)
-        gy = self.lo[1] + self.step * np.arange(ny)
-        pts = np.stack(np.meshgrid(gx, gy, indexing="ij"), -1).reshape(-1, 2)
-        inside = self.domain.contains(pts)
-        sd = self.domain.distance_to_boundary(pts)
-        return np.where(inside, sd, -sd).reshape(nx, ny)
-
-    def contains(self, c: np.ndarray) -> np.ndarray:
-        """Bool `(P,)`: centres `c (P, 2)` in A."""
-        c = np.asarray(c, dtype=float).reshape(-1, 2)
-        R = self._raster
-        out = np.zeros(len(c), dtype=bool)
-        inbox = np.all((c >= self.lo) & (c <= self.hi), axis=1)
-        u = (c[inbox] - self.lo) / self.step
-        i0 = np.minimum(np.floor(u).astype(int), np.array(R.shape) - 2)
-        t = u - i0
-        i, j = i0[:, 0], i0[:, 1]
-        v = (
-            R[i, j] * (1 - t[:, 0]) * (1 - t[:, 1])
-            + R[i + 1, j] * t[:, 0] * (1 - t[:, 1])
-            + R[i, j + 1] * (1 - t[:, 0]) * t[:, 1]
-            + R[i + 1, j + 1] * t[:, 0] * t[:, 1]
-        ) - self.width
-        out[np.flatnonzero(inbox)] = v >= 0
-        return out
-
-    @cached_property
-    def area(self) -> float:
-        """Area of A (Monte Carlo over the bounding box, fixed seed, 1e6 points)."""
-        rng = np.random.default_rng(0)
-        box = float(np.prod(self.hi - self.lo))
-        pts = self.lo + (self.hi - self.lo) * rng.random((1_000_000, 2))
-        return box * float(self.contains(pts).mean())
-
-    def sample(self, shape: tuple[int, ...], rng: np.random.Generator) -> np.ndarray:
-        """Uniform draws `(*shape, 2)` from A by rejection from the bounding box."""
-        total = int(np.prod(shape))
-        out = np.empty((0, 2))
-        for _ in range(1000):
-            cand = self.lo + (self.hi - self.lo) * rng.random((2 * total + 16, 2))
-            out = np.vstack([out, cand[self.contains(cand)]])
-            if len(out) >= total:
-                return out[:total].reshape(*shape, 2)
-        raise UserInputError(f"no admissible source centres (width {self.width} too large)")
 
 
 class AdmissibleUniform(dist.TorchDistribution):

@@ -2,20 +2,22 @@
 
 `smc` (the exact posterior of the scenario's prior and physics, the exact surrogate's default)
 and `gaussian` (the conjugate Gaussian reference; formerly `exact`, a name that still runs it
-with a warning) are always available; the learned
-posteriors `mc_dropout`, `refined` and `variational` register when their modules (and torch/pyro) import.
+with a warning) are numpy and registered on import. The learned posteriors `mc_dropout`,
+`refined` and `variational` are listed at once but their modules (and torch, pyro) are
+imported only when one is looked up (`Registry.register_lazy`): the exact path never imports
+torch.
 """
 
 from __future__ import annotations
 
-from . import (
-    mc_dropout,  # noqa: F401  (registers 'mc_dropout')
-    refined,  # noqa: F401  (registers 'refined')
-    smc,  # noqa: F401  (registers 'smc')
-    variational,  # noqa: F401  (registers 'variational')
-)
+from . import smc  # noqa: F401  (registers 'smc')
 from .base import POSTERIORS, Posterior, PosteriorSamples
 from .exact import ExactPhysicsPosterior, GaussianPosterior
+
+for _name in ("mc_dropout", "refined", "variational"):
+    if _name not in POSTERIORS:  # (a module already imported has registered it)
+        POSTERIORS.register_lazy(_name, f"{__name__}.{_name}")
+del _name
 
 # Class decorator, as `register_acquisition` and `register_controller`: registers a Posterior
 # subclass under a name and sets its `name` attribute (a taken name is refused).

@@ -154,16 +154,19 @@ class SMCState:
 
 
 class SMCEngine:
-    """Response tables, the generative model and the sampler for one scenario."""
+    """Response tables, the prior and the sampler for one scenario.
+
+    `model` is the scenario's prior in numpy (`models.prior.ScenarioPrior`: the draws and
+    support of the Pyro program `models.generative.GenerativeModel`, without torch)."""
 
     def __init__(self, scenario, cfg: SMCConfig) -> None:
-        from ..models.generative import GenerativeModel
+        from ..models.prior import ScenarioPrior
         from ..models.responses import ResponseMap
 
         check_memory(scenario, cfg)  # before the tables, the factorisations, the particles
         self.scenario, self.cfg = scenario, cfg
         self.domain = scenario.domain
-        self.model = GenerativeModel(scenario)
+        self.model = ScenarioPrior(scenario)
         product = "separable" if cfg.kernels == "numba" else "dense"
         self.responses = self._response_map(ResponseMap, product)
         self.K = scenario.max_sources

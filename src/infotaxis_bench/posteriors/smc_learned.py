@@ -56,7 +56,6 @@ import weakref
 from dataclasses import asdict, replace
 
 import numpy as np
-import torch
 
 from ..sensing import Observations
 from .base import GLOBAL_STATE_LOCK
@@ -118,6 +117,8 @@ class LearnedState(SMCState):
 
 def _operator(model, obs: Observations):
     """`W (P, n)`, `L (P, P)` (float64) of the deterministic model for the readings `obs`."""
+    import torch  # here, not at the top: `exact@smc` imports this module and never needs torch
+
     with GLOBAL_STATE_LOCK, torch.no_grad():
         was = model.training
         model.eval()
@@ -129,6 +130,8 @@ def _operator(model, obs: Observations):
 
 
 def _mass_apply(model):
+    import torch
+
     def apply(f):
         t = torch.as_tensor(np.ascontiguousarray(f), dtype=model.mesh.points.dtype)
         return model.mesh.mass_apply(t).double().numpy()

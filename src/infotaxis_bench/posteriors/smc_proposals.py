@@ -9,7 +9,7 @@ import numpy as np
 
 def _builtin_region(region) -> bool:
     """Whether `region` tests membership by the built-in raster (compiled in the kernels)."""
-    from ..models.generative import AdmissibleRegion
+    from ..models.prior import AdmissibleRegion
 
     return (
         type(region).contains is AdmissibleRegion.contains

@@ -5,7 +5,7 @@ Inside Omega, at least `margin` from every wall and, if given, inside the polygo
 thresholds the bilinear interpolant of `min(signed distance to the walls, margin + signed
 distance to the region's boundary)` on the raster of `AdmissibleRegion`, so both rules hold
 at once up to the raster's interpolation error. A module of its own because it imports
-`models.generative` (torch, pyro), which a scenario file's parsing does not need.
+`models.prior`, which a scenario file's parsing does not need.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from functools import cached_property
 import numpy as np
 
 from ..geometry.polygons import distance_to_polygon, points_in_polygon
-from ..models.generative import AdmissibleRegion
+from ..models.prior import AdmissibleRegion
 
 
 class SourceRegion(AdmissibleRegion):

@@ -38,7 +38,7 @@ def surrogate_file_hash(arm: ArmComponents, scenario: str) -> str | None:
     is no such checkpoint (the exact reference has none)."""
     path = arm.surrogate_config.get("checkpoint")
     if path is None:
-        from ..models.checkpoint import default_checkpoint
+        from ..models.defaults import default_checkpoint  # (no torch)
 
         path = default_checkpoint(arm.surrogate, scenario)
     try:
