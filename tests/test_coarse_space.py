@@ -237,3 +237,58 @@ def test_a_recipe_carries_n_coarse_into_the_model(tmp_path, monkeypatch):
     model, blob = load_checkpoint(tmp_path / "run" / "best.pt", get_scenario("circle", h=0.2))
     assert model.P == 9 and model.basis_head.centre.shape == (9, 2)
     assert blob["train_config"]["field_weight"] == 0.5
+
+
+def test_the_scaled_flux_bound_is_scale_free_and_keeps_the_residual_monotone(tiny_circle):
+    """flux_bound = "scaled": the per-edge strengths' eigenvalue part does not move when the
+    coarse functions are rescaled (the sharp bound's lambda_min does, by orders of magnitude),
+    and with the edge head pushed to saturation the Jacobian's symmetric part stays positive
+    definite, by the Jacobi-scaled margin, and Newton converges."""
+    from infotaxis_bench.models.cnwf import scaled_flux_strength
+
+    torch.manual_seed(0)
+    cfg = SurrogateConfig(**TINY, extra={"n_coarse": 6, "flux_bound": "scaled"})
+    model = build_model("cnwf", tiny_circle, cfg).double().eval()
+    model.mesh = model.mesh.__class__(tiny_circle.domain, torch.float64)
+    for p in model.edge_head[-1].parameters():
+        p.data.mul_(50.0)
+    rng = np.random.default_rng(0)
+    dom = tiny_circle.domain
+    obs = [
+        Observations(dom.project_inside(rng.uniform(-0.8, 0.8, (9, 2))), rng.uniform(0, 1, 9))
+        for _ in range(4)
+    ]
+    with torch.no_grad():
+        ctx = model.context(*model.tensors(obs))
+        op = model.operator(ctx)
+    P = model.P
+    i, j = edges(P + 1)
+    assert op.gamma.shape == (4, P * (P + 1) // 2) and bool((op.gamma > 0).all())
+    sym = (model.eta * op.K_hat + graph_laplacian(op.a_diff, i, j, P + 1))[:, :P, :P]
+    s = torch.as_tensor(10.0 ** rng.uniform(-1.5, 1.5, (4, P)))
+    rescaled = s[:, :, None] * sym * s[:, None, :]
+
+    def lam_part(m):
+        d = torch.diagonal(m, dim1=1, dim2=2)
+        dd = torch.cat([d, torch.full_like(d[:, :1], float("inf"))], 1)
+        return scaled_flux_strength(m, i, j) / torch.minimum(dd[:, i], dd[:, j])
+
+    torch.testing.assert_close(lam_part(rescaled), lam_part(sym), rtol=1e-9, atol=0)
+    lam = lambda m: torch.linalg.eigvalsh(m)[:, 0]  # noqa: E731  (the sharp bound's)
+    assert float((lam(rescaled) / lam(sym)).max() / (lam(rescaled) / lam(sym)).min()) > 10.0
+    r = torch.diagonal(sym, dim1=1, dim2=2).rsqrt()
+    scale = lambda m: m * r[:, :, None] * r[:, None, :]  # noqa: E731
+    margin = (1 - model.gamma_frac) * lam(scale(sym))
+    g = torch.Generator().manual_seed(0)
+    worst = np.inf
+    for amp in (0.01, 1.0, 100.0):
+        for _ in range(20):
+            u = amp * torch.randn(4, P, generator=g, dtype=torch.float64)
+            J = scale(jacobian(u, op.L, op.alpha, op.beta, op.c, op.gamma))
+            ev = lam(0.5 * (J + J.transpose(1, 2)))
+            worst = min(worst, float(((ev - margin) / margin).min()))
+    assert worst > -1e-9
+    f = torch.as_tensor(np.exp(-((dom.points - [0.2, 0.1]) ** 2).sum(1) / 0.05)).expand(4, -1)
+    with torch.no_grad():
+        _, conv = model.solve_coarse(op, f)
+    assert bool(conv.all())

@@ -37,6 +37,16 @@ Shaffer et al., paper section "Structure Preserving Reduced Order Model"):
         - "legacy" (arch 1): |alpha|, |beta| <= 1 and gamma = gamma_frac * lambda_min(eta
           K_hat_II) / (||delta0|| (||delta0|| + ||Avg||)), which a collapsed basis rounded to
           about 1e-8.
+        - "scaled": the sharp bound's alpha and beta, and a strength per edge, gamma_e =
+          gamma_frac * lambda_min(D^-1/2 sym(L_II) D^-1/2) * min(d_i, d_j) / P with
+          d = diag(sym(L_II)) (an edge to the boundary function takes its interior end's d).
+          The sharp gamma takes lambda_min of the unnormalised operator, which coarse
+          functions of very different mass (an adaptive basis) drive towards 0; the
+          Jacobi-scaled lambda_min is invariant to rescaling the functions. Monotone because
+          sym(J) is congruent to D^-1/2 sym(J) D^-1/2, whose nonlinear part has norm at most
+          ||X|| ||Y|| with X = diag(sqrt(gamma_e)) delta0 D^-1/2 and Y likewise with Avg,
+          matrices whose entries are at most sqrt(gamma~) (and half that), with two entries per
+          row and P per column: ||X|| ||Y|| <= gamma~ P.
       Either way the residual stays strongly monotone (unique solution, Newton well posed).
 * Residual on interior coarse rows: eta K_hat u - delta0^T F(u) - W M f = 0, u_B = 0;
   eta = 1/Pe. Solved by batched Newton (models/newton.py) with an IFT backward.
@@ -67,7 +77,7 @@ from .newton import (
 from .nn import Block, FourierFeatures, mlp
 
 BASIS_HEADS = ("attention", "mlp")
-FLUX_BOUNDS = ("sharp", "legacy")
+FLUX_BOUNDS = ("sharp", "legacy", "scaled")
 
 
 def kmeans_centres(points: np.ndarray, weights: np.ndarray, k: int, iters: int = 50) -> np.ndarray:
@@ -165,6 +175,19 @@ class AttentionBasis(nn.Module):
         return self.centre[None] + self.MOVE * torch.tanh(self.move(self._queries(ctx))[..., :2])
 
 
+def scaled_flux_strength(sym: torch.Tensor, i: torch.Tensor, j: torch.Tensor) -> torch.Tensor:
+    """Per-edge strengths `(B, E)` of the "scaled" flux bound before `gamma_frac`: lambda_min
+    of the Jacobi-scaled symmetric linear part `sym (B, P, P)` times min(d_i, d_j) / P
+    (the module docstring). Invariant to a diagonal rescaling S sym S up to the edges'
+    min(d_i, d_j), which scale with the functions."""
+    P = sym.shape[-1]
+    d = torch.diagonal(sym, dim1=1, dim2=2).clamp_min(torch.finfo(sym.dtype).tiny)
+    r = d.rsqrt()
+    lam = torch.linalg.eigvalsh(sym * r[:, :, None] * r[:, None, :])[:, 0].clamp_min(0.0)
+    dd = torch.cat([d, torch.full_like(d[:, :1], float("inf"))], 1)  # the boundary function
+    return lam[:, None] * torch.minimum(dd[:, i], dd[:, j]) / P
+
+
 @dataclass
 class CoarseOperator:
     W: torch.Tensor  # (B, P+1, n)
@@ -172,7 +195,7 @@ class CoarseOperator:
     alpha: torch.Tensor  # (B, E)
     beta: torch.Tensor
     c: torch.Tensor
-    gamma: torch.Tensor  # (B,)
+    gamma: torch.Tensor  # (B,), or (B, E) per edge with the "scaled" bound
     K_hat: torch.Tensor  # (B, P+1, P+1)
     A_adv: torch.Tensor  # (B, P+1, P+1)
     a_diff: torch.Tensor  # (B, E)
@@ -187,7 +210,8 @@ class CoarseOperator:
         du = edge_diff(uf, i, j)
         diff = -self.a_diff * du
         z = self.alpha * edge_avg(uf, i, j) + self.beta * du + self.c
-        return -adv + diff + self.gamma[:, None] * torch.tanh(z)
+        g = self.gamma if self.gamma.dim() == 2 else self.gamma[:, None]
+        return -adv + diff + g * torch.tanh(z)
 
 
 class CNWF(LearnedSurrogate):
@@ -278,11 +302,14 @@ class CNWF(LearnedSurrogate):
         D = graph_laplacian(a_diff, i, j, P + 1)
         L = (self.eta * K_hat + A_adv + D)[:, :P, :P]
         alpha, c = torch.tanh(e[..., 1]), e[..., 3]
-        sharp = self.flux_bound == "sharp"
+        sharp = self.flux_bound in ("sharp", "scaled")
         beta = -torch.sigmoid(e[..., 2]) if sharp else torch.tanh(e[..., 2])
         if self.nonlinear:
             with torch.no_grad():
-                if sharp:  # symmetric part of the linear part (the advection is skew there)
+                if self.flux_bound == "scaled":
+                    gamma = scaled_flux_strength((self.eta * K_hat + D)[:, :P, :P], i, j)
+                    gamma = self.gamma_frac * gamma
+                elif sharp:  # symmetric part of the linear part (the advection is skew there)
                     sym = (self.eta * K_hat + D)[:, :P, :P]
                     lam = torch.linalg.eigvalsh(sym)[:, 0].clamp_min(0.0)
                     gamma = self.gamma_frac * lam / alpha_lipschitz_bound(P + 1)

@@ -8,7 +8,8 @@ Residual on the P interior coarse unknowns `u (B, P)` (the boundary coarse value
 
 with `L (B, P, P)` the linear part (diffusion + learned advection + learned diffusion),
 `alpha, beta, c (B, E)` per-edge flux coefficients on the complete graph of P+1 nodes,
-`gamma (B,)` the (capped) strength of the nonlinear flux and `b (B, P)` the coarse load.
+`gamma (B,)` the (capped) strength of the nonlinear flux, or `(B, E)` one strength per edge
+(the CNWF's scale-free bound), and `b (B, P)` the coarse load.
 
 Newton uses the analytic Jacobian, a per-sample backtracking line search on ||R||, a residual
 tolerance and an iteration cap; non-convergence is reported in the returned flags, never
@@ -114,7 +115,11 @@ def _z(uf, alpha, beta, c, i, j):
 def residual(u, L, alpha, beta, c, gamma, b):
     P = u.shape[1]
     i, j = edges(P + 1, u.device)
-    flux = edge_div(torch.tanh(_z(_full(u), alpha, beta, c, i, j)), i, j, P + 1)  # delta0^T N
+    t = torch.tanh(_z(_full(u), alpha, beta, c, i, j))
+    if gamma.dim() == 2:  # one strength per edge
+        flux = edge_div(gamma * t, i, j, P + 1)
+        return torch.einsum("bpq,bq->bp", L, u) - flux[:, :P] - b
+    flux = edge_div(t, i, j, P + 1)  # delta0^T N
     return torch.einsum("bpq,bq->bp", L, u) - gamma[:, None] * flux[:, :P] - b
 
 
@@ -127,10 +132,15 @@ def jacobian(u, L, alpha, beta, c, gamma):
     n = P + 1
     i, j = edges(n, u.device)
     sech2 = 1.0 - torch.tanh(_z(_full(u), alpha, beta, c, i, j)) ** 2  # (B, E)
+    per_edge = gamma.dim() == 2
+    if per_edge:
+        sech2 = gamma * sech2
     a, bb = 0.5 * alpha * sech2, beta * sech2
     up = edge_matrix(a + bb, i, j, n)  # at (i, j): a/2 + b
     vp = edge_matrix(a - bb, i, j, n)  # at (i, j): a/2 - b, enters at (j, i)
     jn = vp.transpose(1, 2) - up + torch.diag_embed(up.sum(-2) - vp.sum(-1))
+    if per_edge:
+        return L - jn[:, :P, :P]
     return L - gamma[:, None, None] * jn[:, :P, :P]
 
 
