@@ -452,6 +452,36 @@ def test_demo_runs_on_the_shipped_cnwf(tmp_path):
     assert set(ds["surrogate"].values.tolist()) == {"cnwf", "exact"}
     assert set(ds["posterior"].values.tolist()) == {"mc_dropout", "smc"}
     assert np.all(np.isfinite(ds["w2"].values)) and bool(ds["converged"].all())
-    assert "On cnwf + mc_dropout: winner cnwf-" in res.summary
-    assert "The paper's method (cnwf-bald) ends at" in res.summary
+    # the numbers the summary states are the dataset's: each group's winner is its arm of
+    # least final W2 and states that W2; the ratio is cnwf-bald's over smc-bald's
+    import re
+
+    final = dict(
+        zip(
+            [str(v) for v in ds["label"].values],
+            ds["w2"].isel(iteration=-1).mean("trial").values.astype(float),
+            strict=True,
+        )
+    )
+    for group, prefix in (
+        ("cnwf + mc_dropout", "cnwf-"),
+        ("the exact posterior (exact@smc)", "smc-"),
+    ):
+        m = re.search(
+            rf"On {re.escape(group)}: winner (\S+), final W2 ([0-9][0-9.e+-]*[0-9])", res.summary
+        )
+        assert m is not None, res.summary
+        arms = {k: v for k, v in final.items() if k.startswith(prefix)}
+        assert m.group(1) == min(arms, key=arms.get)
+        assert float(m.group(2)) == pytest.approx(arms[m.group(1)], rel=5e-3)
+    m = re.search(
+        r"The paper's method \(cnwf-bald\) ends at ([0-9.]+)x the error of BALD on the exact "
+        r"posterior \(([0-9.]+) vs ([0-9.]+)\)",
+        res.summary,
+    )
+    assert m is not None, res.summary
+    ratio, ours, limit = (float(g) for g in m.groups())
+    assert ours == pytest.approx(final["cnwf-bald"], abs=5e-4)
+    assert limit == pytest.approx(final["smc-bald"], abs=5e-4)
+    assert ratio == pytest.approx(final["cnwf-bald"] / final["smc-bald"], abs=0.05)
     assert_self_contained(res.report)
