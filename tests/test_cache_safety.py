@@ -175,3 +175,14 @@ def test_a_checked_entry_round_trips(tmp_path):
     back = load_checked_npz(tmp_path / "e.npz")
     assert set(back) == {"x", "name"}
     np.testing.assert_array_equal(back["x"], a["x"])
+
+
+def test_a_cache_that_cannot_be_made_is_one_line(tmp_path, monkeypatch, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    monkeypatch.setenv("INFOTAXIS_BENCH_CACHE", str(blocker / "cache"))  # under a file
+    monkeypatch.chdir(tmp_path)
+    rc = cli.main(["generate", "--n", "1", "--h", "0.3", "--out", "d.nc", "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+    assert str(blocker) in err and not (tmp_path / "d.nc").exists()
