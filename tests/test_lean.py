@@ -90,6 +90,35 @@ def test_a_gossip_run_on_exact_smc_never_imports_torch(tmp_path):
     assert got == {"rc": 0, "heavy": []}
 
 
+def test_process_workers_never_import_torch(tmp_path):
+    """Under `processes` the trials run in spawned workers: a plug-in acquisition shipped to
+    them refuses to run where torch or pyro is loaded."""
+    study = _study_file(tmp_path, "lean_workers", "global_waypoint")
+    text = open(study).read().replace('Arm("a", ', 'Arm("a", acquisition="bald_no_torch", ')
+    plugin = textwrap.dedent(
+        """
+        import sys
+
+        from infotaxis_bench.acquisitions import register_acquisition
+        from infotaxis_bench.acquisitions.bald import BALD
+        from infotaxis_bench.errors import UserInputError
+
+
+        @register_acquisition("bald_no_torch")
+        class BaldNoTorch(BALD):
+            def utility(self, samples, rng):
+                loaded = [m for m in ("torch", "pyro") if m in sys.modules]
+                if loaded:
+                    raise UserInputError(f"a worker imported {loaded}")
+                return super().utility(samples, rng)
+        """
+    )
+    open(study, "w").write(plugin + text)
+    argv = ["run", study, "--executor", "processes", "--workers", "1"]
+    got = _cli_modules([*argv, "--out", str(tmp_path / "w.nc")])
+    assert got == {"rc": 0, "heavy": []}
+
+
 def test_the_registries_list_every_name_without_importing_torch():
     code = textwrap.dedent(
         """

@@ -78,10 +78,11 @@ class Terminated(KeyboardInterrupt):
 
 
 def _single_thread() -> None:
-    """One torch thread per worker: trials, not threads, are the parallel unit."""
-    try:
-        import torch
-    except ImportError:  # pragma: no cover - torch is a dependency
+    """One torch thread per worker: trials, not threads, are the parallel unit. Only where
+    torch is loaded: an `exact` run never imports it, and a learned arm that loads it later
+    runs its trials inside `one_thread` (spawned workers also read one-thread settings)."""
+    torch = sys.modules.get("torch")
+    if torch is None:
         return
     if torch.get_num_threads() != 1:
         torch.set_num_threads(1)
