@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -168,7 +169,9 @@ def test_run_refuses_a_file_without_a_checksum_unless_adopted(tmp_path, written,
         tiny(n_trials=trials).run(out=out, progress=False, on_trial=lambda t, r: ran.append(t))
     assert ran == [] and out.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.nc"]  # no parts, no lock
-    ds = tiny(n_trials=trials).run(out=out, progress=False, adopt_unsealed=True)  # trusted
+    with warnings.catch_warnings():  # fewer: "holds 2 trials ... left as is"
+        warnings.simplefilter("ignore", StorageWarning)
+        ds = tiny(n_trials=trials).run(out=out, progress=False, adopt_unsealed=True)  # trusted
     assert ds.sizes["trial"] == trials
 
 
