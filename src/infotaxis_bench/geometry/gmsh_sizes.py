@@ -38,7 +38,10 @@ MESH_OPTION_LIMITS = {
 def check_mesh_options(gmsh, path: Path) -> None:
     """Refuse (one line) a `.geo` that set a mesh option beyond `MESH_OPTION_LIMITS`."""
     for name, (most, what) in MESH_OPTION_LIMITS.items():
-        value = gmsh.option.getNumber(name)
+        try:
+            value = gmsh.option.getNumber(name)
+        except Exception:  # noqa: BLE001 - an option this gmsh version does not have
+            continue
         if not value <= most:  # NaN too
             raise UserInputError(
                 f"{path.name}: {name} = {value:g} ({what}); at most {most:g} is allowed, "
