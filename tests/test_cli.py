@@ -130,6 +130,18 @@ def test_quiet_flag(capsys, monkeypatch, quiet_folder, command):
     assert out or err
 
 
+def test_running_out_of_memory_is_one_line(capsys, monkeypatch):
+    from infotaxis_bench.commands import generate
+
+    def huge(args):
+        raise MemoryError("Unable to allocate 3.77 TiB for an array")
+
+    monkeypatch.setattr(generate, "run", huge)
+    rc, out, err = run_cli(capsys, "generate", "--n", "1", "--out", "d.nc")
+    assert rc == 1
+    assert_one_line_error(err, "out of memory", "choose smaller sizes")
+
+
 def test_no_command_is_bad_usage(capsys):
     rc, out, _ = run_cli(capsys)
     assert rc == 2

@@ -73,6 +73,13 @@ def main(argv: list[str] | None = None) -> int:
     except SolverError as exc:
         _error(args.command, f"numerical failure: {exc}")
         return 1
+    except MemoryError:  # a size no cap foresaw: one line, not a traceback
+        _error(
+            args.command,
+            "out of memory: the work asked for more memory than this machine has; choose "
+            "smaller sizes (mesh size, draws, particles, batch) and run it again",
+        )
+        return 1
     except OSError as exc:  # a full disk, a read-only or vanished device while writing
         where = f" ({exc.filename})" if exc.filename else ""
         _error(
