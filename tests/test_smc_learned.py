@@ -382,9 +382,17 @@ def test_temper_fit_covers_on_its_validation_instances_and_is_cached_on_disk(
     assert sl.temper_at(post, model, tiny_circle, 6) == fit
     s = post.sample(model, readings[1], 4, 1, np.random.default_rng(0))  # past the anchor
     assert s.info["temper"] == fit["kappa"]
-    # a damaged file is fitted again
-    sl._TEMPER.clear()
-    files[0].write_text("{not json")
+    # an edited file (a kappa changed, its checksum kept) and a damaged one are fitted again
+    import json
+
+    blob = json.loads(files[0].read_text())
+    blob["fits"]["6"]["kappa"] = 1.0
+    files[0].write_text(json.dumps(blob))
     monkeypatch.setattr(sl, "_fit_temper_at", lambda *a: {"kappa": 3.0, "coverage": [],
                                                           "capped": False})  # fmt: skip
-    assert sl.temper_at(post, model, tiny_circle, 6)["kappa"] == 3.0
+    for damage, why in ((None, "does not match its checksum"), ("{not json", "corrupt")):
+        sl._TEMPER.clear()
+        if damage is not None:
+            files[0].write_text(damage)
+        with pytest.warns(UserWarning, match=f"temper cache .*{why}"):
+            assert sl.temper_at(post, model, tiny_circle, 6)["kappa"] == 3.0

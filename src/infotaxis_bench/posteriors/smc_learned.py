@@ -337,6 +337,31 @@ def _temper_file(model, key: str):
         return None
 
 
+def _fits_digest(fits: dict) -> str:
+    import hashlib
+
+    return hashlib.sha256(json.dumps(fits, sort_keys=True).encode()).hexdigest()
+
+
+def _read_temper(path) -> dict[int, dict]:
+    """The fits stored at `path`, checked against the checksum stored with them; a file that
+    is unreadable, has no checksum (an older version) or does not match it warns once and
+    gives nothing (the fits are made again and the file rewritten)."""
+    try:
+        blob = json.loads(path.read_text())
+        if not isinstance(blob, dict) or "content_sha256" not in blob:
+            raise ValueError("no content checksum (written by an older version)")
+        fits = blob.get("fits")
+        if not isinstance(fits, dict) or blob["content_sha256"] != _fits_digest(fits):
+            raise ValueError("its content does not match its checksum (edited or damaged)")
+        return {int(k): v for k, v in fits.items()}
+    except (OSError, ValueError, TypeError) as exc:
+        import warnings
+
+        warnings.warn(f"temper cache {path} is corrupt ({exc}); fitting again", stacklevel=3)
+        return {}
+
+
 def temper_at(posterior, model, scenario, m: int) -> dict:
     """The coverage fit of kappa at `m` readings: `{"kappa", "coverage"}` (the bisection's
     kappas and coverages), cached per model and configuration, in memory and on disk."""
@@ -348,10 +373,7 @@ def temper_at(posterior, model, scenario, m: int) -> dict:
         return per[m]
     path = _temper_file(model, key)
     if path is not None and path.is_file():
-        try:
-            per.update({int(k): v for k, v in json.loads(path.read_text()).items()})
-        except (OSError, ValueError):  # a damaged cache file is refitted, not trusted
-            pass
+        per.update(_read_temper(path))  # a damaged file gives nothing: refitted, not trusted
         if m in per:
             return per[m]
     per[m] = fit = _fit_temper_at(posterior, model, scenario, m)
@@ -365,7 +387,8 @@ def temper_at(posterior, model, scenario, m: int) -> dict:
             stacklevel=3,
         )
     if path is not None:
-        text = json.dumps({str(k): v for k, v in sorted(per.items())}, indent=1)
+        fits = {str(k): v for k, v in sorted(per.items())}
+        text = json.dumps({"content_sha256": _fits_digest(fits), "fits": fits}, indent=1)
 
         def write(tmp):
             with open(tmp, "w") as f:
