@@ -61,7 +61,15 @@ def test_a_cache_in_a_folder_anyone_may_rename_in_is_refused(tmp_path, monkeypat
     assert mode(cache_dir("temper")) == 0o700
 
 
-def test_the_cli_refuses_an_unsafe_cache_in_one_line(tmp_path, monkeypatch, capsys):
+@pytest.fixture
+def fresh_process(monkeypatch):
+    """`generate` keeps one scenario per process (with its mesh): start without any."""
+    import importlib
+
+    monkeypatch.setattr(importlib.import_module("infotaxis_bench.data.generate"), "_SCENARIOS", {})
+
+
+def test_the_cli_refuses_an_unsafe_cache_in_one_line(tmp_path, monkeypatch, capsys, fresh_process):
     root = tmp_path / "cache"
     root.mkdir(mode=0o700)
     os.chmod(root, 0o775)
@@ -177,7 +185,7 @@ def test_a_checked_entry_round_trips(tmp_path):
     np.testing.assert_array_equal(back["x"], a["x"])
 
 
-def test_a_cache_that_cannot_be_made_is_one_line(tmp_path, monkeypatch, capsys):
+def test_a_cache_that_cannot_be_made_is_one_line(tmp_path, monkeypatch, capsys, fresh_process):
     blocker = tmp_path / "file"
     blocker.write_text("")
     monkeypatch.setenv("INFOTAXIS_BENCH_CACHE", str(blocker / "cache"))  # under a file
