@@ -115,6 +115,9 @@ CASES = [
         "Mesh.Smoothing = 1e+08",
     ),
     geo("geo-element-order", GEO_OK + "Mesh.ElementOrder = 9;\n", "Mesh.ElementOrder = 9"),
+    geo("geo-mesh-command", GEO_FINE + "Mesh 2;\n", "`Mesh` meshes while gmsh reads the file"),
+    geo("geo-refine-mesh", GEO_OK + "RefineMesh;\n", "`RefineMesh` refines the mesh"),
+    geo("geo-set-order", GEO_OK + "SetOrder 2;\n", "`SetOrder` sets the element order"),
     geo("geo-recombine-all", GEO_OK + "Mesh.RecombineAll = 1;\n", "Mesh.RecombineAll = 1"),
     # ---- item 11: robots
     study(

@@ -51,15 +51,23 @@ FORBIDDEN = {
     "Sleep": "pauses gmsh",
     "Exit": "ends the process",
 }
-#: names that set the mesh's node counts or element kind directly, around the size callback
-#: that keeps a mesh within the node cap (`gmsh_sizes.py`): refused, as the others are (the
-#: `Mesh.Smoothing` option is allowed, and capped once gmsh has read the file)
+#: names that set the mesh's node counts or element kind directly, or mesh while gmsh reads
+#: the file, around the size callback that keeps a mesh within the node cap
+#: (`gmsh_sizes.py`): refused, as the others are (the `Mesh.*` options are allowed, and
+#: capped once gmsh has read the file)
 STRUCTURED = {
     "Transfinite": "sets explicit node counts, which the node cap cannot bound",
     "TransfQuadTri": "sets explicit node counts, which the node cap cannot bound",
     "Layers": "extrudes with explicit layer counts, which the node cap cannot bound",
     "Recombine": "recombines triangles into quadrangles (a scenario needs triangles)",
     "Smoothing": "sets a number of smoothing passes (use the capped Mesh.Smoothing option)",
+    # meshing commands run while gmsh reads the file, before the node cap is checked
+    "Mesh": "meshes while gmsh reads the file, before the node cap is checked",
+    "RefineMesh": "refines the mesh while gmsh reads the file (4x the nodes per pass)",
+    "OptimizeMesh": "optimizes the mesh while gmsh reads the file",
+    "SetOrder": "sets the element order (a scenario needs 3-node triangles)",
+    "RecombineMesh": "recombines the mesh into quadrangles (a scenario needs triangles)",
+    "AdaptMesh": "adapts the mesh while gmsh reads the file",
 }
 #: names that read a file: a literal path inside the file's folder only
 READS = {
@@ -201,12 +209,17 @@ def _uses(tokens):
         word = m.group()
         if word in FORBIDDEN:
             yield "forbidden", word, m.start(), None
-        elif word in STRUCTURED and not _option_of(code, i, "Mesh"):
+        elif word in STRUCTURED and not _option_of(code, i, "Mesh") and not _group(code, i):
             yield "structured", word, m.start(), None
         elif word in READS:
             yield "read", word, m.start(), _literal_path(code, i, word)
         elif word == "Printf" and _redirected(code, i):
             yield "printf", word, m.start(), None
+
+
+def _group(code, i: int) -> bool:
+    """Whether the name at `code[i]` names an option group (`Mesh` in `Mesh.Smoothing`)."""
+    return i + 1 < len(code) and code[i + 1].group() == "."
 
 
 def _option_of(code, i: int, group: str) -> bool:
