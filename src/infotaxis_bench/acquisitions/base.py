@@ -42,6 +42,9 @@ class Acquisition(Configurable, ABC):
 
     kind: ClassVar[str] = "acquisition"
     needs_forward_model: ClassVar[bool] = False
+    #: a wrapper over another acquisition (its needs are those of what it wraps): never
+    #: offered as an alternative to one that needs a forward model
+    wraps_another: ClassVar[bool] = False
     needs_domain: ClassVar[bool] = False
     domain: Any = None
 
@@ -103,7 +106,11 @@ def check_compatible(acquisition: Acquisition | type[Acquisition] | str, surroga
     """Raise `UserInputError` if the acquisition needs a forward model the surrogate lacks."""
     cls = ACQUISITIONS.get(acquisition) if isinstance(acquisition, str) else acquisition
     if cls.needs_forward_model and not getattr(surrogate, "has_forward_model", False):
-        alts = [n for n in ACQUISITIONS.names() if not ACQUISITIONS.get(n).needs_forward_model]
+        alts = [
+            n
+            for n in ACQUISITIONS.names()
+            if not (ACQUISITIONS.get(n).needs_forward_model or ACQUISITIONS.get(n).wraps_another)
+        ]
         alts.sort(key=lambda n: (n != "variance", n))  # the paper's baseline first
         raise UserInputError(
             ERR_NEEDS_FORWARD_MODEL.format(

@@ -73,6 +73,7 @@ class TravelCost(Acquisition):
     needs_positions: ClassVar[bool] = True
     #: a study checks the mesh is connected
     needs_travel: ClassVar[bool] = True
+    wraps_another: ClassVar[bool] = True
 
     def __init__(self, config=None, **options) -> None:
         super().__init__(config, **options)
