@@ -3,7 +3,9 @@
 Exact Wasserstein-2 between two source densities on the same mesh, via POT's network-simplex
 `emd2` with the squared Euclidean cost between node coordinates. Node weights are lumped
 mass x density, normalised to probability vectors. `w2_squared` returns W2^2 (the unit of
-the paper's Table I is ambiguous; every table here states which it shows).
+the paper's Table I is ambiguous; every table here states which it shows). A study may pass
+another ground cost as `cost`: the squared geodesic distances inside the domain
+(`Study(metric_config={"ground": "geodesic"})`, `geometry.geodesic.Geodesic.node_distances`).
 
 POT is imported on first use (`_pot`). When installed, torch is one of POT's backends, which
 this module never uses (numpy arrays only); if torch is not imported yet, POT is imported with

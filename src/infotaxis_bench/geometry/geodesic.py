@@ -19,6 +19,15 @@ Graph distances on unstructured meshes run a few per cent long (the zig-zag of p
 edges); the pulled paths are within a fraction of a per cent of the analytic shortest paths
 on the test shapes (tests/test_travel_geodesic.py; docs/travel.md).
 
+* **Exact distances between every pair of nodes** (`Geodesic.node_distances`, the geodesic
+  ground cost of W2): the straight segment where it stays inside Omega, else the shortest
+  chain through the domain's reflex boundary vertices (wall ends, room and pillar corners),
+  which is where every shortest path in a polygonal domain turns. Visibility of all pairs is
+  found per boundary line (collinear boundary edges together): a pair is blocked when its two
+  nodes lie strictly on either side of the line and their segment meets the line within one
+  of its edges; a chord between two boundary nodes also needs its midpoint inside Omega. On a
+  convex domain every pair sees every other, so the distances are Euclidean to round-off.
+
 Shapes: robot positions `x (R, 2)`, node fields `(R, n)`, a path `(P, 2)` from the robot's
 position to its end (`P >= 1`; one point: no move).
 """
@@ -37,6 +46,9 @@ from ..errors import UserInputError
 _TINY = 1e-300
 _CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
+#: the most nodes `node_distances` serves: an n x n matrix of float64 (288 MB at 6000)
+MAX_NODE_DISTANCE_NODES = 6000
+
 ERR_UNREACHABLE = (
     "{what} lies in a part of the mesh a robot at {x} cannot reach (the mesh has {k} "
     "disconnected parts); robots travel inside Omega only: give a connected domain"
@@ -49,6 +61,13 @@ def geodesic(domain) -> Geodesic:
     if g is None:
         g = _CACHE[domain] = Geodesic(domain)
     return g
+
+
+def _pot_free_sqdist(x: np.ndarray) -> np.ndarray:
+    """Squared Euclidean distances `(n, n)` between the rows of `x` (numpy only)."""
+    dx = np.subtract.outer(x[:, 0], x[:, 0])
+    dy = np.subtract.outer(x[:, 1], x[:, 1])
+    return dx * dx + dy * dy
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -241,7 +260,110 @@ class Geodesic:
         circ = a * b * c / np.maximum(2 * area2, 1e-300)
         return float(np.max(np.minimum(circ, np.maximum(np.maximum(a, b), c))))
 
+    # ---- all pairs of nodes -------------------------------------------------------------------
+    def node_distances(self) -> np.ndarray:
+        """Exact shortest distances `(n, n)` inside Omega between every pair of mesh nodes
+        (built once per domain, then kept; see the module docstring). Refused above
+        `MAX_NODE_DISTANCE_NODES` nodes and on a mesh in several parts."""
+        d = getattr(self, "_node_distances", None)
+        if d is None:
+            if self.n > MAX_NODE_DISTANCE_NODES:
+                raise UserInputError(
+                    f"the geodesic ground cost needs the distances between all pairs of mesh "
+                    f"nodes (an n x n matrix); the mesh has {self.n:,} nodes, at most "
+                    f"{MAX_NODE_DISTANCE_NODES:,}: coarsen the mesh (a larger h) or use the "
+                    "Euclidean ground cost"
+                )
+            self.check_connected("the geodesic ground cost")
+            d = self._node_distances = self._all_pairs()
+            d.flags.writeable = False
+        return d
+
+    def reflex_nodes(self) -> np.ndarray:
+        """Boundary nodes whose interior angle exceeds pi (wall ends, inner corners)."""
+        pts, tri = self.domain.points, self.domain.triangles
+        angle = np.zeros(self.n)
+        for k in range(3):
+            a, b, c = tri[:, k], tri[:, (k + 1) % 3], tri[:, (k + 2) % 3]
+            u, v = pts[b] - pts[a], pts[c] - pts[a]
+            ang = np.arctan2(np.abs(_cross(u, v)), np.einsum("ij,ij->i", u, v))
+            np.add.at(angle, a, ang)
+        return np.flatnonzero(self.domain.boundary & (angle > np.pi + 1e-9))
+
+    def visible(self) -> np.ndarray:
+        """`(n, n)` bool: the segment between two nodes stays inside Omega (closed)."""
+        pts, n, scale = self.domain.points, self.n, self._scale
+        be = self.domain.boundary_edges
+        A, B = pts[be[:, 0]], pts[be[:, 1]]
+        dvec = B - A
+        dvec = dvec / np.linalg.norm(dvec, axis=1, keepdims=True)
+        flip = (dvec[:, 0] < 0) | ((dvec[:, 0] == 0) & (dvec[:, 1] < 0))
+        dvec[flip] *= -1
+        nrm = np.column_stack([-dvec[:, 1], dvec[:, 0]])
+        off = np.einsum("ij,ij->i", nrm, A)
+        q = 1e-7
+        keys = np.column_stack(
+            [np.round(dvec[:, 0] / q), np.round(dvec[:, 1] / q), np.round(off / (q * scale))]
+        )
+        _, line = np.unique(keys, axis=0, return_inverse=True)
+        line = line.ravel()
+        tol = 1e-10 * scale
+        blocked = np.zeros((n, n), dtype=bool)
+        for g in range(int(line.max()) + 1):
+            es = np.flatnonzero(line == g)
+            dv, nv = dvec[es[0]], nrm[es[0]]
+            sig = pts @ nv - off[es[0]]
+            P, N = np.flatnonzero(sig > tol), np.flatnonzero(sig < -tol)
+            if len(P) == 0 or len(N) == 0:
+                continue
+            u = pts @ dv
+            lo = np.minimum(A[es] @ dv, B[es] @ dv)
+            hi = np.maximum(A[es] @ dv, B[es] @ dv)
+            order = np.argsort(lo)
+            lo, hi = lo[order], np.maximum.accumulate(hi[order])  # hi: the reach so far
+            sp_, sn = sig[P][:, None], -sig[N][None, :]
+            ux = (u[P][:, None] * sn + u[N][None, :] * sp_) / (sp_ + sn)  # where pq meets the line
+            k = np.searchsorted(lo, ux + tol, side="right") - 1
+            hit = (k >= 0) & (ux <= hi[np.maximum(k, 0)] + tol)
+            blocked[np.ix_(P, N)] |= hit
+        blocked |= blocked.T
+        # chords between boundary nodes: no edge crossed, but possibly outside (across a hole)
+        bn = np.flatnonzero(self.domain.boundary)
+        i, j = np.triu_indices(len(bn), k=1)
+        i, j = bn[i], bn[j]
+        keep = ~blocked[i, j]
+        i, j = i[keep], j[keep]
+        out = ~self.domain.contains(0.5 * (pts[i] + pts[j]))
+        blocked[i[out], j[out]] = blocked[j[out], i[out]] = True
+        return ~blocked
+
+    def _all_pairs(self) -> np.ndarray:
+        pts = self.domain.points
+        E = np.sqrt(np.maximum(_pot_free_sqdist(pts), 0.0))
+        vis = self.visible()
+        R = self.reflex_nodes()
+        d = np.where(vis, E, np.inf)
+        if len(R) == 0:
+            return d
+        from scipy.sparse.csgraph import shortest_path
+
+        V = d[:, R]  # (n, m): straight legs from every node to each reflex node it sees
+        D = shortest_path(np.where(np.isfinite(V[R]), V[R], 0.0), method="D", directed=False)
+        G = np.full_like(V, np.inf)  # node -> (visible reflex) -> ... -> reflex b
+        for a in range(len(R)):
+            np.minimum(G, V[:, a : a + 1] + D[a][None, :], out=G)
+        for b in range(len(R)):  # ... -> reflex b -> node j (where b sees j)
+            np.minimum(d, G[:, b : b + 1] + V[:, b][None, :], out=d)
+        np.fill_diagonal(d, 0.0)
+        return np.minimum(d, d.T)
+
     # ---- string pulling ---------------------------------------------------------------------
+    def sees(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """`(m,)` bool: the straight segment from point `p (2,)` to each of `q (m, 2)` stays
+        inside Omega (line of sight; the test string pulling uses)."""
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        return self._segment_ok(np.asarray(p, dtype=float), q)
+
     def _segment_ok(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
         """For segments `p -> q[j]` (`q (m, 2)`): True where the segment crosses no boundary
         edge (touching one at a segment's end, or running along one, is allowed; passing

@@ -36,6 +36,10 @@ MAX_ITERATIONS = 100_000
 MAX_DRAWS = 10_000  # S, and T, each
 MAX_DRAW_PAIRS = 100_000  # S x T
 
+#: `metric_config` keys, and the W2 ground costs (`"euclidean"`, the paper's, is the default)
+METRIC_OPTIONS = ("ground",)
+GROUND_COSTS = ("euclidean", "geodesic")
+
 SCHEMA_VERSION = 1  # bump when a trial's stored arrays change meaning
 
 # `Study.validate` and `Study.run` are carried out by modules above this one
@@ -71,6 +75,10 @@ class Study:
       trial; implied when `initial_positions` is given).
     - `n_source` S and `n_field` T posterior draws per posterior evaluation.
     - `n_sources`: the number of true sources per instance, or None for U{1..5}.
+    - `metric_config`: the error metric's options. `{"ground": "geodesic"}` scores W2 with the
+      squared shortest distance inside Omega as the ground cost (walls respected); the
+      default, `"euclidean"`, is the paper's straight-line W2. Left empty it is not part of
+      the stored config, so the trial hash of a study without it is unchanged.
     """
 
     name: str
@@ -87,6 +95,7 @@ class Study:
     n_source: int = 16
     n_field: int = 8
     n_sources: int | None = None
+    metric_config: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.arms = _arms(self.arms)
@@ -94,7 +103,7 @@ class Study:
             self.init = "uniform" if self.initial_positions is None else "explicit"
         if self.initial_positions is not None:
             self.initial_positions = _points("initial_positions", self.initial_positions)
-        for key in ("scenario_kwargs", "init_config"):
+        for key in ("scenario_kwargs", "init_config", "metric_config"):
             value = getattr(self, key)
             if not isinstance(value, dict):
                 raise UserInputError(f"{key} must be a dict, got {value!r}")
@@ -116,6 +125,8 @@ class Study:
         cfg["arms"] = [asdict(a) for a in self.arms]
         if self.initial_positions is not None:
             cfg["initial_positions"] = np.asarray(self.initial_positions).tolist()
+        if not self.metric_config:  # the paper's metric: configs and hashes as before it existed
+            cfg.pop("metric_config")
         return json.loads(json.dumps(cfg, default=_json_default))
 
     @classmethod
@@ -213,6 +224,17 @@ class Study:
                 raise UserInputError(
                     f"n_sources must be in 1..{MAX_TRUE_SOURCES} or None, got {self.n_sources}"
                 )
+        bad = set(self.metric_config) - set(METRIC_OPTIONS)
+        if bad:
+            raise UserInputError(
+                f"unknown metric_config key(s) {', '.join(sorted(map(str, bad)))}; known: "
+                f"{', '.join(METRIC_OPTIONS)}"
+            )
+        ground = self.metric_config.get("ground", "euclidean")
+        if ground not in GROUND_COSTS:
+            raise UserInputError(
+                f"metric_config['ground'] must be one of {', '.join(GROUND_COSTS)}, got {ground!r}"
+            )
         if not isinstance(self.scenario, str):
             raise UserInputError(f"scenario must be a name, got {self.scenario!r}")
         for key in ("h", "pe", "width"):  # a string here would fail deep in the mesher

@@ -162,8 +162,20 @@ def build_context(study: Study) -> Context:
             )
         _check_travel(arm, controller, acquisition, domain)
         parts.append(ArmParts(arm, surrogate, posterior, acquisition, controller))
-    cost = cost_matrix(domain.points) if domain.n <= MAX_CACHED_COST_NODES else None
+    cost = _ground_cost(study, domain)
     return Context(study, scenario, domain, sigma, cost, parts)
+
+
+def _ground_cost(study: Study, domain) -> np.ndarray | None:
+    """W2's ground cost on the nodes: squared Euclidean (the paper's; None above
+    `MAX_CACHED_COST_NODES`, then computed on each support) or squared geodesic
+    (`metric_config={"ground": "geodesic"}`; refused where the geodesic cannot serve it)."""
+    if study.metric_config.get("ground", "euclidean") == "geodesic":
+        try:
+            return geodesic(domain).node_distances() ** 2
+        except UserInputError as exc:
+            raise UserInputError(f"metric_config ground='geodesic': {exc}") from None
+    return cost_matrix(domain.points) if domain.n <= MAX_CACHED_COST_NODES else None
 
 
 def _check_travel(arm: Arm, controller, acquisition, domain) -> None:
