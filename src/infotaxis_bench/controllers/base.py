@@ -45,7 +45,8 @@ class ControllerState:
     object); `iteration` the number of completed share rounds; `alive (R,)`; the log of all
     readings `log_x (M, 2)`, `log_d (M,)`, `log_id (M, 2)` = (iteration, robot); `known (R, M)`
     which log entries each robot holds; `comm (R, R)` the messages delivered in the last round
-    (`comm[i, j]`: i received j's) and `comm_radius` (distributed controllers); `sigma` the
+    (`comm[i, j]`: i received j's), `comm_radius` and `comm_sight` (distributed controllers;
+    the second, when set, a `Geodesic` whose `sees` decides line of sight); `sigma` the
     sensor noise of the readings; `paths` the polylines `(P_r, 2)` the robots drove in the last
     move, from their previous positions to these (None: not recorded by the controller; an
     entry None: no path inside Omega, a disconnected mesh).
@@ -61,6 +62,7 @@ class ControllerState:
     known: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))
     comm: np.ndarray | None = None
     comm_radius: float | None = None
+    comm_sight: object | None = None
     sigma: float = 0.02
     paths: list | None = None
 

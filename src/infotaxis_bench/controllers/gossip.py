@@ -18,6 +18,9 @@ start; `fail_at = 3` gives readings at k = 0, 1, 2 and none from k = 3 on). A fa
 and moving; its history is frozen. With both probabilities 0 the controller draws no random
 numbers, so a run with `r_c = inf` reproduces the centralised one draw for draw.
 
+`line_of_sight=True` makes walls block radio: i and j are neighbours only if also the straight
+segment between them stays inside Omega (`Geodesic.sees`, the test string pulling uses).
+
 Default `r_c` = 0.35 x the domain's bounding-box diameter (0.7 on the unit disk): with 5 robots
 spread uniformly over the disk a robot then hears from about half of the team each round
 (48 % measured), the paper's "about 50 % at lag 0".
@@ -30,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import UserInputError
+from ..geometry.geodesic import geodesic
 from .base import (
     Controller,
     ControllerState,
@@ -49,12 +53,14 @@ POLICIES = ("gradient_ascent", "global_waypoint")
 @dataclass(frozen=True)
 class GossipConfig(TravelConfig):
     """`r_c` communication radius (None: 0.35 x diameter; `inf`: all-to-all; 0: nobody);
+    `line_of_sight` (walls block radio: a link also needs the straight segment inside Omega);
     `policy` the local control policy; `dt` its step for gradient ascent (None: 0.1 x
     diameter); `drop_prob`, `failure_prob` in [0, 1]; `failed` robot indices that fail at the
     start of round `fail_at` (0: from the start); the travel options of `TravelConfig`
     (`speed` is gradient ascent's step, given instead of `dt`)."""
 
     r_c: float | None = None
+    line_of_sight: bool = False
     policy: str = "gradient_ascent"
     dt: float | None = None
     drop_prob: float = 0.0
@@ -66,6 +72,8 @@ class GossipConfig(TravelConfig):
         super().__post_init__()
         if self.r_c is not None:
             check_length("r_c", self.r_c, allow_inf=True)
+        if not isinstance(self.line_of_sight, bool | np.bool_):
+            raise UserInputError(f"line_of_sight must be True or False, got {self.line_of_sight!r}")
         if self.policy not in POLICIES:
             raise UserInputError(
                 f"unknown gossip policy {self.policy!r}; known: {', '.join(POLICIES)}"
@@ -91,12 +99,19 @@ class GossipConfig(TravelConfig):
         return DEFAULT_RC * domain.diameter if self.r_c is None else float(self.r_c)
 
 
-def neighbours(positions: np.ndarray, r_c: float, alive: np.ndarray) -> np.ndarray:
-    """`(R, R)` bool: `[i, j]` when j != i, both working and `|x_i - x_j| < r_c`."""
+def neighbours(positions: np.ndarray, r_c: float, alive: np.ndarray, sight=None) -> np.ndarray:
+    """`(R, R)` bool: `[i, j]` when j != i, both working and `|x_i - x_j| < r_c` (and, with a
+    `sight` (`Geodesic`), the segment from x_i to x_j stays inside Omega)."""
     d2 = np.sum((positions[:, None, :] - positions[None, :, :]) ** 2, axis=-1)
     A = d2 < r_c**2 if np.isfinite(r_c) else np.ones(d2.shape, dtype=bool)
     np.fill_diagonal(A, False)
-    return A & alive[:, None] & alive[None, :]
+    A &= alive[:, None] & alive[None, :]
+    if sight is not None:
+        for i in range(len(A)):
+            js = np.flatnonzero(A[i, i + 1 :]) + i + 1
+            if len(js):
+                A[i, js] = A[js, i] = sight.sees(positions[i], positions[js])
+    return A
 
 
 @register_controller("gossip")
@@ -127,6 +142,8 @@ class Gossip(Controller):
         state = super().init(positions, domain, rng)
         state.comm = np.zeros((state.n_robots, state.n_robots), dtype=bool)
         state.comm_radius = self.config.radius(domain)  # resolved here: share() has no domain
+        if self.config.line_of_sight:
+            state.comm_sight = geodesic(domain)
         return state
 
     def _update_alive(self, state: ControllerState, rng: np.random.Generator) -> np.ndarray:
@@ -140,7 +157,7 @@ class Gossip(Controller):
     def _exchange(self, state, held, alive, rng):
         if state.comm_radius is None:
             raise UserInputError("gossip state has no communication radius; create it with init()")
-        A = neighbours(state.positions, state.comm_radius, alive)
+        A = neighbours(state.positions, state.comm_radius, alive, state.comm_sight)
         if self.config.drop_prob > 0:
             A &= rng.random(A.shape) >= self.config.drop_prob
         # i gets j's whole pre-round history plus j's new reading: a boolean matrix product
