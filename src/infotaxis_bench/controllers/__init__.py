@@ -1,7 +1,8 @@
 """Controllers: explicit-state team policies (the paper's Algorithms 1 and 2), by name.
 
 `global_waypoint` (greedy sites with an exclusion radius), `gradient_ascent` (information-
-gradient ascent), `gossip` (distributed, per-robot histories fused with neighbours).
+gradient ascent), `gossip` (distributed, per-robot histories fused with neighbours),
+`nearest_first` (each robot to the nearest unvisited node by geodesic distance: a baseline).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from .base import (
 )
 from .gossip import Gossip, GossipConfig, neighbours
 from .gradient import GradientAscent, GradientConfig, safe_step, utility_gradient
+from .nearest_first import NearestFirst, NearestFirstConfig
 from .travel import TravelConfig
 from .waypoint import GlobalWaypoint, WaypointConfig, greedy_sites
 
@@ -29,6 +31,8 @@ __all__ = [
     "GossipConfig",
     "GradientAscent",
     "GradientConfig",
+    "NearestFirst",
+    "NearestFirstConfig",
     "TravelConfig",
     "WaypointConfig",
     "available_controllers",
