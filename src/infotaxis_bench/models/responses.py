@@ -42,6 +42,7 @@ products share the LU factors and lattice it caches; the compiled kernels are
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from functools import cached_property
 
 import numpy as np
@@ -155,9 +156,9 @@ class ResponseMap:
             self.flows = list(scenario.flow_hypotheses())
         self.n_flows = len(self.flows)
         self.origin, self.shape = lattice_shape(self.domain.points, s)  # shape (nx, ny)
-        self._factors: dict[int, object] = {}
+        self._factors: OrderedDict[int, object] = OrderedDict()
         # the compiled solves' triangular factors of each flow (SuperLU's `L` and `U` build
-        # new matrices on every access)
+        # new matrices on every access) and the interior order of its system
         self._triangles: dict[int, tuple] = {}
 
     # ---- lattice --------------------------------------------------------------------------
@@ -279,6 +280,13 @@ class ResponseMap:
         return np.einsum("pq,pq->p", self.mass_table[idx], w)
 
     # ---- physics --------------------------------------------------------------------------
+    #: with the compiled solves, the flows whose SuperLU factorisation (and system matrices)
+    #: stay cached, the most recently used; the tables read their triangular factors, kept
+    #: for every flow, and a field solve of an evicted flow factorises it again (SuperLU is
+    #: deterministic: the same factors, the same floats). None: every flow's, as before
+    #: 2026-12-25. The reference solves (`solves="superlu"`) keep every flow's.
+    kept_factors: int | None = 16
+
     def factor(self, j: int):
         """Cached LU of tabulated flow `j`'s advection-diffusion system."""
         fac = self._factors.get(j)
@@ -290,7 +298,25 @@ class ResponseMap:
             else:
                 fac = solver.factorize(flow.velocity)
             self._factors[j] = fac
+        self._factors.move_to_end(j)
+        keep = self.kept_factors
+        if self.solves == "compiled" and keep is not None:
+            while len(self._factors) > max(1, keep):
+                self._factors.popitem(last=False)
         return fac
+
+    def _triangle(self, j: int) -> tuple:
+        """Flow `j`'s `(perm_c, perm_r, U, L, perm)` for the compiled adjoint solves: SuperLU's
+        permutations and triangular factors (`_adjoint`) and the interior order `perm` of its
+        system (None: natural), kept for every flow."""
+        tri = self._triangles.get(j)
+        if tri is None:
+            fac = self.factor(j)
+            lu = fac.lu
+            # copies: SuperLU's permutations are views that keep the whole factorisation
+            tri = (np.array(lu.perm_c), np.array(lu.perm_r), lu.U, lu.L, fac.perm)
+            self._triangles[j] = tri
+        return tri
 
     def table(self, x: np.ndarray, out: np.ndarray | None = None, flows=None) -> np.ndarray:
         """Responses `(F, L, k)` (float32) of unit bumps at every lattice centre, read at sensors
@@ -322,11 +348,18 @@ class ResponseMap:
             js = flows[c0 : c0 + per]
             Y = np.empty((self.domain.n, len(js) * k), dtype=np.float32)
             for q, j in enumerate(js):
-                fac = self.factor(int(j))
-                rhs = HI if fac.perm is None else HI[fac.perm]
-                z = self._adjoint(fac.lu, rhs, int(j))
-                if fac.perm is not None:
-                    z[fac.perm] = z.copy()
+                if self.solves == "compiled":
+                    tri = self._triangle(int(j))
+                    perm = tri[4]
+                    rhs = HI if perm is None else HI[perm]
+                    z = self._tri_solve(tri, rhs)
+                else:
+                    fac = self.factor(int(j))
+                    perm = fac.perm
+                    rhs = HI if perm is None else HI[perm]
+                    z = self._adjoint(fac.lu, rhs)
+                if perm is not None:
+                    z[perm] = z.copy()
                 Y[:, q * k : (q + 1) * k] = MIT @ z  # (n, k)
             R = self._product(Y)  # (L_active, chunk k)
             out[c0 : c0 + len(js), self._active] = R.reshape(-1, len(js), k).transpose(1, 0, 2)
@@ -344,14 +377,16 @@ class ResponseMap:
         (kept per tabulated flow `j`, when given)."""
         if self.solves == "superlu":
             return lu.solve(rhs, trans="T")
+        if j is not None:
+            return self._tri_solve(self._triangle(j), rhs)
+        return self._tri_solve((lu.perm_c, lu.perm_r, lu.U, lu.L), rhs)
+
+    @staticmethod
+    def _tri_solve(tri: tuple, rhs: np.ndarray) -> np.ndarray:
+        """`_adjoint`'s compiled solve on the factors `tri` (`_triangle`)."""
         from . import table_kernels
 
-        tri = self._triangles.get(j) if j is not None else None
-        if tri is None:
-            tri = (lu.perm_c, lu.perm_r, lu.U, lu.L)
-            if j is not None:
-                self._triangles[j] = tri
-        perm_c, perm_r, U, L = tri
+        perm_c, perm_r, U, L = tri[:4]
         W = np.empty(rhs.shape)
         W[perm_c] = rhs
         table_kernels.tri_solve(U.indptr, U.indices, U.data, W, True)

@@ -51,6 +51,7 @@ compact table (`_Columns`), which it alone manages; the engine, moves and config
 from __future__ import annotations
 
 import copy
+import weakref
 from collections import OrderedDict
 from dataclasses import asdict, dataclass
 
@@ -95,6 +96,34 @@ def _rebuild_thawed(eng: SMCEngine, pops: list[Population], table, obs, rng) -> 
     return rebuilt
 
 
+class _Call:
+    """One `ResponseMap.table` call that wrote columns: sensors `x` (the chain's sensors
+    `start:start + len(x)`) and the tabulated flows `js`, in that order. Calling it again
+    gives the same floats (the columns of a flow round differently when computed with other
+    flows or sensors, so a column is only ever recomputed by the call that made it)."""
+
+    __slots__ = ("x", "start", "js", "row")
+
+    def __init__(self, x: np.ndarray, start: int, js: np.ndarray) -> None:
+        self.x, self.start, self.js = np.array(x), int(start), np.array(js)
+        self.row = {int(j): q for q, j in enumerate(self.js)}
+
+
+def _cut(segs: tuple, a: int) -> tuple:
+    """The segments `(s0, s1, call)` of a flow's columns cut to its first `a` columns."""
+    return tuple((s0, min(s1, a), c) for s0, s1, c in segs if s0 < a)
+
+
+def _replay(responses, j: int, segs: tuple, out: np.ndarray, made: dict) -> None:
+    """Flow `j`'s columns `out (L, a)` recomputed by the calls that made them (`made`: the
+    calls' tables of this replay, by identity)."""
+    for s0, s1, c in segs:
+        t = made.get(id(c))
+        if t is None:
+            t = made[id(c)] = (c, responses.table(c.x, flows=c.js))
+        out[:, s0:s1] = t[1][c.row[j], :, s0 - c.start : s1 - c.start]
+
+
 class _Columns:
     """A response table's sensor columns in a growable float32 buffer `(F, L, capacity)`,
     shared by the kept histories that continue one another: a history of `m` readings reads
@@ -117,11 +146,21 @@ class _Columns:
     them all), and are marked `in_buf[j] = False` with `done[j] = p`. The likelihood bound of
     a flow proposal reads those from the prefix; `ensure` copies them back into the buffer
     before it computes the rest. A closed loop's table then holds the prefix and the few
-    flows the posterior still visits, not every flow at every sensor."""
+    flows the posterior still visits, not every flow at every sensor.
+
+    Released buffers: every flow's columns remember the `_Call`s that made them (`seg`, and
+    `pseg` for the prefix), so a buffer can give its arrays back (`release`) and get the same
+    floats again by calling those again (`restore`, on its next use). The process keeps the
+    buffers it used last resident, up to `budget` bytes besides the call's own
+    (`_hold`): an older history of a closed loop, or a finished trial's, is then held by its
+    particles only, and continuing from it (a branch, rare) recomputes its columns."""
 
     #: False: a grown buffer carries every flow, as before 2026-12-18 (the side-by-side
     #: benchmark, `bench_smc.py --part columns`)
     compact = True
+    #: bytes of resident buffers the process keeps besides the one of the call in progress,
+    #: the most recently used first (None: every buffer stays resident, as before 2026-12-25)
+    budget: int | None = 48 * 2**20
 
     def __init__(self, F: int, L: int, capacity: int) -> None:
         self.buf = np.zeros((F, L, capacity), dtype=np.float32)
@@ -132,6 +171,11 @@ class _Columns:
         self.p = 0
         self.filled = 0
         self.computed = 0  # (flow, sensor) columns computed into this buffer
+        self.seg: list[tuple] = [()] * F  # the calls that made each flow's buffer columns
+        self.pseg: list[tuple] = [()] * F  # ... and its prefix columns
+        self.shape = (F, L, capacity)
+        self.width = 0  # the prefix's columns (`p` can be fewer)
+        self.responses = None  # the map that computed the columns (`restore` calls it)
 
     @classmethod
     def build(cls, responses, x, base: tuple[_Columns, int] | None = None, lazy: bool = False):
@@ -145,8 +189,11 @@ class _Columns:
         m = m0 + k
         if k:
             responses.domain.interpolation_matrix(x)  # raises for points outside Omega
-        if cols is None or cols.filled != m0 or cols.buf.shape[2] < m:
+        if cols is not None:
+            cols.restore()
+        if cols is None or cols.filled != m0 or cols.shape[2] < m:
             grown = cls(F, L, m + max(8, m // 4))
+            grown.responses = responses
             if cols is not None:
                 grown.x[:m0] = cols.x[:m0]
                 cols._carry(grown, m0, lazy)
@@ -167,17 +214,24 @@ class _Columns:
             keep = np.flatnonzero(self.in_buf)
             grown.buf[keep, :, :m0] = self.buf[keep, :, :m0]
             grown.done[keep] = done[keep]
+            for j in keep:
+                grown.seg[j] = _cut(self.seg[j], m0)
             out = ~self.in_buf  # an eager update after lazy ones: the prefix stays
             grown.prefix, grown.p = self.prefix, min(self.p, m0)
+            grown.pseg, grown.width = self.pseg, self.width
             grown.done[out], grown.in_buf[out] = np.minimum(done[out], grown.p), False
             return
         if self.prefix.shape[2] or not self.in_buf.all():
             grown.prefix, grown.p = self.prefix, min(self.p, m0)
+            grown.pseg, grown.width = self.pseg, self.width
         else:
             p = int(done.min())
             grown.prefix, grown.p = np.ascontiguousarray(self.buf[:, :, :p]), p
+            grown.pseg, grown.width = [_cut(s, p) for s in self.seg], p
         live = np.flatnonzero(self.in_buf & (done == m0))
         grown.buf[live, :, :m0] = self.buf[live, :, :m0]
+        for j in live:
+            grown.seg[j] = _cut(self.seg[j], m0)
         grown.done[:] = grown.p
         grown.done[live] = m0
         grown.in_buf[:] = False
@@ -187,12 +241,15 @@ class _Columns:
         """Compute the missing columns `done[j]:m` of the tabulated flows `flows` (indices),
         the flows that lag by the same sensors in one call (a flow kept in the prefix first
         gets its prefix columns back in the buffer)."""
+        self.restore()
         flows = np.unique(np.asarray(flows, dtype=np.int64))
         flows = flows[(self.done[flows] < m) | ~self.in_buf[flows]]
         back = flows[~self.in_buf[flows]]
         if len(back):
             self.buf[back, :, : self.p] = self.prefix[back, :, : self.p]  # done[back] == p
             self.in_buf[back] = True
+            for j in back:
+                self.seg[j] = _cut(self.pseg[j], self.p)
         flows = flows[self.done[flows] < m]
         for start in np.unique(self.done[flows]):
             js = flows[self.done[flows] == start]
@@ -202,21 +259,77 @@ class _Columns:
                 )
             else:
                 self.buf[js, :, start:m] = responses.table(self.x[start:m], flows=js)
+            call = _Call(self.x[start:m], start, js)
+            for j in js:
+                self.seg[j] = self.seg[j] + ((int(start), m, call),)
             self.done[js] = m
             self.computed += len(js) * (m - start)
 
     def view(self, m: int) -> np.ndarray:
+        self.restore()
         return self.buf[:, :, :m]
 
     def columns(self, j: int, a: int) -> np.ndarray:
         """Flow `j`'s first `a <= done[j]` columns `(L, a)`, from the buffer or the prefix."""
+        self.restore()
         return self.buf[j, :, :a] if self.in_buf[j] else self.prefix[j, :, :a]
 
     def nbytes(self) -> int:
         """Bytes of the columns held: the buffer's flows (each written block is resident)
-        and the prefix."""
+        and the prefix (nothing once released)."""
+        if self.buf is None:
+            return 0
         L, cap = self.buf.shape[1:]
         return int(self.in_buf.sum()) * L * cap * 4 + self.prefix.nbytes
+
+    def release(self) -> None:
+        """Give the arrays back; `restore` recomputes them (`seg`, `pseg`)."""
+        if self.buf is not None and self.responses is not None:
+            self.buf = self.prefix = None
+
+    def restore(self) -> None:
+        """The arrays of a released buffer, recomputed by the calls that made them: the same
+        floats (a no-op for a resident one)."""
+        if self.buf is not None:
+            return
+        F, L, cap = self.shape
+        rm, made = self.responses, {}
+        self.buf = np.zeros((F, L, cap), dtype=np.float32)
+        self.prefix = np.zeros((F, L, self.width), dtype=np.float32)
+        for j in range(F):
+            if self.in_buf[j] and self.done[j]:
+                _replay(rm, j, self.seg[j], self.buf[j, :, : self.done[j]], made)
+            if self.width:
+                _replay(rm, j, self.pseg[j], self.prefix[j], made)
+        self.restored += 1
+
+    restored = 0  # times this buffer was recomputed after a release
+
+
+#: the process's resident column buffers, the most recently used last (`_Columns.budget`)
+_RESIDENT: OrderedDict[int, weakref.ref] = OrderedDict()
+
+
+def _hold(cols: _Columns) -> None:
+    """Mark `cols` as the buffer in use and release the least recently used others past
+    `_Columns.budget` bytes."""
+    _RESIDENT.pop(id(cols), None)
+    _RESIDENT[id(cols)] = weakref.ref(cols)
+    budget = _Columns.budget
+    if budget is None:
+        return
+    held = 0
+    for key in reversed(list(_RESIDENT)):
+        other = _RESIDENT[key]()
+        if other is None or other.buf is None:
+            del _RESIDENT[key]
+            continue
+        if other is cols:
+            continue
+        held += other.nbytes()
+        if held > budget:
+            other.release()
+            del _RESIDENT[key]
 
 
 @dataclass
@@ -327,6 +440,7 @@ class SMCPosterior(Posterior):
         columns, _ = _Columns.build(
             eng.responses, obs.x[m0:], None if base is None else (base.columns, m0), lazy
         )
+        _hold(columns)  # the process's other buffers past the budget are released
         table = columns.view(len(obs))
         eng._cols = columns if lazy else None
         try:
