@@ -97,6 +97,15 @@ def _keys(t: np.ndarray) -> np.ndarray:
     return np.where(s <= 1, near, far)
 
 
+class _Tri:
+    """A triangular factor's CSC arrays (`ResponseMap._triangle`)."""
+
+    __slots__ = ("data", "indices", "indptr")
+
+    def __init__(self, data, indices, indptr) -> None:
+        self.data, self.indices, self.indptr = data, indices, indptr
+
+
 def lattice_shape(points: np.ndarray, spacing: float) -> tuple[np.ndarray, tuple[int, int]]:
     """The origin and `(nx, ny)` of the centre lattice of step `spacing` over `points (n, 2)`
     (a margin of two steps on every side); nothing is allocated."""
@@ -305,6 +314,17 @@ class ResponseMap:
                 self._factors.popitem(last=False)
         return fac
 
+    def _shared(self, a: np.ndarray) -> np.ndarray:
+        """`a` (an index array), or an equal one held already."""
+        held = self.__dict__.setdefault("_indices", {})
+        key = (a.dtype.str, len(a), a[: min(len(a), 64)].tobytes())
+        for b in held.setdefault(key, []):
+            if np.array_equal(a, b):
+                return b
+        b = np.array(a)  # (writable: the compiled solves' signature)
+        held[key].append(b)
+        return b
+
     def _triangle(self, j: int) -> tuple:
         """Flow `j`'s `(perm_c, perm_r, U, L, perm)` for the compiled adjoint solves: SuperLU's
         permutations and triangular factors (`_adjoint`) and the interior order `perm` of its
@@ -313,9 +333,14 @@ class ResponseMap:
         if tri is None:
             fac = self.factor(j)
             lu = fac.lu
-            # copies: SuperLU's permutations are views that keep the whole factorisation
-            tri = (np.array(lu.perm_c), np.array(lu.perm_r), lu.U, lu.L, fac.perm)
-            self._triangles[j] = tri
+            # copies: SuperLU's permutations are views that keep the whole factorisation.
+            # The flows share one pattern, so their factors' index arrays are equal as a
+            # rule: held once (`_shared`), a third of the factors' bytes
+            U, L = lu.U, lu.L
+            U = _Tri(U.data, self._shared(U.indices), self._shared(U.indptr))
+            L = _Tri(L.data, self._shared(L.indices), self._shared(L.indptr))
+            perm_c, perm_r = self._shared(lu.perm_c), self._shared(lu.perm_r)
+            tri = self._triangles[j] = (perm_c, perm_r, U, L, fac.perm)
         return tri
 
     def table(self, x: np.ndarray, out: np.ndarray | None = None, flows=None) -> np.ndarray:

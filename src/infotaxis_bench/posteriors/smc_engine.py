@@ -153,6 +153,31 @@ class SMCState:
         return np.array([self.pops[k].n for k in ks]), flow, c, b
 
 
+#: glibc's mmap threshold set by the first engine of a process: allocations of this size or
+#: more are mapped and go back to the system when freed. glibc otherwise raises the threshold
+#: after each large free (up to 32 MiB), so the tables' and products' large temporaries are
+#: then served from the heap and their pages stay with the process. Results do not depend on
+#: it (where an array lies); None leaves the allocator alone.
+MMAP_THRESHOLD: int | None = 2**20
+_MALLOPT = {"done": False}
+
+
+def _set_mmap_threshold() -> None:
+    """`mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD)` once per process, on glibc only."""
+    if _MALLOPT["done"] or MMAP_THRESHOLD is None:
+        return
+    _MALLOPT["done"] = True
+    import ctypes
+    import platform
+
+    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+        return
+    try:
+        ctypes.CDLL("libc.so.6").mallopt(ctypes.c_int(-3), ctypes.c_int(int(MMAP_THRESHOLD)))
+    except (OSError, AttributeError):  # not glibc after all: nothing to set
+        pass
+
+
 class SMCEngine:
     """Response tables, the prior and the sampler for one scenario.
 
@@ -164,6 +189,7 @@ class SMCEngine:
         from ..models.responses import ResponseMap
 
         check_memory(scenario, cfg)  # before the tables, the factorisations, the particles
+        _set_mmap_threshold()
         self.scenario, self.cfg = scenario, cfg
         self.domain = scenario.domain
         self.model = ScenarioPrior(scenario)
