@@ -12,7 +12,12 @@ both trees, e.g.:
     python benchmarks/ab_trees.py --base /tmp/base --new . --reps 3 --core 1 -- \\
         python benchmarks/bench_coarse.py --nc 128 --steps 3
 
+With `--checkpoints LABEL=PATH,...` it times instead the shipped posterior of trained CNWFs
+(MC dropout, 8 source x 8 field draws, 20 readings), the checkpoints alternating in one
+process, so the ratio between them holds on a loaded machine.
+
 Usage: python benchmarks/bench_coarse.py [--nc 32,64,128,256] [--steps 3]
+       python benchmarks/bench_coarse.py --checkpoints a=A.pt,b=B.pt [--steps 5]
 Prints a markdown table; record it in reports/benchmarks.md with the machine and date.
 """
 
@@ -40,8 +45,11 @@ def main() -> None:
     ap.add_argument("--nc", default="32,64,128,256", help="coarse sizes, comma-separated")
     ap.add_argument("--steps", type=int, default=3, help="timed repetitions per size")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--checkpoints", default=None, help="LABEL=PATH,...: time their posteriors")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    if args.checkpoints:
+        return posterior_times(args)
     from infotaxis_bench.models.checkpoint import build_model
     from infotaxis_bench.models.learned import SurrogateConfig
     from infotaxis_bench.models.ot import SinkhornLoss
@@ -90,6 +98,41 @@ def main() -> None:
         t_fwd = median_time(forward, args.steps)
         rows.append(f"| {P} | {P * (P + 1) // 2:,} | {t_step:.3f} s | {t_fwd:.3f} s |")
         print(rows[-1], flush=True)
+    print("\n".join(rows))
+
+
+def posterior_times(args) -> None:
+    from infotaxis_bench.models import load_surrogate
+    from infotaxis_bench.posteriors import get_posterior
+    from infotaxis_bench.scenarios import get_scenario
+    from infotaxis_bench.sensing import Observations
+    from infotaxis_bench.training.sampler import ObservationSampler
+
+    sc = get_scenario("circle")
+    dom = sc.domain
+    rng = np.random.default_rng(0)
+    inst = sc.sample(rng)
+    x, cells, bary = ObservationSampler(dom).points(rng, 20)
+    obs = Observations(x, np.einsum("kv,kv->k", bary, inst.u[dom.triangles[cells]]))
+    post = get_posterior("mc_dropout")
+    models = {}
+    for item in args.checkpoints.split(","):
+        label, _, path = item.partition("=")
+        models[label] = load_surrogate("cnwf", sc, checkpoint=path)
+    times: dict = {k: [] for k in models}
+    for rep in range(args.steps + 1):
+        for label, model in models.items():
+            t = time.perf_counter()
+            post.sample(model, obs, 8, 8, np.random.default_rng(rep))
+            if rep:  # the first round warms up
+                times[label].append(time.perf_counter() - t)
+    rows = ["| model | n_c | posterior, 8 x 8 draws (median) |", "|---|---|---|"]
+    for label, model in models.items():
+        rows.append(f"| {label} | {model.P} | {np.median(times[label]):.3f} s |")
+    first = next(iter(models))
+    for label in list(models)[1:]:
+        r = np.array(times[label]) / np.array(times[first])
+        rows.append(f"\n{label} / {first}, paired per round: median {np.median(r):.2f}x")
     print("\n".join(rows))
 
 

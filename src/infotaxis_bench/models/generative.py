@@ -33,9 +33,8 @@ import pyro.distributions as dist
 import torch
 from torch.distributions import constraints
 
-from ..errors import UserInputError
 from ..scenarios.sources import gaussian_sources
-from .prior import AdmissibleRegion  # noqa: F401  (the region type, defined without torch)
+from .prior import AdmissibleRegion, ScenarioPrior  # noqa: F401  (defined without torch)
 
 FLOW_SITE = "flow"
 COUNT_SITE = "n_minus_1"
@@ -77,18 +76,11 @@ class GenerativeModel:
     """The generative model of one scenario (see the module docstring)."""
 
     def __init__(self, scenario) -> None:
+        # the same region, count range and flow family as the numpy prior (one place checks)
+        prior = ScenarioPrior(scenario)
         self.scenario = scenario
-        self.region = getattr(scenario, "admissible_region", None) or AdmissibleRegion(
-            scenario.domain, scenario.width
-        )
-        self.min_sources = int(getattr(scenario, "min_sources", 1))
-        if not 1 <= self.min_sources <= scenario.max_sources:
-            raise UserInputError(
-                f"min_sources must be in 1..max_sources = {scenario.max_sources}, "
-                f"got {self.min_sources}"
-            )
-        self.continuous = scenario.flow_param == "theta"
-        self.n_flows = None if self.continuous else len(scenario.flow_hypotheses())
+        self.region, self.min_sources = prior.region, prior.min_sources
+        self.continuous, self.n_flows = prior.continuous, prior.n_flows
 
     def flow_distribution(self) -> dist.Distribution:
         if self.continuous:
