@@ -91,6 +91,8 @@ def test_geodesic_ground_in_a_hallway_study():
     assert np.all(geo["w2"].values >= plain["w2"].values - 1e-9)
     assert np.any(geo["w2"].values > plain["w2"].values * 1.01)
     assert Study.from_config(geo.attrs["config"]).metric_config == {"ground": "geodesic"}
+    assert "geodesic ground cost" in geo.attrs["error_metric"]  # the file says what W2 it holds
+    assert plain.attrs["error_metric"] == "W2 (not squared), exact emd2"
 
 
 @pytest.mark.parametrize(

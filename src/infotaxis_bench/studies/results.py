@@ -129,6 +129,12 @@ def git_commit() -> str | None:
     return sha if res.returncode == 0 and len(sha) == 40 else None
 
 
+def error_metric(study: Study) -> str:
+    """The `error_metric` attribute: the paper's W2, or W2 with the study's ground cost."""
+    ground = study.metric_config.get("ground", "euclidean")
+    return ERROR_METRIC if ground == "euclidean" else f"{ERROR_METRIC}, {ground} ground cost"
+
+
 def build_dataset(study: Study, domain, trials: list[dict[str, np.ndarray]]) -> xr.Dataset:
     """Stack per-trial arrays (`trial.run_trial` output, in trial order) into the dataset."""
     K1 = study.n_iterations + 1
@@ -164,7 +170,7 @@ def build_dataset(study: Study, domain, trials: list[dict[str, np.ndarray]]) -> 
         "seed": int(study.seed),
         "scenario": study.scenario,
         "mesh_hash": str(domain.hash),
-        "error_metric": ERROR_METRIC,
+        "error_metric": error_metric(study),
         "schema_version": SCHEMA_VERSION,
     }
     commit = git_commit()
