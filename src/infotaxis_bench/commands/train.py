@@ -216,6 +216,7 @@ def read_recipe(path) -> dict:
 
     from ..errors import UserInputError
     from ..training.settings import check_train_settings
+    from ..training.train import TrainConfig
 
     path = Path(path)
     if not path.is_file():
@@ -228,7 +229,7 @@ def read_recipe(path) -> dict:
     if not isinstance(train, dict):
         raise UserInputError(f"--recipe {path}: [train] must be a table, got {train!r}")
     # typed exactly as the command line types them (the same check as TrainConfig's)
-    check_train_settings(train, f"--recipe {path}: ")
+    check_train_settings(train, TrainConfig, f"--recipe {path}: ")
     for key in ("dataset", "init_from"):
         if train.get(key):
             train[key] = str((path.parent / train[key]).resolve())
@@ -253,7 +254,9 @@ def run(args) -> int:
     # values were checked by `options.check_options` (seeds, rates, sizes, --model-config)
     settings = read_recipe(args.recipe) if args.recipe else {}
     given = {n: getattr(args, n) for n in FIELDS if getattr(args, n, None) is not None}
-    check_train_settings(given, as_options=True)  # the caps (--batch, --max-steps, ...)
+    check_train_settings(
+        given, TrainConfig, as_options=True
+    )  # the caps (--batch, --max-steps, ...)
     settings.update(given)
     if args.model_config is not None:
         settings["model_config"] = model_config("--model-config", args.model_config)

@@ -88,16 +88,15 @@ def check_model_config(value, where: str = "") -> dict:
 
 
 def check_train_settings(
-    settings: dict[str, Any], where: str = "", as_options: bool = False
+    settings: dict[str, Any], config_type: type, where: str = "", as_options: bool = False
 ) -> None:
     """Refuse (one `UserInputError` line, prefixed by `where`) an unknown setting, a value
-    not of its `TrainConfig` field's type, or a size or step count beyond `CAPS`; the ranges
+    not of its field's type in the dataclass `config_type` (`TrainConfig`, passed in so that
+    this module stays below the trainer), or a size or step count beyond `CAPS`; the ranges
     (`lr > 0`, `field_weight` in [0, 100], `source_loss` ot or l2, ...) are
     `TrainConfig.validate`'s. `as_options`: name the settings as command-line options
     (`--max-steps`)."""
-    from .train import TrainConfig
-
-    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    fields = {f.name: f for f in dataclasses.fields(config_type)}
     bad = sorted(set(settings) - set(fields))
     if bad:
         raise UserInputError(

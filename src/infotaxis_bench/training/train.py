@@ -107,7 +107,7 @@ class TrainConfig:
         from .settings import check_train_settings
 
         # each value typed as declared and capped: the same check as a recipe's and the CLI's
-        check_train_settings({f: getattr(self, f) for f in self.__dataclass_fields__})
+        check_train_settings({f: getattr(self, f) for f in self.__dataclass_fields__}, type(self))
         if self.velocity_weight is None:
             self.velocity_weight = 1.0 if self.model == "cnwf" else 0.0
         if self.model not in ("cnwf", "transformer"):
