@@ -24,20 +24,15 @@ Prints a markdown table; record it in reports/benchmarks.md with the machine and
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
-
-def median_time(fn, repeat: int) -> float:
-    fn()  # warm-up (allocations, the block pattern cache)
-    ts = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts))
+sys.path.insert(0, str(Path(__file__).parent))
+from bench_surrogates import timeit as median_time  # noqa: E402  (warm-up, then the median)
 
 
 def main() -> None:
