@@ -128,14 +128,18 @@ def test_run_refuses_to_reuse_an_edited_file(tmp_path, written, edit, trials):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.nc"]  # no parts, no lock
 
 
+#: the study of `tiny()` as a study file, for the command line
+TINY_STUDY_FILE = (
+    "from infotaxis_bench.studies import Arm, Study\n"
+    "study = Study(name='tiny', arms=[Arm('bald', posterior='gaussian'), Arm('random', posterior='gaussian', acquisition='random')], "
+    "scenario='circle', scenario_kwargs={'h': 0.2}, n_robots=2, n_iterations=1, "
+    "n_trials=2, n_source=4, n_field=2, seed=3)\n"
+)
+
+
 def test_cli_run_on_an_edited_file_is_one_line_and_nothing_changes(tmp_path, capsys, written):
     study = tmp_path / "s.py"
-    study.write_text(
-        "from infotaxis_bench.studies import Arm, Study\n"
-        "study = Study(name='tiny', arms=[Arm('bald', posterior='gaussian'), Arm('random', posterior='gaussian', acquisition='random')], "
-        "scenario='circle', scenario_kwargs={'h': 0.2}, n_robots=2, n_iterations=1, "
-        "n_trials=2, n_source=4, n_field=2, seed=3)\n"
-    )
+    study.write_text(TINY_STUDY_FILE)
     out = tmp_path / "x.nc"
     shutil.copy(written, out)
     _rewrite(out, _halve_a_w2)
@@ -177,12 +181,7 @@ def test_run_refuses_a_file_without_a_checksum_unless_adopted(tmp_path, written,
 
 def test_cli_run_on_a_file_without_a_checksum_says_how_to_adopt_it(tmp_path, capsys, written):
     study = tmp_path / "s.py"
-    study.write_text(
-        "from infotaxis_bench.studies import Arm, Study\n"
-        "study = Study(name='tiny', arms=[Arm('bald', posterior='gaussian'), Arm('random', posterior='gaussian', acquisition='random')], "
-        "scenario='circle', scenario_kwargs={'h': 0.2}, n_robots=2, n_iterations=1, "
-        "n_trials=2, n_source=4, n_field=2, seed=3)\n"
-    )
+    study.write_text(TINY_STUDY_FILE)
     out = tmp_path / "x.nc"
     shutil.copy(written, out)
     _rewrite(out, _unsealed_edit)

@@ -229,13 +229,17 @@ def test_disconnected_mesh_refused_for_travel():
     _check_travel(arm, get_controller("global_waypoint"), None, dom)  # jumps: as before
 
 
-def _run_cli(capsys, tmp_path, config: str) -> tuple[int, str, Path]:
+def _run_cli(
+    capsys, tmp_path, config: str = "{}", study_options: str = ""
+) -> tuple[int, str, Path]:
+    """`run` a one-trial hallway study file with the arm's `controller_config` and extra
+    `Study` keyword arguments (source text); returns the exit code, stderr and the out path."""
     study = tmp_path / "study.py"
     study.write_text(
         "from infotaxis_bench.studies import Arm, Study\n"
         f"arm = Arm('a', surrogate='exact', posterior='gaussian', controller_config={config})\n"
         "study = Study(name='t', arms=[arm], scenario='hallway', scenario_kwargs={'h': 0.35},\n"
-        "              n_robots=2, n_iterations=1, n_trials=1, n_source=4, n_field=2)\n"
+        f"              n_robots=2, n_iterations=1, n_trials=1, n_source=4, n_field=2{study_options})\n"
     )
     out = tmp_path / "out.nc"
     try:

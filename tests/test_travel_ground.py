@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_travel import _run_cli
 from test_travel_geodesic import WALL, around_wall, grid
 
-from infotaxis_bench import cli
 from infotaxis_bench.errors import UserInputError
 from infotaxis_bench.geometry import geodesic as geo_mod
 from infotaxis_bench.geometry.geodesic import Geodesic
@@ -129,20 +129,9 @@ def test_disconnected_mesh_refused():
 
 
 def test_cli_bad_ground_exit_2_nothing_written(capsys, tmp_path):
-    study = tmp_path / "study.py"
-    study.write_text(
-        "from infotaxis_bench.studies import Arm, Study\n"
-        "arm = Arm('a', surrogate='exact', posterior='gaussian')\n"
-        "study = Study(name='t', arms=[arm], scenario='hallway', scenario_kwargs={'h': 0.35},\n"
-        "              n_robots=2, n_iterations=1, n_trials=1, n_source=4, n_field=2,\n"
-        "              metric_config={'ground': 'wall-hugging'})\n"
+    rc, err, _ = _run_cli(
+        capsys, tmp_path, study_options=", metric_config={'ground': 'wall-hugging'}"
     )
-    out = tmp_path / "out.nc"
-    try:
-        rc = cli.main(["run", str(study), "--out", str(out)])
-    except SystemExit as exc:
-        rc = exc.code
-    _, err = capsys.readouterr()
     lines = [line for line in err.splitlines() if line.strip()]
     assert rc == 2 and len(lines) == 1 and "metric_config['ground']" in lines[0], err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["study.py"]
